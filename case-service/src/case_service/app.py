@@ -1,0 +1,69 @@
+"""The case service ASGI application: ``case_service.app:app``."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+import anyio
+from fastapi import FastAPI
+from redis.asyncio import Redis
+
+from stereotax_proto.auth import TokenStore
+
+from . import __version__, errors
+from .catalogue import Catalogue
+from .deps import State
+from .limits import BodyLimit
+from .routers import cases, tokens, volumes
+from .settings import Settings
+from .store import DataStore
+
+log = logging.getLogger("case_service")
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app; settings are read from the environment at start-up when not given."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        cfg = settings if settings is not None else Settings()
+        redis = Redis.from_url(cfg.redis_url)
+        await redis.ping()
+        store = DataStore(cfg.data_dir, fsync=cfg.fsync)
+        catalogue = Catalogue(redis, cfg.key_prefix)
+        moved = await anyio.to_thread.run_sync(store.sweep, await catalogue.record_ids())
+        if moved:
+            log.warning("%d record folder(s) unknown to the catalogue moved to orphans/", len(moved))
+        app.state.stx = State(
+            settings=cfg,
+            redis=redis,
+            tokens=TokenStore(redis, cfg.admin_secret(), cfg.key_prefix),
+            catalogue=catalogue,
+            store=store,
+            import_limiter=anyio.CapacityLimiter(cfg.import_concurrency),
+        )
+        log.info("case service ready: data in %s, redis %s", cfg.data_dir, cfg.redis_url.split("@")[-1])
+        try:
+            yield
+        finally:
+            await redis.aclose()
+
+    app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan)
+    errors.install(app)
+    for r in (cases.router, volumes.router, tokens.router):
+        app.include_router(r)
+
+    @app.get("/healthz", tags=["ops"])
+    async def healthz() -> dict[str, Any]:
+        st: State = app.state.stx
+        await st.redis.ping()
+        return {"status": "ok", "service": "case-service", "version": __version__}
+
+    app.add_middleware(BodyLimit)
+    return app
+
+
+app = create_app()

@@ -1,0 +1,184 @@
+"""Import one NIfTI file: checks, geometry, voxels, precompute, and a staged record directory."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from . import precompute
+from .nifti import geometry, reader, writer
+from .nifti.checks import Report, warning
+from .nifti.header import Limits, open_stream, parse_header
+from .settings import Settings
+
+MODALITIES = ("CT", "MR", "PET", "OTHER")
+FORMAT = "stereotax-volume/1"
+
+
+@dataclass(frozen=True)
+class VolumeRequest:
+    """What the importer is asked to do with one file."""
+
+    modality: str
+    label: str | None = None
+    frame: int | None = None
+
+
+def limits_from(settings: Settings) -> Limits:
+    return Limits(
+        settings.max_voxels,
+        settings.max_volume_bytes,
+        settings.max_file_bytes,
+        settings.max_extension_bytes,
+    )
+
+
+def check_modality(value: str, report: Report) -> str:
+    modality = value.strip().upper()
+    if modality == "MRI":
+        modality = "MR"
+    if modality not in MODALITIES:
+        report.refuse("bad_modality", f"modality {value!r} is not one of {', '.join(MODALITIES)}")
+    return modality
+
+
+def import_nifti(
+    raw: BinaryIO,
+    request: VolumeRequest,
+    settings: Settings,
+    staged: Path,
+    *,
+    volume_id: str,
+    case_id: str,
+    created_by: str,
+    image: BinaryIO | None = None,
+) -> dict[str, Any]:
+    """Read ``raw`` (a .nii/.nii.gz, or a .hdr with ``image`` its .img) into ``staged``; returns the record."""
+    report = Report()
+    modality = check_modality(request.modality, report)
+    stream, compressed = open_stream(raw)
+    p = parse_header(
+        stream,
+        compressed,
+        report,
+        limits_from(settings),
+        request.frame,
+        paired_image=image is not None,
+    )
+    if image is None:
+        reader.read_extensions(stream, p, report)
+        data_stream, data_size = stream, _size(raw)
+    else:
+        data_stream, img_compressed = open_stream(image)
+        p.compressed, p.vox_offset = img_compressed, 0
+        data_size = _size(image)
+    writer.drop_identifying(p, report)
+    data = reader.read_frame(data_stream, p, report, raw_size=data_size)
+    slope, inter = reader.scaling(p.header, report)
+    nans, infs = reader.mask_nonfinite(data, report)
+    geo = geometry.choose(p.header, p.shape, report, settings.geometry_tolerance_mm)
+    data, affine, axcodes = reader.to_canonical(data, geo.affine, report)
+    stats = precompute.statistics(data, slope, inter)
+    if stats["count"] == 0:
+        report.refuse("no_data", "every voxel is NaN or Inf: the volume holds no image")
+    if modality == "CT":
+        report.add(_ct_units(stats))
+    levels = precompute.pyramid(data, affine)
+    bmin, bmax = precompute.bricks(data)
+
+    np.save(staged / "level0.npy", data)
+    for n, level in enumerate(levels, start=1):
+        np.save(staged / f"level{n}.npy", level.data)
+    np.save(staged / "bricks_min.npy", bmin)
+    np.save(staged / "bricks_max.npy", bmax)
+    window = (stats["percentiles"]["1"], stats["percentiles"]["99"])
+    header = writer.stored_header(data.shape, data.dtype, affine, geo.code, slope, inter, window)
+    (staged / "nifti_header.bin").write_bytes(header)
+    report.drop("original file name (not stored)")
+
+    level_list = [
+        {
+            "level": 0,
+            "shape": list(data.shape),
+            "affine": affine.tolist(),
+            "spacing_mm": _spacing(affine),
+            "file": "level0.npy",
+        }
+    ]
+    level_list += [
+        {
+            "level": n,
+            "shape": list(lv.data.shape),
+            "affine": lv.affine.tolist(),
+            "spacing_mm": _spacing(lv.affine),
+            "factors": list(lv.factors),
+            "file": f"level{n}.npy",
+        }
+        for n, lv in enumerate(levels, start=1)
+    ]
+    return {
+        "id": volume_id,
+        "case_id": case_id,
+        "label": (request.label or "").strip()[:200] or modality,
+        "modality": modality,
+        "shape": list(data.shape),
+        "spacing_mm": _spacing(affine),
+        "affine": affine.tolist(),
+        "dtype": data.dtype.name,
+        "scale": {"slope": slope, "inter": inter},
+        "stats": stats,
+        "nonfinite": {"nan": nans, "inf": infs},
+        "geometry_source": geo.source,
+        "space": geo.space,
+        "warnings": report.warnings,
+        "checks": [c.public() for c in report.checks],
+        "deidentification": {"dropped": report.dropped},
+        "source": {
+            "format": f"NIfTI-{p.version}",
+            "compressed": p.compressed,
+            "big_endian": p.header.endianness == ">",
+            "axcodes": axcodes,
+            "frames": p.n_frames,
+            "frame": p.frame,
+        },
+        "levels": level_list,
+        "bricks": {"size": precompute.BRICK, "shape": list(bmin.shape)},
+        "format": FORMAT,
+        "header_bytes": len(header),
+        "created_at": time.time(),
+        "created_by": created_by,
+    }
+
+
+def _ct_units(stats: dict[str, Any]) -> Any:
+    """CT in Hounsfield units has air near −1000; raw scanner values start at 0."""
+    if stats["min"] is not None and stats["min"] >= 0 and stats["percentiles"]["1"] >= 0 and stats["max"] > 1500:
+        return warning(
+            "ct_not_hounsfield",
+            f"CT values run from {stats['min']:.0f} to {stats['max']:.0f}: air should be near −1000 HU, "
+            "so the values are probably raw scanner units without the rescale intercept",
+            "re-export with the DICOM rescale slope/intercept applied (dcm2niix does this)",
+        )
+    return None
+
+
+def _spacing(affine: Any) -> list[float]:
+    return [float(round(v, 6)) for v in np.linalg.norm(np.asarray(affine)[:3, :3], axis=0)]
+
+
+def _size(f: BinaryIO) -> int | None:
+    try:
+        return os.fstat(f.fileno()).st_size
+    except (AttributeError, OSError, ValueError):
+        try:
+            here = f.tell()
+            end = f.seek(0, 2)
+            f.seek(here)
+            return end
+        except (OSError, ValueError):
+            return None

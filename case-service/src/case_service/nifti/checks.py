@@ -1,0 +1,85 @@
+"""The import check battery: each check yields a level, a code, a message and maybe a fix."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+from stereotax_proto.errors import ImportRefused, InputTooLarge
+
+
+class Level(StrEnum):
+    INFO = "info"
+    WARNING = "warning"
+    ERROR = "error"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One finding about an input file."""
+
+    level: Level
+    code: str
+    message: str
+    fix: str | None = None
+    too_large: bool = False  # an ERROR that is a size limit (HTTP 413)
+
+    def public(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "level": self.level.value,
+            "code": self.code,
+            "message": self.message,
+        }
+        if self.fix:
+            out["fix"] = self.fix
+        return out
+
+
+def info(code: str, message: str) -> Check:
+    return Check(Level.INFO, code, message)
+
+
+def warning(code: str, message: str, fix: str | None = None) -> Check:
+    return Check(Level.WARNING, code, message, fix)
+
+
+def error(code: str, message: str, fix: str | None = None, *, too_large: bool = False) -> Check:
+    return Check(Level.ERROR, code, message, fix, too_large)
+
+
+@dataclass
+class Report:
+    """Collects the findings of one import; raises on the first error."""
+
+    checks: list[Check] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)
+
+    def add(self, check: Check | None) -> None:
+        if check is None:
+            return
+        self.checks.append(check)
+        if check.level is Level.ERROR:
+            refusal = InputTooLarge if check.too_large else ImportRefused
+            extra = {"fix": check.fix} if check.fix else {}
+            raise refusal(check.code, check.message, **extra)
+
+    def refuse(self, code: str, message: str, fix: str | None = None) -> None:
+        self.add(error(code, message, fix))
+
+    def drop(self, what: str) -> None:
+        """Record a piece of (possibly identifying) input that was not kept."""
+        self.dropped.append(what)
+
+    @property
+    def warnings(self) -> list[dict[str, str]]:
+        return [{"code": c.code, "message": c.message} for c in self.checks if c.level is Level.WARNING]
+
+
+def human_bytes(n: float) -> str:
+    """Bytes in the unit a person reads (KiB/MiB/GiB)."""
+    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}".replace(".0 ", " ")
+        n /= 1024
+    raise AssertionError("unreachable")

@@ -1,0 +1,166 @@
+"""Read one 3D frame of voxels into memory in its stored dtype, within the declared size."""
+
+from __future__ import annotations
+
+import gzip
+import zlib
+from dataclasses import dataclass
+from typing import BinaryIO
+
+import numpy as np
+import numpy.typing as npt
+from nibabel import orientations
+
+from .checks import Report, human_bytes, info, warning
+from .geometry import Affine
+from .header import ParsedHeader, describe_extensions, read_exact, skip
+
+CHUNK = 1 << 24
+
+
+@dataclass
+class Voxels:
+    """Voxel data (Fortran order, little-endian, stored dtype) and its scaling."""
+
+    data: npt.NDArray[np.generic]
+    slope: float
+    inter: float
+    nan_count: int = 0
+    inf_count: int = 0
+
+
+def read_extensions(stream: BinaryIO, p: ParsedHeader, report: Report) -> None:
+    """Consume the bytes between header and voxel data; only their description is kept."""
+    block = read_exact(stream, p.vox_offset - p.header_size)
+    if len(block) < p.vox_offset - p.header_size:
+        report.refuse(
+            "truncated",
+            f"file is truncated: it ends inside the header extensions (voxel data should start at byte {p.vox_offset})",
+        )
+    describe_extensions(block, report)
+
+
+def read_frame(stream: BinaryIO, p: ParsedHeader, report: Report, *, raw_size: int | None) -> npt.NDArray[np.generic]:
+    """Read the chosen frame; refuses short files with the numbers a person needs."""
+    need = p.frame_bytes
+    before = p.frame * need
+    if not p.compressed and raw_size is not None:
+        # Uncompressed: the file size tells before any allocation whether the data are all there.
+        have = raw_size - p.vox_offset
+        if have < before + need:
+            _truncated(p, max(have - before, 0), report)
+    elif p.compressed:
+        _precheck_gzip_size(stream, p, report)
+    skipped = skip(stream, before, compressed=p.compressed)
+    if skipped < before:
+        _truncated(p, 0, report, f"file ends before volume {p.frame} starts")
+    buf = np.empty(need, dtype=np.uint8)
+    view, got = memoryview(buf.data), 0
+    while got < need:
+        try:
+            n = stream.readinto(view[got : got + CHUNK])  # type: ignore[attr-defined]
+        except (EOFError, zlib.error, gzip.BadGzipFile, OSError):
+            break
+        if not n:
+            break
+        got += n
+    if got < need:
+        del view
+        _truncated(p, got, report)
+    if p.n_frames == 1 and read_exact(stream, 1):
+        report.add(info("trailing_data", "the file holds data after the declared voxels; ignored"))
+    data = buf.view(p.dtype).reshape(p.shape, order="F")
+    if not p.dtype.isnative:
+        data.byteswap(inplace=True)
+        data = data.view(p.dtype.newbyteorder("="))
+        report.add(info("big_endian", "the file is big-endian; stored little-endian"))
+    return data
+
+
+def _precheck_gzip_size(stream: BinaryIO, p: ParsedHeader, report: Report) -> None:
+    """A gzip member ends with its uncompressed size mod 2**32: refuse clear truncations early."""
+    raw = getattr(stream, "fileobj", None)
+    if raw is None or not raw.seekable():
+        return
+    here = raw.tell()
+    try:
+        end = raw.seek(0, 2)
+        if end < 8:
+            return
+        raw.seek(end - 4)
+        isize = int.from_bytes(raw.read(4), "little")
+    finally:
+        raw.seek(here)
+    expected = p.vox_offset + (p.frame + 1) * p.frame_bytes
+    if expected < 2**32 and isize < expected and isize >= p.header_size:
+        # Single-member file whose trailer says the voxels are not all there.
+        _truncated(p, max(isize - p.vox_offset - p.frame * p.frame_bytes, 0), report)
+
+
+def _truncated(p: ParsedHeader, got: int, report: Report, why: str | None = None) -> None:
+    follows = f"{got:,} bytes" if got < 1024 else human_bytes(got)
+    report.refuse(
+        "truncated",
+        f"file is truncated: header declares {p.describe()} but "
+        + (why if why else f"only {follows} of voxel data follow"),
+        "the upload or copy was interrupted: copy the file again from its source",
+    )
+
+
+def scaling(hdr: object, report: Report) -> tuple[float, float]:
+    """scl_slope/scl_inter per the standard: slope 0 or NaN means no scaling."""
+    slope = float(hdr["scl_slope"])  # type: ignore[index]
+    inter = float(hdr["scl_inter"])  # type: ignore[index]
+    if np.isnan(slope) or slope == 0:
+        if slope == 0 and inter not in (0.0,) and not np.isnan(inter):
+            report.add(
+                info(
+                    "slope_zero",
+                    "scl_slope is 0, which the standard defines as 'no scaling'; scl_inter ignored",
+                )
+            )
+        return 1.0, 0.0
+    if not np.isfinite(slope) or not np.isfinite(inter if not np.isnan(inter) else 0.0):
+        report.refuse("bad_scaling", f"scl_slope={slope} / scl_inter={inter} are not finite numbers")
+    return slope, 0.0 if np.isnan(inter) else inter
+
+
+def mask_nonfinite(data: npt.NDArray[np.generic], report: Report) -> tuple[int, int]:
+    """Count NaN and ±Inf voxels; ±Inf are stored as NaN, the 'no data' value, and warned about."""
+    if data.dtype.kind != "f":
+        return 0, 0
+    flat = data.ravel(order="K")  # a view: data are contiguous
+    nans = infs = 0
+    for start in range(0, flat.size, CHUNK):
+        part = flat[start : start + CHUNK]
+        inf = np.isinf(part)
+        n_inf = int(inf.sum())
+        if n_inf:
+            part[inf] = np.nan
+            infs += n_inf
+        nans += int(np.isnan(part).sum()) - n_inf
+    if nans or infs:
+        report.add(
+            warning(
+                "nonfinite_voxels",
+                f"{nans:,} voxels are NaN and {infs:,} are ±Inf; they are kept as NaN (no data), left out "
+                "of the intensity statistics and drawn transparent",
+            )
+        )
+    return nans, infs
+
+
+def to_canonical(
+    data: npt.NDArray[np.generic], affine: Affine, report: Report
+) -> tuple[npt.NDArray[np.generic], Affine, str]:
+    """Reorder axes (a lossless permutation and flips) to the closest RAS; returns the original axcodes."""
+    ornt = orientations.io_orientation(affine)
+    codes = "".join(orientations.ornt2axcodes(ornt))
+    target = orientations.axcodes2ornt("RAS")
+    transform = orientations.ornt_transform(ornt, target)
+    if np.array_equal(transform, [[0, 1], [1, 1], [2, 1]]):
+        return data, affine, codes
+    out = np.asfortranarray(orientations.apply_orientation(data, transform))
+    new_affine = affine @ orientations.inv_ornt_aff(transform, data.shape)
+    report.add(info("reoriented", f"voxel axes were {codes}; stored in RAS order (a lossless reordering)"))
+    return out, new_affine, codes

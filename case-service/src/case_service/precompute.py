@@ -1,0 +1,188 @@
+"""What scenes need from a volume, computed once at import: statistics, LOD pyramid, brick min/max."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+PERCENTILES = (0.5, 1.0, 2.0, 5.0, 25.0, 50.0, 75.0, 95.0, 98.0, 99.0, 99.5)
+BRICK = 16
+MIN_LEVEL_VOXELS = 48**3  # stop the pyramid when a level is this small
+SAMPLE_LIMIT = 1 << 23  # float/int32 percentiles from at most this many evenly spaced voxels
+CHUNK = 1 << 22
+
+Array = npt.NDArray[Any]
+
+
+def statistics(data: Array, slope: float, inter: float) -> dict[str, Any]:
+    """Intensity statistics in scaled units; NaN voxels left out."""
+    raw = _int_histogram_stats(data) if data.dtype.itemsize <= 2 and data.dtype.kind in "iu" else _sampled_stats(data)
+    if raw["count"] == 0:
+        return {
+            "count": 0,
+            "min": None,
+            "max": None,
+            "mean": None,
+            "std": None,
+            "percentiles": {},
+            "percentiles_method": raw["method"],
+            "window": None,
+        }
+    pct = raw["percentiles"]
+    scaled = {k: slope * v + inter for k, v in pct.items()}
+    if slope < 0:  # a negative slope reverses the order of values
+        keys = list(pct)
+        scaled = {k: slope * pct[mirror] + inter for k, mirror in zip(keys, reversed(keys), strict=True)}
+    lo, hi = sorted((slope * raw["min"] + inter, slope * raw["max"] + inter))
+    p1, p99 = scaled["1"], scaled["99"]
+    return {
+        "count": raw["count"],
+        "min": lo,
+        "max": hi,
+        "mean": slope * raw["mean"] + inter,
+        "std": abs(slope) * raw["std"],
+        "percentiles": scaled,
+        "percentiles_method": raw["method"],
+        "window": {"center": (p1 + p99) / 2, "width": max(p99 - p1, 1e-6)},
+    }
+
+
+def _int_histogram_stats(data: Array) -> dict[str, Any]:
+    """Exact statistics of ≤16-bit integers from a histogram built chunk by chunk."""
+    flat = data.ravel(order="K")
+    signed = data.dtype.kind == "i"
+    bits = data.dtype.itemsize * 8
+    offset = 1 << (bits - 1) if signed else 0
+    counts = np.zeros(1 << bits, dtype=np.int64)
+    unsigned = flat.view(np.dtype(f"u{data.dtype.itemsize}"))
+    flip = np.array(offset, dtype=unsigned.dtype)
+    for start in range(0, flat.size, CHUNK):
+        part = unsigned[start : start + CHUNK]
+        counts += np.bincount(part ^ flip if signed else part, minlength=counts.size)
+    values = np.arange(counts.size, dtype=np.float64) - offset
+    total = int(counts.sum())
+    nz = np.flatnonzero(counts)
+    mean = float((counts * values).sum() / total)
+    var = float((counts * (values - mean) ** 2).sum() / total)
+    cdf = np.cumsum(counts)
+    pct = {}
+    for p in PERCENTILES:
+        # Same convention as numpy's 'linear' percentile on the full array.
+        pos = p / 100 * (total - 1)
+        lo_i, hi_i = int(np.floor(pos)), int(np.ceil(pos))
+        lo_v = values[np.searchsorted(cdf, lo_i + 1)]
+        hi_v = values[np.searchsorted(cdf, hi_i + 1)]
+        pct[_key(p)] = float(lo_v + (hi_v - lo_v) * (pos - lo_i))
+    return {
+        "count": total,
+        "min": float(values[nz[0]]),
+        "max": float(values[nz[-1]]),
+        "mean": mean,
+        "std": var**0.5,
+        "percentiles": pct,
+        "method": "exact",
+    }
+
+
+def _sampled_stats(data: Array) -> dict[str, Any]:
+    """Exact min/max/mean/std; percentiles exact up to SAMPLE_LIMIT voxels, else from a regular sample."""
+    flat = data.ravel(order="K")
+    is_float = data.dtype.kind == "f"
+    lo, hi, total, acc, acc2 = np.inf, -np.inf, 0, 0.0, 0.0
+    for start in range(0, flat.size, CHUNK):
+        part = flat[start : start + CHUNK]
+        if is_float:
+            part = part[~np.isnan(part)]
+        if part.size == 0:
+            continue
+        p64 = part.astype(np.float64)
+        lo, hi = min(lo, float(p64.min())), max(hi, float(p64.max()))
+        total += p64.size
+        acc += float(p64.sum())
+        acc2 += float(np.square(p64).sum())
+    if total == 0:
+        return {"count": 0, "method": "exact"}
+    step = max(1, flat.size // SAMPLE_LIMIT)
+    sample = flat[::step].astype(np.float64)
+    if is_float:
+        sample = sample[~np.isnan(sample)]
+    mean = acc / total
+    pct = dict(zip([_key(p) for p in PERCENTILES], np.percentile(sample, PERCENTILES).tolist(), strict=True))
+    return {
+        "count": total,
+        "min": lo,
+        "max": hi,
+        "mean": mean,
+        "std": max(acc2 / total - mean**2, 0.0) ** 0.5,
+        "percentiles": pct,
+        "method": "exact" if step == 1 else f"sampled (every {step}th voxel)",
+    }
+
+
+def _key(p: float) -> str:
+    return f"{p:g}"
+
+
+@dataclass
+class Level:
+    """One level of the pyramid: data (Fortran order) and its voxel→world affine."""
+
+    data: Array
+    affine: npt.NDArray[np.float64]
+    factors: tuple[int, int, int]
+
+
+def pyramid(data: Array, affine: npt.NDArray[np.float64]) -> list[Level]:
+    """Levels ≥ 1 by 2× box averaging along the finest axes (anisotropic voxels stay balanced)."""
+    levels: list[Level] = []
+    current, current_affine = data, affine
+    while int(np.prod(current.shape)) > MIN_LEVEL_VOXELS:
+        spacing = np.linalg.norm(current_affine[:3, :3], axis=0)
+        finest = float(spacing[np.array(current.shape) > 1].min())
+        factors = tuple(
+            2 if n > 1 and s <= 2 * finest * 1.01 else 1 for n, s in zip(current.shape, spacing, strict=True)
+        )
+        current = _downsample(current, factors)  # type: ignore[arg-type]
+        scale = np.diag([*factors, 1]).astype(np.float64)
+        scale[:3, 3] = [(f - 1) / 2 for f in factors]  # new voxel centre = mean of the old ones
+        current_affine = current_affine @ scale
+        levels.append(Level(current, current_affine, factors))  # type: ignore[arg-type]
+    return levels
+
+
+def _downsample(data: Array, factors: tuple[int, int, int]) -> Array:
+    """Mean of each block (edge voxels repeated for odd sizes); integers rounded; NaN ignored."""
+    nx, ny, nz = data.shape
+    fx, fy, fz = factors
+    out_shape = (-(-nx // fx), -(-ny // fy), -(-nz // fz))
+    out = np.empty(out_shape, dtype=data.dtype, order="F")
+    is_float = data.dtype.kind == "f"
+    for k in range(out_shape[2]):
+        zs = [min(k * fz + d, nz - 1) for d in range(fz)]
+        slab = data[:, :, zs].astype(np.float32)
+        if fx == 2 and nx % 2:
+            slab = np.concatenate([slab, slab[-1:]], axis=0)
+        if fy == 2 and ny % 2:
+            slab = np.concatenate([slab, slab[:, -1:]], axis=1)
+        blocks = slab.reshape(out_shape[0], fx, out_shape[1], fy, fz)
+        if is_float:
+            with np.errstate(invalid="ignore"):
+                mean = np.nanmean(blocks, axis=(1, 3, 4)) if np.isnan(blocks).any() else blocks.mean(axis=(1, 3, 4))
+        else:
+            mean = np.rint(blocks.mean(axis=(1, 3, 4)))
+        out[:, :, k] = mean
+    return out
+
+
+def bricks(data: Array, size: int = BRICK) -> tuple[Array, Array]:
+    """Raw (unscaled) min and max of each size³ brick of level 0, for empty-space skipping."""
+    idx = [np.arange(0, n, size) for n in data.shape]
+    lo, hi = data, data
+    reduce_min, reduce_max = (np.fmin, np.fmax) if data.dtype.kind == "f" else (np.minimum, np.maximum)
+    for axis in range(3):
+        lo = reduce_min.reduceat(lo, idx[axis], axis=axis)
+        hi = reduce_max.reduceat(hi, idx[axis], axis=axis)
+    return np.asfortranarray(lo), np.asfortranarray(hi)

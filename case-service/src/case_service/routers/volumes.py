@@ -1,0 +1,241 @@
+"""Volumes: NIfTI import, records, the de-identified NIfTI, and the render data."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import anyio
+import numpy as np
+from fastapi import APIRouter, Depends, File, Form, Request, Response, UploadFile
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+
+from stereotax_proto.auth import Principal, Role
+from stereotax_proto.errors import InvalidRequest, NotFound
+
+from ..catalogue import new_id
+from ..deps import State, principal, state
+from ..importer import FORMAT, VolumeRequest, import_nifti
+from ..store import write_json
+
+router = APIRouter(prefix="/api/v1/cases/{case_id}/volumes", tags=["volumes"])
+log = logging.getLogger(__name__)
+
+INTERNAL = ("header_bytes", "levels")
+IMMUTABLE = "private, max-age=31536000, immutable"  # a volume id never changes content
+
+
+def public_volume(record: dict[str, Any]) -> dict[str, Any]:
+    """The record as clients see it: storage details left out, links added."""
+    base = f"/api/v1/cases/{record['case_id']}/volumes/{record['id']}"
+    out = {k: v for k, v in record.items() if k not in INTERNAL}
+    out["levels"] = [{k: v for k, v in lv.items() if k != "file"} for lv in record["levels"]]
+    return out | {"nifti_url": f"{base}/nifti", "data_url": f"{base}/data"}
+
+
+@router.post("", status_code=201)
+async def import_volume(
+    case_id: str,
+    file: UploadFile = File(description="a .nii or .nii.gz file (NIfTI-1 or NIfTI-2)"),
+    modality: str = Form(description="CT, MR, PET or OTHER"),
+    label: str | None = Form(None, max_length=200),
+    frame: int | None = Form(None, ge=0, description="which volume of a 4D file (default: the first)"),
+    who: Principal = Depends(principal),
+    st: State = Depends(state),
+) -> dict[str, Any]:
+    who.require_import(case_id)
+    await st.catalogue.case(case_id)
+    volume_id = new_id()
+    staged = st.store.staging()
+    request = VolumeRequest(modality=modality, label=label, frame=frame)
+    try:
+        async with st.import_limiter:
+            record = await anyio.to_thread.run_sync(
+                lambda: import_nifti(
+                    file.file,
+                    request,
+                    st.settings,
+                    staged,
+                    volume_id=volume_id,
+                    case_id=case_id,
+                    created_by=who.name,
+                )
+            )
+        write_json(staged / "record.json", record)
+        final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, "volumes", volume_id)
+    except BaseException:
+        st.store.discard(staged)
+        raise
+    try:
+        await st.catalogue.add_record(case_id, "volumes", record)
+    except BaseException:
+        st.store.discard(final)
+        raise
+    log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record["modality"])
+    return public_volume(record)
+
+
+@router.get("")
+async def list_volumes(
+    case_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+) -> list[dict[str, Any]]:
+    who.require_read(case_id)
+    await st.catalogue.case(case_id)
+    return [public_volume(v) for v in await st.catalogue.records(case_id, "volumes")]
+
+
+async def _record(st: State, who: Principal, case_id: str, volume_id: str) -> dict[str, Any]:
+    who.require_read(case_id)
+    return await st.catalogue.record(case_id, "volumes", volume_id)
+
+
+@router.get("/{volume_id}")
+async def get_volume(
+    case_id: str, volume_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+) -> dict[str, Any]:
+    return public_volume(await _record(st, who, case_id, volume_id))
+
+
+@router.delete("/{volume_id}", status_code=204)
+async def delete_volume(
+    case_id: str, volume_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+) -> None:
+    await _record(st, who, case_id, volume_id)
+    who.require_role(Role.ADMIN)
+    await st.catalogue.remove_record(case_id, "volumes", volume_id)
+    st.store.discard(st.store.record_dir(case_id, "volumes", volume_id))
+
+
+def _not_modified(request: Request, etag: str) -> Response | None:
+    if etag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+        return Response(status_code=304, headers={"ETag": etag, "Cache-Control": IMMUTABLE})
+    return None
+
+
+@router.get("/{volume_id}/nifti")
+async def get_nifti(
+    case_id: str, volume_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
+) -> Response:
+    """The stored volume as a single-file NIfTI: same world geometry and scaled values as imported."""
+    record = await _record(st, who, case_id, volume_id)
+    etag = f'"{volume_id}-nifti"'
+    if (cached := _not_modified(request, etag)) is not None:
+        return cached
+    folder = st.store.record_dir(case_id, "volumes", volume_id)
+    header = (folder / "nifti_header.bin").read_bytes()
+    data_path = folder / "level0.npy"
+    offset = _npy_data_offset(data_path)
+    size = len(header) + data_path.stat().st_size - offset
+
+    def body() -> Iterator[bytes]:
+        yield header
+        with data_path.open("rb") as f:
+            f.seek(offset)
+            while chunk := f.read(1 << 20):
+                yield chunk
+
+    name = f"{record['modality'].lower()}-{volume_id}.nii"
+    return StreamingResponse(
+        body(),
+        media_type="application/octet-stream",
+        headers={
+            "Content-Length": str(size),
+            "ETag": etag,
+            "Cache-Control": IMMUTABLE,
+            "Content-Disposition": f'attachment; filename="{name}"',
+        },
+    )
+
+
+@router.get("/{volume_id}/data")
+async def get_data(
+    case_id: str, volume_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
+) -> Response:
+    """Manifest of what a render worker loads: levels of detail, bricks, scaling and statistics."""
+    record = await _record(st, who, case_id, volume_id)
+    etag = f'"{volume_id}-data"'
+    if (cached := _not_modified(request, etag)) is not None:
+        return cached
+    base = f"/api/v1/cases/{case_id}/volumes/{volume_id}/data"
+    folder = st.store.record_dir(case_id, "volumes", volume_id)
+    levels = [
+        {k: v for k, v in lv.items() if k != "file"}
+        | {"url": f"{base}/levels/{lv['level']}", "bytes": (folder / lv["file"]).stat().st_size}
+        for lv in record["levels"]
+    ]
+    manifest = {
+        "format": FORMAT,
+        "volume_id": volume_id,
+        "modality": record["modality"],
+        "dtype": record["dtype"],
+        "encoding": "npy (little-endian, Fortran order: x varies fastest, as a 3D texture upload wants)",
+        "scale": record["scale"],
+        "nan_means_empty": record["nonfinite"]["nan"] + record["nonfinite"]["inf"] > 0,
+        "stats": record["stats"],
+        "levels": levels,
+        "bricks": record["bricks"]
+        | {
+            "level": 0,
+            "values": "raw (unscaled) voxel values",
+            "min_url": f"{base}/bricks/min",
+            "max_url": f"{base}/bricks/max",
+        },
+    }
+    return JSONResponse(manifest, headers={"ETag": etag, "Cache-Control": IMMUTABLE})
+
+
+@router.get("/{volume_id}/data/levels/{level}")
+async def get_level(
+    case_id: str,
+    volume_id: str,
+    level: int,
+    request: Request,
+    who: Principal = Depends(principal),
+    st: State = Depends(state),
+) -> Response:
+    record = await _record(st, who, case_id, volume_id)
+    if not 0 <= level < len(record["levels"]):
+        raise NotFound(
+            "level_not_found",
+            f"level {level} does not exist; this volume has levels 0 to {len(record['levels']) - 1}",
+        )
+    return _npy(
+        request,
+        st.store.record_dir(case_id, "volumes", volume_id) / f"level{level}.npy",
+        f'"{volume_id}-l{level}"',
+    )
+
+
+@router.get("/{volume_id}/data/bricks/{which}")
+async def get_bricks(
+    case_id: str,
+    volume_id: str,
+    which: str,
+    request: Request,
+    who: Principal = Depends(principal),
+    st: State = Depends(state),
+) -> Response:
+    await _record(st, who, case_id, volume_id)
+    if which not in ("min", "max"):
+        raise InvalidRequest("bad_bricks", f"bricks {which!r}: choose 'min' or 'max'")
+    return _npy(
+        request,
+        st.store.record_dir(case_id, "volumes", volume_id) / f"bricks_{which}.npy",
+        f'"{volume_id}-b{which}"',
+    )
+
+
+def _npy(request: Request, path: Path, etag: str) -> Response:
+    if (cached := _not_modified(request, etag)) is not None:
+        return cached
+    return FileResponse(path, media_type="application/x-npy", headers={"ETag": etag, "Cache-Control": IMMUTABLE})
+
+
+def _npy_data_offset(path: Path) -> int:
+    with path.open("rb") as f:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        read(f)
+        return f.tell()

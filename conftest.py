@@ -1,0 +1,28 @@
+"""Fixtures shared by every test package: a real Redis server and numpy's strict error mode."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from stereotax_proto.redis_server import RedisServer
+
+
+@pytest.fixture(scope="session")
+def redis_url() -> Iterator[str]:
+    """STEREOTAX_REDIS_URL when given, else a private redis-server started for this test run."""
+    given = os.environ.get("STEREOTAX_REDIS_URL")
+    if given:
+        yield given
+        return
+    with RedisServer() as server:
+        yield server.url
+
+
+@pytest.fixture(autouse=True)
+def _strict_numpy() -> Iterator[None]:
+    with np.errstate(all="raise"):
+        yield

@@ -1,0 +1,1 @@
+"""Contracts shared by the Stereotax services."""

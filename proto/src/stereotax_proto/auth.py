@@ -1,0 +1,205 @@
+"""Bearer tokens: roles, the hashed token store in Redis, and the checks both services share.
+
+A token is a random secret shown once at creation. Redis stores only its SHA-256 (the secret
+has 256 bits of entropy, so a slow password hash adds nothing) with the role and the cases it
+may see. The admin token from the service settings is compared in constant time and never
+stored.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import secrets
+import time
+from dataclasses import asdict, dataclass, field
+from enum import StrEnum
+from typing import Any
+
+from redis.asyncio import Redis
+
+from .errors import Forbidden, InvalidRequest, NotFound, Unauthorized
+
+TOKEN_PREFIX = "stx_"  # noqa: S105 - a prefix, not a secret
+KEY_PREFIX = "stereotax"
+
+
+class Role(StrEnum):
+    """What a token may do: admin everything, importer create and import, viewer read."""
+
+    ADMIN = "admin"
+    IMPORTER = "importer"
+    VIEWER = "viewer"
+
+
+@dataclass(frozen=True)
+class Principal:
+    """The caller of a request, resolved from its bearer token."""
+
+    token_id: str
+    name: str
+    role: Role
+    cases: frozenset[str] | None = None  # None: every case
+
+    @property
+    def is_admin(self) -> bool:
+        return self.role is Role.ADMIN
+
+    def sees(self, case_id: str) -> bool:
+        """Whether the caller may know that this case exists and read it."""
+        return self.cases is None or case_id in self.cases
+
+    def require_read(self, case_id: str) -> None:
+        """Refuse as not found, so a restricted token cannot probe which cases exist."""
+        if not self.sees(case_id):
+            raise NotFound("case_not_found", f"case {case_id!r} does not exist")
+
+    def require_import(self, case_id: str) -> None:
+        """Importers and admins may add data to the cases they see."""
+        self.require_read(case_id)
+        if self.role not in (Role.ADMIN, Role.IMPORTER):
+            raise Forbidden("role_forbidden", f"a {self.role.value} token cannot import data into a case")
+
+    def require_role(self, *roles: Role) -> None:
+        if self.role not in roles:
+            allowed = " or ".join(r.value for r in roles)
+            raise Forbidden(
+                "role_forbidden",
+                f"this action needs a {allowed} token, not a {self.role.value} one",
+            )
+
+
+@dataclass
+class TokenRecord:
+    """What Redis keeps about a token (never the secret itself)."""
+
+    id: str
+    name: str
+    role: Role
+    cases: list[str] | None
+    created_at: float
+    created_by: str
+    last_used_at: float | None = field(default=None)
+
+    def public(self) -> dict[str, Any]:
+        return asdict(self) | {"role": self.role.value}
+
+    def principal(self) -> Principal:
+        cases = None if self.cases is None else frozenset(self.cases)
+        return Principal(token_id=self.id, name=self.name, role=self.role, cases=cases)
+
+
+def hash_token(secret: str) -> str:
+    """The key under which a token is stored."""
+    return hashlib.sha256(secret.encode("utf-8")).hexdigest()
+
+
+ADMIN_PRINCIPAL = Principal(
+    token_id="admin",  # noqa: S106 - an id, not a secret
+    name="admin (service setting)",
+    role=Role.ADMIN,
+)
+
+
+class TokenStore:
+    """Hashed tokens in Redis, shared by the case service and the render service."""
+
+    def __init__(self, redis: Redis, admin_token: str | None, prefix: str = KEY_PREFIX) -> None:
+        self._redis = redis
+        self._admin = admin_token
+        self._prefix = prefix
+
+    def _key(self, digest: str) -> str:
+        return f"{self._prefix}:token:{digest}"
+
+    @property
+    def _index(self) -> str:
+        return f"{self._prefix}:tokens"
+
+    async def authenticate(self, authorization: str | None) -> Principal:
+        """Resolve an ``Authorization`` header value to a principal or refuse."""
+        if not authorization:
+            raise Unauthorized("missing_token", "an Authorization: Bearer <token> header is needed")
+        scheme, _, secret = authorization.partition(" ")
+        secret = secret.strip()
+        if scheme.lower() != "bearer" or not secret:
+            raise Unauthorized("bad_token", "the Authorization header must be 'Bearer <token>'")
+        if self._admin is not None and hmac.compare_digest(secret.encode("utf-8"), self._admin.encode("utf-8")):
+            return ADMIN_PRINCIPAL
+        raw = await self._redis.get(self._key(hash_token(secret)))
+        if raw is None:
+            raise Unauthorized("bad_token", "the token is not valid (unknown or revoked)")
+        return self._decode(raw).principal()
+
+    async def create(self, name: str, role: Role, cases: list[str] | None, created_by: str) -> tuple[str, TokenRecord]:
+        """Create a token; the secret is returned once and never stored."""
+        if not name.strip() or len(name) > 200:
+            raise InvalidRequest("bad_name", "token name must be 1 to 200 characters")
+        secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
+        digest = hash_token(secret)
+        record = TokenRecord(
+            id=digest[:16],
+            name=name.strip(),
+            role=role,
+            cases=None if cases is None else sorted(set(cases)),
+            created_at=time.time(),
+            created_by=created_by,
+        )
+        async with self._redis.pipeline(transaction=True) as pipe:
+            pipe.set(self._key(digest), json.dumps(record.public()))
+            pipe.hset(self._index, record.id, digest)
+            await pipe.execute()
+        return secret, record
+
+    async def list(self) -> list[TokenRecord]:
+        digests = await self._redis.hvals(self._index)
+        records = []
+        for digest in digests:
+            raw = await self._redis.get(self._key(_text(digest)))
+            if raw is not None:
+                records.append(self._decode(raw))
+        return sorted(records, key=lambda r: r.created_at)
+
+    async def revoke(self, token_id: str) -> None:
+        digest = await self._redis.hget(self._index, token_id)
+        if digest is None:
+            raise NotFound("token_not_found", f"token {token_id!r} does not exist")
+        async with self._redis.pipeline(transaction=True) as pipe:
+            pipe.delete(self._key(_text(digest)))
+            pipe.hdel(self._index, token_id)
+            await pipe.execute()
+
+    async def grant_case(self, principal: Principal, case_id: str) -> None:
+        """Let a case-restricted token see a case it just created."""
+        if principal.cases is None:
+            return
+        digest = await self._redis.hget(self._index, principal.token_id)
+        if digest is None:
+            return
+        key = self._key(_text(digest))
+        raw = await self._redis.get(key)
+        if raw is None:
+            return
+        record = self._decode(raw)
+        record.cases = sorted({*(record.cases or []), case_id})
+        await self._redis.set(key, json.dumps(record.public()))
+
+    async def forget_case(self, case_id: str) -> None:
+        """Remove a deleted case from every token that listed it."""
+        for record in await self.list():
+            if record.cases is not None and case_id in record.cases:
+                digest = await self._redis.hget(self._index, record.id)
+                if digest is not None:
+                    record.cases = [c for c in record.cases if c != case_id]
+                    await self._redis.set(self._key(_text(digest)), json.dumps(record.public()))
+
+    @staticmethod
+    def _decode(raw: bytes | str) -> TokenRecord:
+        data = json.loads(raw)
+        data["role"] = Role(data["role"])
+        return TokenRecord(**data)
+
+
+def _text(value: bytes | str) -> str:
+    return value.decode() if isinstance(value, bytes) else value

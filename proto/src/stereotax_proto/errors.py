@@ -1,0 +1,68 @@
+"""Domain errors shared by the services, and the JSON error body they map to.
+
+Every refusal reaches a client as ``{"detail": {"code": str, "message": str}}`` with a 4xx
+status. Errors subclass the builtin that describes them, so library code can catch them
+without knowing the web layer.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+
+class StereotaxError(Exception):
+    """Base of all domain errors: a machine code, a human message and an HTTP status."""
+
+    status: ClassVar[int] = 400
+
+    def __init__(self, code: str, message: str, **extra: Any) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+        self.extra = extra
+
+    def body(self) -> dict[str, Any]:
+        """The ``{"detail": ...}`` body sent to clients."""
+        return {"detail": {"code": self.code, "message": self.message, **self.extra}}
+
+
+class ImportRefused(StereotaxError, ValueError):
+    """An uploaded file cannot be imported; nothing was stored."""
+
+    status = 422
+
+
+class InputTooLarge(ImportRefused):
+    """An input exceeds a configured limit."""
+
+    status = 413
+
+
+class InvalidRequest(StereotaxError, ValueError):
+    """A request is malformed (bad field value, unknown option)."""
+
+    status = 400
+
+
+class NotFound(StereotaxError, LookupError):
+    """The resource does not exist or is not visible to the caller."""
+
+    status = 404
+
+
+class Unauthorized(StereotaxError, PermissionError):
+    """No valid credential was presented."""
+
+    status = 401
+
+
+class Forbidden(StereotaxError, PermissionError):
+    """The credential is valid but does not allow the action."""
+
+    status = 403
+
+
+class Conflict(StereotaxError, RuntimeError):
+    """The request conflicts with the current state (e.g. the case was deleted meanwhile)."""
+
+    status = 409
