@@ -138,7 +138,7 @@ def parse_header(
             "header_without_image",
             "this is the .hdr half of a .hdr/.img pair; its voxel data live in the matching .img file",
             "upload a single-file .nii/.nii.gz (e.g. nibabel.save(nibabel.load('x.hdr'), 'x.nii.gz')), "
-            "or import the folder holding both files with the stereotax CLI",
+            "or send the .img file too (form field image), as the stereotax CLI does for a folder",
         )
     if magic not in (single, pair):
         report.refuse(

@@ -49,11 +49,11 @@ def read_frame(stream: BinaryIO, p: ParsedHeader, report: Report, *, raw_size: i
         have = raw_size - p.vox_offset
         if have < before + need:
             _truncated(p, max(have - before, 0), report)
-    elif p.compressed:
-        _precheck_gzip_size(stream, p, report)
     skipped = skip(stream, before, compressed=p.compressed)
     if skipped < before:
         _truncated(p, 0, report, f"file ends before volume {p.frame} starts")
+    # np.empty reserves address space only; pages are committed as decompressed data arrive, so a
+    # short gzip stream costs only what it really holds before it is refused.
     buf = np.empty(need, dtype=np.uint8)
     view, got = memoryview(buf.data), 0
     while got < need:
@@ -75,26 +75,6 @@ def read_frame(stream: BinaryIO, p: ParsedHeader, report: Report, *, raw_size: i
         data = data.view(p.dtype.newbyteorder("="))
         report.add(info("big_endian", "the file is big-endian; stored little-endian"))
     return data
-
-
-def _precheck_gzip_size(stream: BinaryIO, p: ParsedHeader, report: Report) -> None:
-    """A gzip member ends with its uncompressed size mod 2**32: refuse clear truncations early."""
-    raw = getattr(stream, "fileobj", None)
-    if raw is None or not raw.seekable():
-        return
-    here = raw.tell()
-    try:
-        end = raw.seek(0, 2)
-        if end < 8:
-            return
-        raw.seek(end - 4)
-        isize = int.from_bytes(raw.read(4), "little")
-    finally:
-        raw.seek(here)
-    expected = p.vox_offset + (p.frame + 1) * p.frame_bytes
-    if expected < 2**32 and isize < expected and isize >= p.header_size:
-        # Single-member file whose trailer says the voxels are not all there.
-        _truncated(p, max(isize - p.vox_offset - p.frame * p.frame_bytes, 0), report)
 
 
 def _truncated(p: ParsedHeader, got: int, report: Report, why: str | None = None) -> None:

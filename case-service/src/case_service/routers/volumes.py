@@ -42,6 +42,7 @@ async def import_volume(
     modality: str = Form(description="CT, MR, PET or OTHER"),
     label: str | None = Form(None, max_length=200),
     frame: int | None = Form(None, ge=0, description="which volume of a 4D file (default: the first)"),
+    image: UploadFile | None = File(None, description="the .img file when `file` is the .hdr of a pair"),
     who: Principal = Depends(principal),
     st: State = Depends(state),
 ) -> dict[str, Any]:
@@ -61,6 +62,7 @@ async def import_volume(
                     volume_id=volume_id,
                     case_id=case_id,
                     created_by=who.name,
+                    image=image.file if image is not None else None,
                 )
             )
         write_json(staged / "record.json", record)

@@ -1,0 +1,234 @@
+"""The ``stereotax`` command: import a folder of NIfTI files into a new case, manage tokens, run the demo.
+
+It talks to a running case service over HTTP (``--url`` / ``STEREOTAX_URL``) with a bearer token
+(``--token`` / ``STEREOTAX_TOKEN``, else ``STEREOTAX_ADMIN_TOKEN``), so imports go through the
+same checks, access control and atomic writes as any other client.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+from collections.abc import Iterator
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import httpx
+from rich.console import Console
+from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn, TransferSpeedColumn
+
+NIFTI_SUFFIXES = (".nii", ".nii.gz", ".hdr")
+console = Console(stderr=True)
+
+
+@dataclass(frozen=True)
+class Upload:
+    """One volume to send: the file, and the .img of a .hdr/.img pair."""
+
+    path: Path
+    image: Path | None = None
+
+    @property
+    def size(self) -> int:
+        return self.path.stat().st_size + (self.image.stat().st_size if self.image else 0)
+
+
+def find_volumes(folder: Path) -> list[Upload]:
+    """NIfTI files under ``folder`` (recursively, sorted); a .hdr is paired with its .img."""
+    found = []
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        name = path.name.lower()
+        if name.endswith((".nii", ".nii.gz")):
+            found.append(Upload(path))
+        elif name.endswith(".hdr"):
+            img = next((c for c in (path.with_suffix(".img"), path.with_suffix(".IMG")) if c.exists()), None)
+            found.append(Upload(path, img))
+    return found
+
+
+def guess_modality(path: Path) -> str:
+    """BIDS suffixes and common words in the file name: _ct → CT, _pet → PET, else MR."""
+    stem = path.name.lower()
+    if re.search(r"(^|[_\-.])ct([_\-.]|$)", stem):
+        return "CT"
+    if re.search(r"(^|[_\-.])pet([_\-.]|$)", stem):
+        return "PET"
+    return "MR"
+
+
+class _Progressed:
+    """A read-only file that advances a progress bar as the HTTP client reads it."""
+
+    def __init__(self, f: IO[bytes], progress: Progress, task: Any) -> None:
+        self._f, self._progress, self._task = f, progress, task
+
+    def read(self, n: int = -1) -> bytes:
+        chunk = self._f.read(n)
+        self._progress.advance(self._task, len(chunk))
+        return chunk
+
+    def __iter__(self) -> Iterator[bytes]:
+        while chunk := self.read(1 << 20):
+            yield chunk
+
+
+class Client:
+    """Thin HTTP client for the case service API."""
+
+    def __init__(self, url: str, token: str) -> None:
+        self.http = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=600)
+
+    def call(self, method: str, path: str, **kw: Any) -> Any:
+        r = self.http.request(method, path, **kw)
+        if r.status_code >= 400:
+            detail = _detail(r)
+            raise CliError(f"{method} {path}: {r.status_code} {detail}")
+        return r.json() if r.content else None
+
+    def upload(
+        self, case_id: str, item: Upload, modality: str, progress: Progress, frame: int | None
+    ) -> httpx.Response:
+        task = progress.add_task(item.path.name, total=item.size)
+        with ExitStack() as stack:
+            files: dict[str, Any] = {
+                "file": (item.path.name, _Progressed(stack.enter_context(item.path.open("rb")), progress, task))
+            }
+            if item.image is not None:
+                files["image"] = (
+                    item.image.name,
+                    _Progressed(stack.enter_context(item.image.open("rb")), progress, task),
+                )
+            data = {"modality": modality} | ({"frame": str(frame)} if frame is not None else {})
+            response = self.http.post(f"/api/v1/cases/{case_id}/volumes", files=files, data=data)
+        progress.update(task, completed=item.size)
+        return response
+
+
+class CliError(Exception):
+    """A failure to report in one line and exit 1."""
+
+
+def _detail(r: httpx.Response) -> str:
+    try:
+        d = r.json()["detail"]
+        return f"{d['code']}: {d['message']}" if isinstance(d, dict) else str(d)
+    except (ValueError, KeyError, TypeError):
+        return r.text[:300]
+
+
+def import_folder(
+    client: Client, folder: Path, label: str | None, modality: str | None, frame: int | None = None
+) -> dict[str, Any]:
+    """Create a case and import every NIfTI file of ``folder``; returns the case with a per-file report."""
+    if not folder.is_dir():
+        raise CliError(f"{folder} is not a folder")
+    items = find_volumes(folder)
+    if not items:
+        raise CliError(f"no NIfTI files (.nii, .nii.gz, .hdr/.img) found under {folder}")
+    case = client.call("POST", "/api/v1/cases", json={"label": label or folder.name})
+    results = []
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        DownloadColumn(),
+        TransferSpeedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console, transient=False) as progress:
+        for item in items:
+            mod = modality or guess_modality(item.path)
+            r = client.upload(case["id"], item, mod, progress, frame)
+            rel = str(item.path.relative_to(folder))
+            if r.status_code == 201:
+                vol = r.json()
+                results.append(
+                    {
+                        "file": rel,
+                        "status": "imported",
+                        "volume_id": vol["id"],
+                        "modality": mod,
+                        "warnings": vol["warnings"],
+                    }
+                )
+                for w in vol["warnings"]:
+                    progress.console.print(f"  [yellow]warning[/] {rel}: {w['message']}")
+            else:
+                results.append({"file": rel, "status": "refused", "error": _detail(r)})
+                progress.console.print(f"  [red]refused[/] {rel}: {_detail(r)}")
+    return {"case": case, "files": results}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="stereotax", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument(
+        "--url", default=os.environ.get("STEREOTAX_URL", "http://127.0.0.1:8000"), help="case service URL"
+    )
+    parser.add_argument(
+        "--token",
+        default=os.environ.get("STEREOTAX_TOKEN") or os.environ.get("STEREOTAX_ADMIN_TOKEN"),
+        help="bearer token",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    imp = sub.add_parser("import", help="import a folder of NIfTI files into a new case")
+    imp.add_argument("folder", type=Path)
+    imp.add_argument("--label", help="case label (default: the folder name)")
+    imp.add_argument("--modality", choices=["CT", "MR", "PET", "OTHER"], help="default: guessed from each file name")
+    imp.add_argument("--frame", type=int, help="volume of 4D files to import (default: the first)")
+
+    tok = sub.add_parser("token", help="create, list or revoke access tokens (admin)")
+    tsub = tok.add_subparsers(dest="action", required=True)
+    create = tsub.add_parser("create")
+    create.add_argument("--name", required=True)
+    create.add_argument("--role", required=True, choices=["admin", "importer", "viewer"])
+    create.add_argument(
+        "--case", action="append", dest="cases", help="limit to this case (repeatable); default every case"
+    )
+    tsub.add_parser("list")
+    revoke = tsub.add_parser("revoke")
+    revoke.add_argument("token_id")
+
+    demo = sub.add_parser("demo", help="start Redis and the case service locally and import a real head MRI")
+    demo.add_argument("--once", action="store_true", help="import, print the summary and stop (for tests)")
+    demo.add_argument("--port", type=int, default=8000)
+
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "demo":
+            from .demo import run_demo
+
+            return run_demo(port=args.port, once=args.once)
+        if not args.token:
+            raise CliError("no token: pass --token or set STEREOTAX_TOKEN")
+        client = Client(args.url, args.token)
+        if args.command == "import":
+            out = import_folder(client, args.folder, args.label, args.modality, args.frame)
+            refused = [f for f in out["files"] if f["status"] == "refused"]
+            print(json.dumps(out, indent=1))
+            return 1 if refused and len(refused) == len(out["files"]) else 0
+        if args.action == "create":
+            print(
+                json.dumps(
+                    client.call(
+                        "POST", "/api/v1/tokens", json={"name": args.name, "role": args.role, "cases": args.cases}
+                    ),
+                    indent=1,
+                )
+            )
+        elif args.action == "list":
+            print(json.dumps(client.call("GET", "/api/v1/tokens"), indent=1))
+        else:
+            client.call("DELETE", f"/api/v1/tokens/{args.token_id}")
+        return 0
+    except (CliError, httpx.HTTPError) as exc:
+        console.print(f"[red]error:[/] {exc}")
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

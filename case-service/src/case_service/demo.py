@@ -1,0 +1,102 @@
+"""``stereotax demo``: a private Redis and the case service on this machine, with a real head MRI imported."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+from stereotax_proto.redis_server import RedisServer
+
+from .cli import Client, console, import_folder
+from .settings import DEV_ADMIN_TOKEN
+
+DEMO_MRI = Path("/usr/share/mricron/templates/ch2.nii.gz")  # Colin27 T1 with skull (Debian mricron-data)
+DEMO_LABEL = "Demo: Colin27 T1 (real head MRI)"
+
+
+def _wait_healthy(url: str, proc: subprocess.Popen[bytes], timeout: float = 30) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the case service exited at start (code {proc.returncode})")
+        try:
+            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    raise RuntimeError(f"the case service did not answer on {url} within {timeout:.0f} s")
+
+
+def run_demo(port: int, once: bool) -> int:
+    """Start everything, import the demo MRI unless already there, then serve until Ctrl-C."""
+    if not DEMO_MRI.exists():
+        console.print(f"[red]error:[/] {DEMO_MRI} is missing: run ./dev.sh setup (installs Debian's mricron-data)")
+        return 1
+    home = Path(os.environ.get("STEREOTAX_DEMO_HOME", ".stereotax/demo")).resolve()
+    home.mkdir(parents=True, exist_ok=True)
+    env = os.environ | {"STEREOTAX_DEV_MODE": "1", "STEREOTAX_DATA_DIR": str(home / "data")}
+    env.setdefault("STEREOTAX_ADMIN_TOKEN", DEV_ADMIN_TOKEN)
+    redis = None
+    if "STEREOTAX_REDIS_URL" not in os.environ:
+        redis = RedisServer(home / "redis", persistent=True).start()
+        env["STEREOTAX_REDIS_URL"] = redis.url
+    url = f"http://127.0.0.1:{port}"
+    cmd = [
+        sys.executable,
+        "-m",
+        "uvicorn",
+        "case_service.app:app",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--log-level",
+        "warning",
+    ]
+    proc = subprocess.Popen(cmd, env=env)
+    try:
+        _wait_healthy(url, proc)
+        client = Client(url, env["STEREOTAX_ADMIN_TOKEN"])
+        case = next((c for c in client.call("GET", "/api/v1/cases") if c["label"] == DEMO_LABEL), None)
+        if case is None:
+            with tempfile.TemporaryDirectory() as tmp:
+                shutil.copy(DEMO_MRI, Path(tmp) / "ch2_T1w.nii.gz")
+                case = import_folder(client, Path(tmp), DEMO_LABEL, "MR")["case"]
+        full = client.call("GET", f"/api/v1/cases/{case['id']}")
+        vol = full["volumes"][0]
+        console.print(f"\n[bold]Stereotax demo[/] — case service at {url} (API docs: {url}/docs)")
+        console.print(f"  case {full['id']}: {full['label']}")
+        console.print(f"  volume {vol['id']}: {vol['modality']} {'×'.join(map(str, vol['shape']))} {vol['dtype']}, "
+                      f"{'×'.join(f'{s:g}' for s in vol['spacing_mm'])} mm, geometry from {vol['geometry_source']}")  # fmt: skip
+        console.print(f"  admin token (dev mode): {env['STEREOTAX_ADMIN_TOKEN']}")
+        console.print(
+            f"  try: curl -H 'Authorization: Bearer {env['STEREOTAX_ADMIN_TOKEN']}' {url}/api/v1/cases/{full['id']}"
+        )
+        if once:
+            return 0
+        console.print("  Ctrl-C stops the demo (data stay in .stereotax/demo).")
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+        try:
+            while proc.poll() is None:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            return 0
+        console.print(f"[red]error:[/] the case service stopped (code {proc.returncode})")
+        return 1
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        if redis is not None:
+            redis.stop()

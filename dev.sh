@@ -1,0 +1,68 @@
+#!/usr/bin/env bash
+# Stereotax developer entry point. Each command first runs the (idempotent, fast when done) setup:
+#   ./dev.sh setup   OS packages where missing, .venv/ with pinned Python packages
+#   ./dev.sh demo    setup, then Redis + the case service locally with a real head MRI imported
+#   ./dev.sh test    setup, then lint (ruff), format check, types (mypy) and the whole test suite
+set -euo pipefail
+cd "$(dirname "$0")"
+ROOT=$(pwd)
+VENV="$ROOT/.venv"
+PY="$VENV/bin/python"
+
+# Debian packages: redis-server (catalogue, tests), Mesa EGL/GL (headless rendering),
+# mricron-data (Colin27 head MRI for the demo and tests).
+OS_PACKAGES=(redis-server libegl1 libgl1 libgl1-mesa-dri mricron-data)
+
+log() { printf '\033[1m[dev]\033[0m %s\n' "$*" >&2; }
+
+setup_os() {
+  local missing=()
+  for p in "${OS_PACKAGES[@]}"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  done
+  command -v python3.11 >/dev/null || missing+=(python3.11)
+  if [ ! -x "$VENV/bin/python" ] && ! python3.11 -c 'import ensurepip' 2>/dev/null; then missing+=(python3.11-venv); fi
+  [ ${#missing[@]} -eq 0 ] && return
+  log "installing OS packages: ${missing[*]}"
+  local sudo=()
+  if [ "$(id -u)" -ne 0 ]; then
+    command -v sudo >/dev/null || { log "need root (or sudo) to install: ${missing[*]}"; exit 1; }
+    sudo=(sudo)
+  fi
+  "${sudo[@]}" apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+}
+
+setup_python() {
+  local stamp="$VENV/.stereotax-setup"
+  local want
+  want=$(cat constraints.txt ./*/pyproject.toml | sha256sum | cut -d' ' -f1)
+  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then return; fi
+  log "setting up Python environment in .venv/"
+  [ -x "$PY" ] || python3.11 -m venv "$VENV"
+  "$PY" -m pip install -q --disable-pip-version-check --upgrade "pip==26.3" "setuptools==84.2.1"
+  "$PY" -m pip install -q --disable-pip-version-check -c constraints.txt \
+    fastapi uvicorn pydantic pydantic-settings python-multipart nibabel numpy scipy redis httpx rich \
+    ruff mypy pytest pytest-asyncio hypothesis
+  "$PY" -m pip install -q --disable-pip-version-check --no-build-isolation --no-deps \
+    -e proto -e case-service
+  echo "$want" >"$stamp"
+}
+
+setup() { setup_os; setup_python; }
+
+run_tests() {
+  log "ruff check"; "$VENV/bin/ruff" check .
+  log "ruff format --check"; "$VENV/bin/ruff" format --check .
+  log "mypy"; "$VENV/bin/mypy"
+  log "pytest"; "$VENV/bin/pytest" "$@"
+}
+
+cmd=${1:-help}
+shift || true
+case "$cmd" in
+  setup) setup ;;
+  demo) setup; exec "$VENV/bin/stereotax" demo "$@" ;;
+  test) setup; run_tests "$@" ;;
+  *) sed -n '2,6p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+esac
