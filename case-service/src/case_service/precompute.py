@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -169,7 +170,9 @@ def _downsample(data: Array, factors: tuple[int, int, int]) -> Array:
             slab = np.concatenate([slab, slab[:, -1:]], axis=1)
         blocks = slab.reshape(out_shape[0], fx, out_shape[1], fy, fz)
         if is_float:
-            with np.errstate(invalid="ignore"):
+            # An all-NaN block stays NaN (no data); numpy warns about it, which is expected here.
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
                 mean = np.nanmean(blocks, axis=(1, 3, 4)) if np.isnan(blocks).any() else blocks.mean(axis=(1, 3, 4))
         else:
             mean = np.rint(blocks.mean(axis=(1, 3, 4)))

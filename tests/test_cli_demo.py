@@ -1,0 +1,131 @@
+"""The stereotax CLI against a real case service on loopback, and the README's demo command."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import nibabel as nib
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ADMIN = "cli-test-admin-token-0123456789"
+COLIN27 = Path("/usr/share/mricron/templates/ch2.nii.gz")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def wait_healthy(url: str, proc: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, "service exited at start"
+        try:
+            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                return
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    raise AssertionError(f"{url} did not become healthy")
+
+
+@pytest.fixture
+def service(tmp_path: Path, redis_url: str) -> Iterator[str]:
+    """The case service under uvicorn, as ops would start it by hand."""
+    port = free_port()
+    env = os.environ | {
+        "STEREOTAX_REDIS_URL": redis_url,
+        "STEREOTAX_DATA_DIR": str(tmp_path / "data"),
+        "STEREOTAX_ADMIN_TOKEN": ADMIN,
+        "STEREOTAX_KEY_PREFIX": f"cli{port}",
+    }
+    cmd = [sys.executable, "-m", "uvicorn", "case_service.app:app", "--host", "127.0.0.1", "--port", str(port)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_healthy(url, proc)
+        yield url
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def stereotax(*args: str, url: str) -> subprocess.CompletedProcess[str]:
+    env = os.environ | {"STEREOTAX_URL": url, "STEREOTAX_TOKEN": ADMIN}
+    return subprocess.run(
+        [sys.executable, "-m", "case_service.cli", *args], env=env, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_cli_imports_a_folder_into_a_new_case(service: str, tmp_path: Path) -> None:
+    folder = tmp_path / "sub-01"
+    (folder / "anat").mkdir(parents=True)
+    (folder / "anat" / "sub-01_T1w.nii.gz").write_bytes(COLIN27.read_bytes())
+    ct = nib.Nifti1Image(np.full((8, 8, 8), -1000, np.int16), np.diag([0.5, 0.5, 1.0, 1.0]))
+    ct.header.set_sform(ct.affine, 1)
+    nib.save(ct, folder / "anat" / "sub-01_ct.nii")
+    pair = nib.Nifti1Pair(np.ones((4, 4, 4), np.uint8), np.eye(4))
+    pair.header.set_sform(np.eye(4), 2)
+    nib.save(pair, folder / "pair.hdr")
+    (folder / "broken.nii").write_bytes(b"not a nifti at all" * 30)
+    done = stereotax("import", str(folder), "--label", "CLI study", url=service)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    status = {f["file"]: f["status"] for f in out["files"]}
+    assert status == {
+        "anat/sub-01_T1w.nii.gz": "imported",
+        "anat/sub-01_ct.nii": "imported",
+        "pair.hdr": "imported",
+        "broken.nii": "refused",
+    }
+    assert "not_nifti" in next(f["error"] for f in out["files"] if f["file"] == "broken.nii")
+    assert "refused" in done.stderr
+    case = httpx.get(f"{service}/api/v1/cases/{out['case']['id']}", headers={"Authorization": f"Bearer {ADMIN}"}).json()
+    assert case["label"] == "CLI study"
+    assert sorted(v["modality"] for v in case["volumes"]) == ["CT", "MR", "MR"]
+
+
+def test_cli_token_commands(service: str) -> None:
+    created = stereotax("token", "create", "--name", "reader", "--role", "viewer", url=service)
+    assert created.returncode == 0, created.stderr
+    token = json.loads(created.stdout)
+    listed = json.loads(stereotax("token", "list", url=service).stdout)
+    assert [t["id"] for t in listed] == [token["id"]]
+    assert stereotax("token", "revoke", token["id"], url=service).returncode == 0
+    assert (
+        httpx.get(f"{service}/api/v1/cases", headers={"Authorization": f"Bearer {token['token']}"}).status_code == 401
+    )
+    missing = stereotax("token", "revoke", "nope", url=service)
+    assert missing.returncode == 1
+    assert "token_not_found" in missing.stderr
+
+
+def test_readme_demo_imports_a_real_head_mri(tmp_path: Path) -> None:
+    """`./dev.sh demo` runs `stereotax demo`; --once stops after the import summary."""
+    env = os.environ | {"STEREOTAX_DEMO_HOME": str(tmp_path / "demo")}
+    env.pop("STEREOTAX_REDIS_URL", None)
+    port = str(free_port())
+    run = subprocess.run([sys.executable, "-m", "case_service.cli", "demo", "--once", "--port", port], env=env,
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert "MR 181×217×181 uint8" in run.stderr
+    again = subprocess.run([sys.executable, "-m", "case_service.cli", "demo", "--once", "--port", port], env=env,
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    case_lines = [line for line in (run.stderr, again.stderr) if "case " in line]
+    first_id = run.stderr.split("case ")[1].split(":")[0]
+    assert first_id in again.stderr, "a second demo start reuses the persisted case instead of importing again"
+    assert len(case_lines) == 2
+    assert io.StringIO(run.stderr)
