@@ -42,7 +42,7 @@ setup_python() {
   [ -x "$PY" ] || python3.11 -m venv "$VENV"
   "$PY" -m pip install -q --disable-pip-version-check --upgrade "pip==26.3" "setuptools==84.2.1"
   "$PY" -m pip install -q --disable-pip-version-check -c constraints.txt \
-    fastapi uvicorn pydantic pydantic-settings python-multipart nibabel numpy scipy redis httpx rich \
+    fastapi uvicorn pydantic pydantic-settings python-multipart nibabel isal numpy scipy redis httpx rich \
     ruff mypy pytest pytest-asyncio hypothesis
   "$PY" -m pip install -q --disable-pip-version-check --no-build-isolation --no-deps \
     -e proto -e case-service

@@ -45,8 +45,8 @@ VOXEL_MM = (0.5, 0.5, 0.6)
 SEED = 20240611
 GZIP_LEVEL = 6
 SLAB = 16  # z slices generated at a time
-NOISE_HU = 4.0
-SPEC = {"shape": SHAPE, "voxel_mm": VOXEL_MM, "seed": SEED, "gzip_level": GZIP_LEVEL, "noise_hu": NOISE_HU, "v": 1}
+NOISE_HU = 10.0  # quantum noise everywhere, air included, as in a real scan
+SPEC = {"shape": SHAPE, "voxel_mm": VOXEL_MM, "seed": SEED, "gzip_level": GZIP_LEVEL, "noise_hu": NOISE_HU, "v": 2}
 
 VOLUME_BYTES = SHAPE[0] * SHAPE[1] * SHAPE[2] * 2  # int16: 200 MiB
 MIB = 1024**2
@@ -82,7 +82,7 @@ def ct_slab(z0: int, z1: int, rng: np.random.Generator) -> np.ndarray:
     brain = 32.5 + 12.5 * field  # 20..45 HU
     out[skull_in] = np.broadcast_to(brain, out.shape)[skull_in]
     noise = rng.standard_normal(out.shape, dtype=np.float32) * NOISE_HU
-    out[skin] += noise[skin]  # noise inside the head only; air stays exactly −1000
+    out += noise  # noise in air too: a real CT compresses ~2:1, not 10:1
     return np.clip(np.rint(out), -32768, 32767).astype("<i2")
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -83,13 +84,16 @@ def import_nifti(
     nans, infs = reader.mask_nonfinite(data, report)
     geo = geometry.choose(p.header, p.shape, report, settings.geometry_tolerance_mm)
     data, affine, axcodes = reader.to_canonical(data, geo.affine, report)
-    stats = precompute.statistics(data, slope, inter)
+    # The three passes read the same array and release the GIL in numpy: run them side by side.
+    with ThreadPoolExecutor(max_workers=3, thread_name_prefix="precompute") as pool:
+        stats_job = pool.submit(precompute.statistics, data, slope, inter)
+        levels_job = pool.submit(precompute.pyramid, data, affine)
+        bricks_job = pool.submit(precompute.bricks, data)
+        stats, levels, (bmin, bmax) = stats_job.result(), levels_job.result(), bricks_job.result()
     if stats["count"] == 0:
         report.refuse("no_data", "every voxel is NaN or Inf: the volume holds no image")
     if modality == "CT":
         report.add(_ct_units(stats))
-    levels = precompute.pyramid(data, affine)
-    bmin, bmax = precompute.bricks(data)
 
     np.save(staged / "level0.npy", data)
     for n, level in enumerate(levels, start=1):

@@ -155,29 +155,64 @@ def pyramid(data: Array, affine: npt.NDArray[np.float64]) -> list[Level]:
 
 
 def _downsample(data: Array, factors: tuple[int, int, int]) -> Array:
-    """Mean of each block (edge voxels repeated for odd sizes); integers rounded; NaN ignored."""
-    nx, ny, nz = data.shape
-    fx, fy, fz = factors
-    out_shape = (-(-nx // fx), -(-ny // fy), -(-nz // fz))
+    """Mean of each block (edge voxels repeated for odd sizes); integers rounded; NaN ignored.
+
+    Works on slabs of whole z-blocks with pairwise strided sums in a wide type, so memory stays
+    bounded and no float64 copy of the volume is made.
+    """
+    out_shape = tuple(-(-n // f) for n, f in zip(data.shape, factors, strict=True))
     out = np.empty(out_shape, dtype=data.dtype, order="F")
-    is_float = data.dtype.kind == "f"
-    for k in range(out_shape[2]):
-        zs = [min(k * fz + d, nz - 1) for d in range(fz)]
-        slab = data[:, :, zs].astype(np.float32)
-        if fx == 2 and nx % 2:
-            slab = np.concatenate([slab, slab[-1:]], axis=0)
-        if fy == 2 and ny % 2:
-            slab = np.concatenate([slab, slab[:, -1:]], axis=1)
-        blocks = slab.reshape(out_shape[0], fx, out_shape[1], fy, fz)
-        if is_float:
-            # An all-NaN block stays NaN (no data); numpy warns about it, which is expected here.
-            with np.errstate(invalid="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(blocks, axis=(1, 3, 4)) if np.isnan(blocks).any() else blocks.mean(axis=(1, 3, 4))
+    wide = _wide(data.dtype)
+    count = float(np.prod(factors))
+    fz = factors[2]
+    step = 16 * fz  # z-slices per slab
+    for z0 in range(0, data.shape[2], step):
+        slab = data[:, :, z0 : z0 + step]
+        if data.dtype.kind == "f" and np.isnan(slab).any():
+            block_mean = _nan_block_mean(slab, factors)
         else:
-            mean = np.rint(blocks.mean(axis=(1, 3, 4)))
-        out[:, :, k] = mean
+            total = slab
+            for axis, f in enumerate(factors):
+                if f == 2:
+                    total = _pair_sum(total, axis, wide)
+            block_mean = total / count if data.dtype.kind == "f" else np.rint(total / count)
+        out[:, :, z0 // fz : z0 // fz + block_mean.shape[2]] = block_mean
     return out
+
+
+def _wide(dtype: np.dtype[Any]) -> type[np.generic]:
+    """A type in which the sum of 8 values cannot overflow or lose integer precision."""
+    if dtype.kind == "f":
+        return np.float64 if dtype.itemsize == 8 else np.float32
+    return np.int64 if dtype.itemsize >= 4 else np.int32
+
+
+def _pair_sum(a: Array, axis: int, wide: type[np.generic]) -> Array:
+    """Sum of neighbouring pairs along ``axis``; an odd last element is paired with itself."""
+    n = a.shape[axis]
+
+    def along(s: slice) -> tuple[slice, ...]:
+        return tuple(s if i == axis else slice(None) for i in range(a.ndim))
+
+    total = np.add(a[along(slice(0, n - 1, 2))], a[along(slice(1, n, 2))], dtype=wide)
+    if n % 2:
+        last = a[along(slice(n - 1, n))].astype(wide)
+        total = np.concatenate([total, last + last], axis=axis)
+    return total
+
+
+def _nan_block_mean(slab: Array, factors: tuple[int, int, int]) -> Array:
+    """Block means ignoring NaN (slow path, only for slabs that hold NaN)."""
+    padded = np.pad(
+        slab.astype(np.float64), [(0, (-n) % f) for n, f in zip(slab.shape, factors, strict=True)], mode="edge"
+    )
+    sx, sy, sz = (n // f for n, f in zip(padded.shape, factors, strict=True))
+    blocks = padded.reshape(sx, factors[0], sy, factors[1], sz, factors[2])
+    # An all-NaN block stays NaN (no data); numpy warns about it, which is expected here.
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean: Array = np.nanmean(blocks, axis=(1, 3, 5))
+        return mean
 
 
 def bricks(data: Array, size: int = BRICK) -> tuple[Array, Array]:

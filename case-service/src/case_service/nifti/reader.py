@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import gzip
-import zlib
 from dataclasses import dataclass
 from typing import BinaryIO
 
@@ -13,7 +11,7 @@ from nibabel import orientations
 
 from .checks import Report, human_bytes, info, warning
 from .geometry import Affine
-from .header import ParsedHeader, describe_extensions, read_exact, skip
+from .header import DECOMPRESS_ERRORS, ParsedHeader, describe_extensions, read_exact, skip
 
 CHUNK = 1 << 24
 
@@ -59,7 +57,7 @@ def read_frame(stream: BinaryIO, p: ParsedHeader, report: Report, *, raw_size: i
     while got < need:
         try:
             n = stream.readinto(view[got : got + CHUNK])  # type: ignore[attr-defined]
-        except (EOFError, zlib.error, gzip.BadGzipFile, OSError):
+        except DECOMPRESS_ERRORS:
             break
         if not n:
             break
