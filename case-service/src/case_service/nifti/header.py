@@ -7,7 +7,7 @@ import io
 import struct
 import zlib
 from dataclasses import dataclass
-from typing import BinaryIO
+from typing import BinaryIO, cast
 
 import nibabel as nib
 import numpy as np
@@ -17,7 +17,8 @@ from .checks import Report, error, human_bytes, info, warning
 
 GZIP_MAGIC = b"\x1f\x8b"
 # What a damaged or cut gzip stream raises while being read.
-DECOMPRESS_ERRORS: tuple[type[BaseException], ...] = (EOFError, zlib.error, isal_zlib.error, gzip.BadGzipFile, OSError)
+ISAL_ERROR = cast(type[BaseException], isal_zlib.error)  # a class at run time; its stub says otherwise
+DECOMPRESS_ERRORS: tuple[type[BaseException], ...] = (EOFError, zlib.error, ISAL_ERROR, gzip.BadGzipFile, OSError)
 N1_SIZE, N2_SIZE = 348, 540
 
 # Voxel types an intensity volume can be imported from (NIfTI datatype codes).
