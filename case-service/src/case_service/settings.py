@@ -25,7 +25,9 @@ class Settings(BaseSettings):
 
     max_upload_bytes: int = Field(4 * GIB, gt=0, description="Largest accepted request body.")
     max_voxels: int = Field(1024**3, gt=0, description="Most voxels in one imported 3D volume.")
-    max_volume_bytes: int = Field(4 * GIB, gt=0, description="Largest uncompressed 3D volume.")
+    max_volume_bytes: int = Field(
+        2 * GIB, gt=0, description="Largest uncompressed 3D volume (an import needs about 2x in memory)."
+    )
     max_file_bytes: int = Field(
         16 * GIB,
         gt=0,
