@@ -190,6 +190,7 @@ def service_settings(redis_url: str, data_dir: Path) -> dict[str, Any]:
     out["redis_url"] = "unix://… (private redis-server)"
     out["data_dir"] = "temporary dir (removed at the end)"
     out["from_environment"] = sorted(k for k in os.environ if k.startswith("STEREOTAX_"))
+    out["malloc_environment"] = {k: v for k, v in os.environ.items() if k.startswith("MALLOC_")}  # glibc tunables
     return dict(out)
 
 
@@ -335,7 +336,8 @@ def main() -> None:
                 "service: uvicorn case_service.app:app, 1 process, "
                 + ", ".join(f"{k}={settings[k]}" for k in ("fsync", "import_concurrency", "max_upload_bytes"))
                 + f" (defaults; fsync is on by default), STEREOTAX_* from the environment: "
-                f"{settings['from_environment'] or 'none'}"
+                f"{settings['from_environment'] or 'none'}, MALLOC_* in the environment: "
+                f"{settings['malloc_environment'] or 'none'}"
             )
             env = os.environ | {
                 "STEREOTAX_REDIS_URL": rs.url,

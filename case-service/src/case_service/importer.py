@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -14,11 +15,14 @@ import numpy as np
 from . import precompute
 from .nifti import geometry, reader, writer
 from .nifti.checks import Report, warning
-from .nifti.header import Limits, open_stream, parse_header
+from .nifti.header import Limits, open_stream, parse_header, skip
 from .settings import Settings
 
 MODALITIES = ("CT", "MR", "PET", "OTHER")
 FORMAT = "stereotax-volume/1"
+# A BIDS file name (sub-<label>[_key-value…]_<suffix>.nii[.gz]) is pseudonymous by design and is kept,
+# so that IntendedFor in an iEEG coordsystem.json can name the volume; any other name is dropped.
+BIDS_NAME = re.compile(r"^sub-[A-Za-z0-9]+(_[A-Za-z0-9]+-[A-Za-z0-9]+)*_[A-Za-z0-9]+\.nii(\.gz)?$")
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,7 @@ def import_nifti(
     case_id: str,
     created_by: str,
     image: BinaryIO | None = None,
+    filename: str | None = None,
 ) -> dict[str, Any]:
     """Read ``raw`` (a .nii/.nii.gz, or a .hdr with ``image`` its .img) into ``staged``; returns the record."""
     report = Report()
@@ -76,8 +81,13 @@ def import_nifti(
         data_stream, data_size = stream, _size(raw)
     else:
         data_stream, img_compressed = open_stream(image)
-        p.compressed, p.vox_offset = img_compressed, 0
+        p.compressed = img_compressed
         data_size = _size(image)
+        if skip(data_stream, p.vox_offset, compressed=img_compressed) < p.vox_offset:
+            report.refuse(
+                "truncated",
+                f"the .img file is shorter than the {p.vox_offset} bytes the header says precede the voxels",
+            )
     writer.drop_identifying(p, report)
     data = reader.read_frame(data_stream, p, report, raw_size=data_size)
     slope, inter = reader.scaling(p.header, report)
@@ -92,6 +102,10 @@ def import_nifti(
         stats, levels, (bmin, bmax) = stats_job.result(), levels_job.result(), bricks_job.result()
     if stats["count"] == 0:
         report.refuse("no_data", "every voxel is NaN or Inf: the volume holds no image")
+    if not all(np.isfinite(stats[k]) for k in ("min", "max", "mean", "std")):
+        report.refuse(
+            "values_out_of_range", f"voxel values reach {stats['max']:.3g}: too large to compute statistics or display"
+        )
     if modality == "CT":
         report.add(_ct_units(stats))
 
@@ -103,7 +117,9 @@ def import_nifti(
     window = (stats["percentiles"]["1"], stats["percentiles"]["99"])
     header = writer.stored_header(data.shape, data.dtype, affine, geo.code, slope, inter, window)
     (staged / "nifti_header.bin").write_bytes(header)
-    report.drop("original file name (not stored)")
+    bids_name = filename if filename and BIDS_NAME.match(filename) else None
+    if bids_name is None:
+        report.drop("original file name (not stored)")
 
     level_list = [
         {

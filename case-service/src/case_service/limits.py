@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import json
 
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .nifti.checks import human_bytes
 
 
-class BodyTooLarge(Exception):
-    """Raised inside receive() when a streamed body passes the limit."""
+class BodyTooLarge(StarletteHTTPException):
+    """Raised inside receive() when a streamed body passes the limit (FastAPI re-raises HTTP exceptions)."""
+
+    def __init__(self, limit: int, seen: int) -> None:
+        super().__init__(413, _message(limit, seen))
 
 
 class BodyLimit:
@@ -38,7 +42,7 @@ class BodyLimit:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > limit:
-                    raise BodyTooLarge
+                    raise BodyTooLarge(limit, seen)
             return message
 
         async def tracking_send(message: Message) -> None:
@@ -54,13 +58,19 @@ class BodyLimit:
                 await _refuse(send, limit, seen)
 
 
+def _message(limit: int, size: int) -> str:
+    return (
+        f"the upload is larger than the limit of {human_bytes(limit)} (STEREOTAX_MAX_UPLOAD_BYTES); "
+        f"{human_bytes(size)} were sent"
+    )
+
+
 async def _refuse(send: Send, limit: int, size: int) -> None:
     body = json.dumps(
         {
             "detail": {
                 "code": "upload_too_large",
-                "message": f"the upload is larger than the limit of {human_bytes(limit)} "
-                f"(STEREOTAX_MAX_UPLOAD_BYTES); {human_bytes(size)} were sent",
+                "message": _message(limit, size),
             }
         }
     ).encode()

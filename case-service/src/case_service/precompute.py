@@ -102,22 +102,25 @@ def _sampled_stats(data: Array) -> dict[str, Any]:
         p64 = part.astype(np.float64)
         lo, hi = min(lo, float(p64.min())), max(hi, float(p64.max()))
         total += p64.size
-        acc += float(p64.sum())
-        acc2 += float(np.square(p64).sum())
+        with np.errstate(over="ignore"):  # near the float64 limit the sums become inf: the importer refuses those
+            acc += float(p64.sum())
+            acc2 += float(np.square(p64).sum())
     if total == 0:
         return {"count": 0, "method": "exact"}
     step = max(1, flat.size // SAMPLE_LIMIT)
     sample = flat[::step].astype(np.float64)
     if is_float:
         sample = sample[~np.isnan(sample)]
-    mean = acc / total
+    with np.errstate(over="ignore", invalid="ignore"):  # values near the float64 limit: checked by the caller
+        mean = float(np.float64(acc) / total)
+        var = float(np.float64(acc2) / total - np.float64(mean) ** 2)
     pct = dict(zip([_key(p) for p in PERCENTILES], np.percentile(sample, PERCENTILES).tolist(), strict=True))
     return {
         "count": total,
         "min": lo,
         "max": hi,
         "mean": mean,
-        "std": max(acc2 / total - mean**2, 0.0) ** 0.5,
+        "std": max(var, 0.0) ** 0.5 if np.isfinite(var) else float("inf"),
         "percentiles": pct,
         "method": "exact" if step == 1 else f"sampled (every {step}th voxel)",
     }

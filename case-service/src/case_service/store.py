@@ -52,7 +52,15 @@ class DataStore:
         return final
 
     def discard(self, path: Path) -> None:
+        """Remove a staged or committed record folder, and the case folders it leaves empty."""
         shutil.rmtree(path, ignore_errors=True)
+        cases = self.root / "cases"
+        for parent in (path.parent, path.parent.parent):
+            if parent.is_relative_to(cases) and parent != cases:
+                try:
+                    parent.rmdir()  # only succeeds when empty
+                except OSError:
+                    break
 
     def delete_case(self, case_id: str) -> None:
         """Remove a case's files: rename away first so no reader sees half a case."""

@@ -13,13 +13,15 @@ import hmac
 import json
 import secrets
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Any
 
 from redis.asyncio import Redis
+from redis.exceptions import WatchError
 
-from .errors import Forbidden, InvalidRequest, NotFound, Unauthorized
+from .errors import Conflict, Forbidden, InvalidRequest, NotFound, Unauthorized
 
 TOKEN_PREFIX = "stx_"  # noqa: S105 - a prefix, not a secret
 KEY_PREFIX = "stereotax"
@@ -60,6 +62,12 @@ class Principal:
         self.require_read(case_id)
         if self.role not in (Role.ADMIN, Role.IMPORTER):
             raise Forbidden("role_forbidden", f"a {self.role.value} token cannot import data into a case")
+
+    def require_unrestricted_admin(self) -> None:
+        """Token management: only an admin that sees every case may create or revoke tokens."""
+        self.require_role(Role.ADMIN)
+        if self.cases is not None:
+            raise Forbidden("role_forbidden", "managing tokens needs an admin token that is not limited to some cases")
 
     def require_role(self, *roles: Role) -> None:
         if self.role not in roles:
@@ -136,6 +144,10 @@ class TokenStore:
         """Create a token; the secret is returned once and never stored."""
         if not name.strip() or len(name) > 200:
             raise InvalidRequest("bad_name", "token name must be 1 to 200 characters")
+        if role is Role.ADMIN and cases is not None:
+            raise InvalidRequest(
+                "admin_is_unrestricted", "an admin token sees every case: leave cases empty (null) for admin tokens"
+            )
         secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
         digest = hash_token(secret)
         record = TokenRecord(
@@ -152,7 +164,7 @@ class TokenStore:
             await pipe.execute()
         return secret, record
 
-    async def list(self) -> list[TokenRecord]:
+    async def all(self) -> list[TokenRecord]:
         digests = await self._redis.hvals(self._index)
         records = []
         for digest in digests:
@@ -172,27 +184,39 @@ class TokenStore:
 
     async def grant_case(self, principal: Principal, case_id: str) -> None:
         """Let a case-restricted token see a case it just created."""
-        if principal.cases is None:
-            return
-        digest = await self._redis.hget(self._index, principal.token_id)
-        if digest is None:
-            return
-        key = self._key(_text(digest))
-        raw = await self._redis.get(key)
-        if raw is None:
-            return
-        record = self._decode(raw)
-        record.cases = sorted({*(record.cases or []), case_id})
-        await self._redis.set(key, json.dumps(record.public()))
+        if principal.cases is not None:
+            await self._update_cases(principal.token_id, lambda cases: sorted({*cases, case_id}))
 
     async def forget_case(self, case_id: str) -> None:
         """Remove a deleted case from every token that listed it."""
-        for record in await self.list():
+        for record in await self.all():
             if record.cases is not None and case_id in record.cases:
-                digest = await self._redis.hget(self._index, record.id)
-                if digest is not None:
-                    record.cases = [c for c in record.cases if c != case_id]
-                    await self._redis.set(self._key(_text(digest)), json.dumps(record.public()))
+                await self._update_cases(record.id, lambda cases: [c for c in cases if c != case_id])
+
+    async def _update_cases(self, token_id: str, change: Callable[[list[str]], list[str]]) -> None:
+        """Change a token's case list atomically: concurrent changes retry, a revoked token stays revoked."""
+        digest = await self._redis.hget(self._index, token_id)
+        if digest is None:
+            return
+        key = self._key(_text(digest))
+        for _ in range(50):
+            async with self._redis.pipeline(transaction=True) as pipe:
+                try:
+                    await pipe.watch(key)
+                    raw = await pipe.get(key)
+                    if raw is None:
+                        return  # revoked meanwhile
+                    record = self._decode(raw)
+                    if record.cases is None:
+                        return
+                    record.cases = change(record.cases)
+                    pipe.multi()
+                    pipe.set(key, json.dumps(record.public()), xx=True)
+                    await pipe.execute()
+                    return
+                except WatchError:
+                    continue
+        raise Conflict("token_busy", f"token {token_id!r} is being changed by many requests at once; try again")
 
     @staticmethod
     def _decode(raw: bytes | str) -> TokenRecord:

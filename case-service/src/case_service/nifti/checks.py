@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, NoReturn
 
 from stereotax_proto.errors import ImportRefused, InputTooLarge
 
@@ -64,8 +64,9 @@ class Report:
             extra = {"fix": check.fix} if check.fix else {}
             raise refusal(check.code, check.message, **extra)
 
-    def refuse(self, code: str, message: str, fix: str | None = None) -> None:
+    def refuse(self, code: str, message: str, fix: str | None = None) -> NoReturn:
         self.add(error(code, message, fix))
+        raise AssertionError("add() raises on errors")
 
     def drop(self, what: str) -> None:
         """Record a piece of (possibly identifying) input that was not kept."""

@@ -24,6 +24,7 @@ UNIT_TO_MM = {1: 1000.0, 2: 1.0, 3: 0.001}
 UNIT_NAMES = {1: "metres", 2: "millimetres", 3: "micrometres"}
 
 Affine = npt.NDArray[np.float64]
+MIN_VOXEL_MM, MAX_VOXEL_MM = 1e-4, 1e3
 
 
 @dataclass(frozen=True)
@@ -58,14 +59,16 @@ def _usable(affine: Affine) -> str | None:
 def choose(hdr: nib.Nifti1Header, shape: tuple[int, int, int], report: Report, tolerance_mm: float) -> Geometry:
     """Pick the affine by the standard's rules: sform if its code > 0, else qform, else pixdim."""
     s_code, q_code = int(hdr["sform_code"]), int(hdr["qform_code"])
+    codes = []
     for name, code in (("sform_code", s_code), ("qform_code", q_code)):
         if code not in XFORM_SPACES:
             report.add(
-                warning(
-                    "unknown_xform_code",
-                    f"{name} is {code}, not a NIfTI space code; treated as 'aligned'",
-                )
+                warning("unknown_xform_code", f"{name} is {code}, not a NIfTI space code; treated as 'aligned' (2)")
             )
+            code = 2
+        codes.append(code)
+    s_code, q_code = codes
+    hdr = _standard_pixdim(hdr, report)
     with np.errstate(all="ignore"):
         sform = np.asarray(hdr.get_sform(), dtype=np.float64)
         try:
@@ -100,11 +103,24 @@ def choose(hdr: nib.Nifti1Header, shape: tuple[int, int, int], report: Report, t
                     )
                 )
     if chosen is None:
-        chosen = _fallback(hdr, report)
+        chosen = _fallback(hdr, report, coded=s_code > 0 or q_code > 0)
     return _to_mm(hdr, chosen, report)
 
 
-def _fallback(hdr: nib.Nifti1Header, report: Report) -> Geometry:
+def _standard_pixdim(hdr: nib.Nifti1Header, report: Report) -> nib.Nifti1Header:
+    """A copy with qfac and voxel sizes as the standard reads them: qfac other than −1 is 1, sizes are absolute."""
+    fixed: nib.Nifti1Header = hdr.copy()
+    pixdim = fixed["pixdim"]
+    if float(pixdim[0]) not in (-1.0, 1.0):
+        pixdim[0] = 1.0  # the standard: any qfac other than -1 means 1
+    if np.any(np.asarray(pixdim[1:4]) < 0):
+        report.add(warning("negative_pixdim", "the header gives negative voxel sizes; their absolute values were used"))
+        pixdim[1:4] = np.abs(pixdim[1:4])
+    fixed["pixdim"] = pixdim
+    return fixed
+
+
+def _fallback(hdr: nib.Nifti1Header, report: Report, *, coded: bool) -> Geometry:
     zooms = np.array([float(z) for z in hdr["pixdim"][1:4]])
     bad = ~np.isfinite(zooms) | (zooms <= 0)
     if bad.any():
@@ -113,10 +129,11 @@ def _fallback(hdr: nib.Nifti1Header, report: Report) -> Geometry:
     hdr2 = hdr.copy()
     hdr2["pixdim"][1:4] = zooms
     affine = np.asarray(hdr2.get_base_affine(), dtype=np.float64)
+    why = "neither its sform nor its qform is usable" if coded else "qform_code = sform_code = 0"
     report.add(
         warning(
             "no_orientation",
-            "the header has no orientation (qform_code = sform_code = 0): only voxel sizes are known, so "
+            f"the header has no usable orientation ({why}): only voxel sizes are known, so "
             "position and left/right cannot be trusted",
             "re-export the image with its scanner orientation (e.g. dcm2niix from the DICOM series)",
         )
@@ -143,8 +160,16 @@ def _to_mm(hdr: nib.Nifti1Header, geo: Geometry, report: Report) -> Geometry:
 
 
 def _note_shape(geo: Geometry, report: Report) -> Geometry:
-    """Report oblique and sheared axes: imported as they are, the renderer uses the full affine."""
+    """Refuse absurd voxel sizes; report oblique and sheared axes (kept exactly: the renderer uses the full affine)."""
     m = geo.affine[:3, :3]
+    sizes = np.linalg.norm(m, axis=0)
+    if sizes.min() < MIN_VOXEL_MM or sizes.max() > MAX_VOXEL_MM:
+        shown = ", ".join(f"{v:.3g}" for v in sizes)
+        report.refuse(
+            "implausible_voxel_size",
+            f"voxel sizes {shown} mm are not plausible for a medical image (expected {MIN_VOXEL_MM:g} to {MAX_VOXEL_MM:g} mm)",
+            "check the units and the voxel-to-world transform of the file",
+        )
     cols = m / np.linalg.norm(m, axis=0)
     gram = cols.T @ cols
     shear = float(np.max(np.abs(gram - np.diag(np.diag(gram)))))

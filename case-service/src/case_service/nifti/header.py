@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import io
+import math
 import struct
 import zlib
 from dataclasses import dataclass
@@ -71,7 +72,7 @@ class ParsedHeader:
 
     @property
     def frame_bytes(self) -> int:
-        return int(np.prod(self.shape)) * self.dtype.itemsize
+        return math.prod(self.shape) * self.dtype.itemsize  # Python ints: NIfTI-2 dims cannot overflow
 
     def describe(self) -> str:
         """'256×256×256 float64 (128 MiB)' — how the declared volume reads to a person."""
@@ -159,11 +160,22 @@ def parse_header(
         report.refuse("bad_dimensions", f"header declares {ndim} dimensions (NIfTI allows 1 to 7)")
     dims = dim[1 : ndim + 1]
     for axis, d in enumerate(dims, start=1):
-        if d < 1:
+        if d < 0:
             report.refuse(
                 "bad_dimensions",
                 f"header declares size {d} along dimension {axis}; sizes must be at least 1",
             )
+        if d == 0:
+            if axis <= 3:
+                report.refuse(
+                    "bad_dimensions", f"header declares size 0 along spatial dimension {axis}: the image is empty"
+                )
+            report.add(
+                warning(
+                    "zero_dimension", f"dimension {axis} has size 0; read as 1 (as the NIfTI reference library does)"
+                )
+            )
+    dims = [max(d, 1) for d in dims]
     while len(dims) < 3:
         dims.append(1)
     if ndim < 3 or dims[2] == 1:
@@ -215,15 +227,18 @@ def parse_header(
             f"frame={chosen} is out of range: the file holds {n_frames} volume(s), numbered 0 to {n_frames - 1}",
         )
 
+    offset = float(hdr["vox_offset"])
+    if not math.isfinite(offset) or offset < 0 or offset != int(offset):
+        report.refuse("bad_vox_offset", f"header vox_offset {offset!r} is not a byte position")
     parsed = ParsedHeader(
-        hdr, version, compressed, (dims[0], dims[1], dims[2]), n_frames, chosen, dtype, int(hdr["vox_offset"]), sizeof
+        hdr, version, compressed, (dims[0], dims[1], dims[2]), n_frames, chosen, dtype, int(offset), sizeof
     )
     _check_sizes(parsed, report, limits, paired_image)
     return parsed
 
 
 def _check_sizes(p: ParsedHeader, report: Report, limits: Limits, paired: bool) -> None:
-    voxels = int(np.prod(p.shape))
+    voxels = math.prod(p.shape)
     if voxels > limits.max_voxels:
         report.add(
             error(
@@ -242,8 +257,18 @@ def _check_sizes(p: ParsedHeader, report: Report, limits: Limits, paired: bool) 
                 too_large=True,
             )
         )
+    end = p.vox_offset + (p.frame + 1) * p.frame_bytes
+    if end > limits.max_file_bytes:
+        report.add(
+            error(
+                "file_too_large",
+                f"reaching volume {p.frame} means reading {human_bytes(end)}; the limit is "
+                f"{human_bytes(limits.max_file_bytes)} (STEREOTAX_MAX_FILE_BYTES)",
+                too_large=True,
+            )
+        )
     if paired:
-        return
+        return  # vox_offset is a position in the .img file, not after this header
     if p.vox_offset < p.header_size:
         report.refuse(
             "bad_vox_offset",
@@ -256,16 +281,6 @@ def _check_sizes(p: ParsedHeader, report: Report, limits: Limits, paired: bool) 
                 "extensions_too_large",
                 f"header extensions declare {human_bytes(ext_bytes)} before the voxel data; "
                 f"the limit is {human_bytes(limits.max_extension_bytes)}",
-                too_large=True,
-            )
-        )
-    end = p.vox_offset + (p.frame + 1) * p.frame_bytes
-    if end > limits.max_file_bytes:
-        report.add(
-            error(
-                "file_too_large",
-                f"reaching volume {p.frame} means reading {human_bytes(end)}; the limit is "
-                f"{human_bytes(limits.max_file_bytes)} (STEREOTAX_MAX_FILE_BYTES)",
                 too_large=True,
             )
         )

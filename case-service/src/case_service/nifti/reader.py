@@ -133,6 +133,10 @@ def to_canonical(
 ) -> tuple[npt.NDArray[np.generic], Affine, str]:
     """Reorder axes (a lossless permutation and flips) to the closest RAS; returns the original axcodes."""
     ornt = orientations.io_orientation(affine)
+    if np.isnan(ornt).any():
+        report.refuse(
+            "bad_affine", "the voxel-to-world matrix is too close to degenerate to tell which way the axes point"
+        )
     codes = "".join(orientations.ornt2axcodes(ornt))
     target = orientations.axcodes2ornt("RAS")
     transform = orientations.ornt_transform(ornt, target)

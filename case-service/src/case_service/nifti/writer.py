@@ -34,7 +34,10 @@ def stored_header(
     window: tuple[float, float] | None,
 ) -> bytes:
     """Header bytes (with the empty extension flag) of the single-file NIfTI served at /nifti."""
-    cls = nib.Nifti2Header if max(shape) > NIFTI1_MAX_DIM else nib.Nifti1Header
+    # NIfTI-1 holds int16 sizes and float32 scaling; larger sizes or finer scaling need NIfTI-2.
+    with np.errstate(over="ignore"):
+        exact32 = all(float(np.float32(v)) == v for v in (slope, inter))
+    cls = nib.Nifti2Header if max(shape) > NIFTI1_MAX_DIM or not exact32 else nib.Nifti1Header
     hdr = cls()
     hdr.set_data_shape(shape)
     hdr.set_data_dtype(dtype)

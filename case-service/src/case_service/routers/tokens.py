@@ -25,7 +25,7 @@ async def create_token(
     body: TokenIn, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> dict[str, Any]:
     """Create a token; its secret is in this response only."""
-    who.require_role(Role.ADMIN)
+    who.require_unrestricted_admin()
     for case_id in body.cases or []:
         await st.catalogue.case(case_id)
     secret, record = await st.tokens.create(body.name, body.role, body.cases, created_by=who.name)
@@ -34,11 +34,11 @@ async def create_token(
 
 @router.get("")
 async def list_tokens(who: Principal = Depends(principal), st: State = Depends(state)) -> list[dict[str, Any]]:
-    who.require_role(Role.ADMIN)
-    return [r.public() for r in await st.tokens.list()]
+    who.require_unrestricted_admin()
+    return [r.public() for r in await st.tokens.all()]
 
 
 @router.delete("/{token_id}", status_code=204)
 async def revoke_token(token_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> None:
-    who.require_role(Role.ADMIN)
+    who.require_unrestricted_admin()
     await st.tokens.revoke(token_id)

@@ -63,17 +63,18 @@ async def import_volume(
                     case_id=case_id,
                     created_by=who.name,
                     image=image.file if image is not None else None,
+                    filename=file.filename,
                 )
             )
-        write_json(staged / "record.json", record)
+        await anyio.to_thread.run_sync(write_json, staged / "record.json", record)
         final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, "volumes", volume_id)
     except BaseException:
-        st.store.discard(staged)
+        await anyio.to_thread.run_sync(st.store.discard, staged)
         raise
     try:
         await st.catalogue.add_record(case_id, "volumes", record)
     except BaseException:
-        st.store.discard(final)
+        await anyio.to_thread.run_sync(st.store.discard, final)
         raise
     log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record["modality"])
     return public_volume(record)
@@ -107,10 +108,10 @@ async def delete_volume(
     await _record(st, who, case_id, volume_id)
     who.require_role(Role.ADMIN)
     await st.catalogue.remove_record(case_id, "volumes", volume_id)
-    st.store.discard(st.store.record_dir(case_id, "volumes", volume_id))
+    await anyio.to_thread.run_sync(st.store.discard, st.store.record_dir(case_id, "volumes", volume_id))
 
 
-def _not_modified(request: Request, etag: str) -> Response | None:
+def not_modified(request: Request, etag: str) -> Response | None:
     if etag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
         return Response(status_code=304, headers={"ETag": etag, "Cache-Control": IMMUTABLE})
     return None
@@ -123,13 +124,17 @@ async def get_nifti(
     """The stored volume as a single-file NIfTI: same world geometry and scaled values as imported."""
     record = await _record(st, who, case_id, volume_id)
     etag = f'"{volume_id}-nifti"'
-    if (cached := _not_modified(request, etag)) is not None:
+    if (cached := not_modified(request, etag)) is not None:
         return cached
     folder = st.store.record_dir(case_id, "volumes", volume_id)
-    header = (folder / "nifti_header.bin").read_bytes()
     data_path = folder / "level0.npy"
-    offset = _npy_data_offset(data_path)
-    size = len(header) + data_path.stat().st_size - offset
+    try:
+        header, offset, file_size = await anyio.to_thread.run_sync(
+            lambda: ((folder / "nifti_header.bin").read_bytes(), _npy_data_offset(data_path), data_path.stat().st_size)
+        )
+    except FileNotFoundError as exc:
+        raise NotFound("volume_not_found", f"volume {volume_id!r} was deleted") from exc
+    size = len(header) + file_size - offset
 
     def body() -> Iterator[bytes]:
         yield header
@@ -158,7 +163,7 @@ async def get_data(
     """Manifest of what a render worker loads: levels of detail, bricks, scaling and statistics."""
     record = await _record(st, who, case_id, volume_id)
     etag = f'"{volume_id}-data"'
-    if (cached := _not_modified(request, etag)) is not None:
+    if (cached := not_modified(request, etag)) is not None:
         return cached
     base = f"/api/v1/cases/{case_id}/volumes/{volume_id}/data"
     folder = st.store.record_dir(case_id, "volumes", volume_id)
@@ -230,7 +235,7 @@ async def get_bricks(
 
 
 def _npy(request: Request, path: Path, etag: str) -> Response:
-    if (cached := _not_modified(request, etag)) is not None:
+    if (cached := not_modified(request, etag)) is not None:
         return cached
     return FileResponse(path, media_type="application/x-npy", headers={"ETag": etag, "Cache-Control": IMMUTABLE})
 
