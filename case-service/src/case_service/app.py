@@ -17,7 +17,7 @@ from . import __version__, errors
 from .catalogue import Catalogue
 from .deps import State
 from .limits import BodyLimit
-from .routers import cases, tokens, volumes
+from .routers import cases, ieeg, tokens, volumes
 from .settings import Settings
 from .store import DataStore
 
@@ -53,7 +53,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan)
     errors.install(app)
-    for r in (cases.router, volumes.router, tokens.router):
+    for r in (cases.router, volumes.router, ieeg.router, tokens.router):
         app.include_router(r)
 
     @app.get("/healthz", tags=["ops"])

@@ -165,6 +165,7 @@ def import_nifti(
             "axcodes": axcodes,
             "frames": p.n_frames,
             "frame": p.frame,
+            "bids_name": bids_name,
         },
         "levels": level_list,
         "bricks": {"size": precompute.BRICK, "shape": list(bmin.shape)},

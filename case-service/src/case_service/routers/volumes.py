@@ -19,6 +19,7 @@ from ..catalogue import new_id
 from ..deps import State, principal, state
 from ..importer import FORMAT, VolumeRequest, import_nifti
 from ..store import write_json
+from ..trim import release_memory
 
 router = APIRouter(prefix="/api/v1/cases/{case_id}/volumes", tags=["volumes"])
 log = logging.getLogger(__name__)
@@ -66,6 +67,7 @@ async def import_volume(
                     filename=file.filename,
                 )
             )
+        await anyio.to_thread.run_sync(release_memory)
         await anyio.to_thread.run_sync(write_json, staged / "record.json", record)
         final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, "volumes", volume_id)
     except BaseException:

@@ -1,0 +1,1 @@
+"""BIDS iEEG import: sidecar files, electrode placement, signals and display features."""

@@ -1,0 +1,305 @@
+"""Import one BIDS iEEG recording: sidecars, placement, signal streaming, features, and the record."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from ..nifti.checks import Report, info, warning
+from . import bids, names, placement, signal
+
+# Upload pieces, recognised by how their file name ends (BIDS suffixes).
+KINDS = (
+    ("electrodes", "_electrodes.tsv"),
+    ("coordsystem", "_coordsystem.json"),
+    ("channels", "_channels.tsv"),
+    ("events", "_events.tsv"),
+    ("sidecar", "_ieeg.json"),
+    ("edf", ".edf"),
+    ("vhdr", ".vhdr"),
+    ("vmrk", ".vmrk"),
+    ("eeg", ".eeg"),
+)
+REQUIRED = ("electrodes", "coordsystem", "channels")
+IEEG_TYPES = {"SEEG", "ECOG", "DBS", "EEG"}
+UPLOAD_DIR = "_upload"
+MAX_PLAUSIBLE_UV = 20_000.0  # 20 mV: above any intracranial signal, below a wrong-units factor of 1000
+
+
+@dataclass(frozen=True)
+class IeegRequest:
+    """Form fields that go with the files."""
+
+    space_volume_id: str | None = None
+    label: str | None = None
+
+
+def classify(uploads: list[tuple[str, BinaryIO]], report: Report) -> dict[str, tuple[str, BinaryIO]]:
+    """Map each uploaded file to its BIDS role by name; refuses unknown, duplicate and missing pieces."""
+    found: dict[str, tuple[str, BinaryIO]] = {}
+    for filename, f in uploads:
+        lower = filename.lower()
+        kind = next((k for k, suffix in KINDS if lower.endswith(suffix)), None)
+        if kind is None:
+            expected = ", ".join(s for _, s in KINDS)
+            report.refuse(
+                "unexpected_file",
+                f"{filename!r} is not part of a BIDS iEEG recording (expected names ending {expected})",
+            )
+        if kind in found:
+            report.refuse(
+                "duplicate_file",
+                f"two {kind} files were sent ({found[kind][0]!r} and {filename!r}); send one recording at a time",
+            )
+        found[kind] = (filename, f)
+    missing = [k for k in REQUIRED if k not in found]
+    if missing:
+        wanted = ", ".join("*" + dict(KINDS)[k] for k in missing)
+        report.refuse("missing_file", f"a BIDS iEEG import needs {wanted} as well")
+    if "edf" in found and ("vhdr" in found or "eeg" in found):
+        report.refuse("two_signals", "both an EDF and a BrainVision recording were sent; send one")
+    if "edf" not in found:
+        parts = [k for k in ("vhdr", "vmrk", "eeg") if k not in found]
+        if "vhdr" not in found and "eeg" not in found:
+            report.refuse(
+                "missing_signal", "no signal file: send the recording as .edf, or as BrainVision .vhdr + .vmrk + .eeg"
+            )
+        if parts:
+            report.refuse(
+                "incomplete_brainvision",
+                f"BrainVision recordings need .vhdr, .vmrk and .eeg; missing: {', '.join('.' + p for p in parts)}",
+            )
+    return found
+
+
+def save_signal_files(found: dict[str, tuple[str, BinaryIO]], folder: Path, report: Report) -> dict[str, Path]:
+    """Copy the signal files where MNE can open them; BrainVision parts get the names the .vhdr expects."""
+    folder.mkdir()
+    paths: dict[str, Path] = {}
+    if "edf" in found:
+        paths["edf"] = _copy(found["edf"][1], folder / "recording.edf")
+        return paths
+    vhdr_bytes = found["vhdr"][1].read()
+    data_name, marker_name, has_comment = signal.brainvision_names(vhdr_bytes)
+    if not data_name:
+        report.refuse("bad_vhdr", "the .vhdr file names no DataFile in its [Common Infos] section")
+    paths["vhdr"] = folder / "recording.vhdr"
+    paths["vhdr"].write_bytes(vhdr_bytes)
+    paths["eeg"] = _copy(found["eeg"][1], folder / Path(str(data_name)).name)
+    paths["vmrk"] = _copy(found["vmrk"][1], folder / Path(marker_name or "recording.vmrk").name)
+    if has_comment:
+        report.drop("BrainVision header comments ([Comment] section of the .vhdr)")
+    report.drop(
+        "BrainVision marker file (.vmrk): markers and its recording date not stored; events come from events.tsv"
+    )
+    return paths
+
+
+def _copy(src: BinaryIO, dst: Path) -> Path:
+    src.seek(0)
+    with dst.open("wb") as out:
+        shutil.copyfileobj(src, out, 1 << 20)
+    return dst
+
+
+def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volumes: list[dict[str, Any]], staged: Path, *,
+                ieeg_id: str, case_id: str, created_by: str) -> dict[str, Any]:  # fmt: skip
+    """Check the sidecars, place the electrodes, stream the signal into ``staged``; returns the record."""
+    report = Report()
+    found = classify(uploads, report)
+    read = {k: found[k][1].read() for k in ("electrodes", "coordsystem", "channels", "events") if k in found}
+    coordsys = bids.read_json(read["coordsystem"], found["coordsystem"][0], report)
+    elecs = bids.electrodes(read["electrodes"], found["electrodes"][0], report)
+    chans = bids.channels(read["channels"], found["channels"][0], report)
+    factor = placement.units_factor(coordsys, report)
+    target = placement.choose_volume(coordsys, volumes, request.space_volume_id, report)
+    positions = placement.check_positions(elecs, factor, volumes, report)
+    _space_name_check(found["electrodes"][0], coordsys, report)
+
+    upload_dir = staged / UPLOAD_DIR
+    try:
+        paths = save_signal_files(found, upload_dir, report)
+        raw = signal.open_raw(paths, report)
+        _drop_identifying(raw, "edf" in paths, report)
+        stored = signal.stream(raw, staged, report)
+        del raw
+    finally:
+        shutil.rmtree(upload_dir, ignore_errors=True)
+
+    duration = stored.n_samples / stored.sfreq
+    events = bids.events(read["events"], found["events"][0], duration, report) if "events" in read else []
+    channel_records, electrode_records = _match(stored, chans, elecs, positions, report)
+    return {
+        "id": ieeg_id,
+        "case_id": case_id,
+        "label": (request.label or "").strip()[:200] or "iEEG recording",
+        "signal_format": "EDF" if "edf" in paths else "BrainVision",
+        "coordinate_system": {
+            "name": coordsys.get("iEEGCoordinateSystem"),
+            "units": coordsys.get("iEEGCoordinateUnits"),
+            "description": coordsys.get("iEEGCoordinateSystemDescription"),
+            "intended_for": placement.intended_names(coordsys),
+            "converted_to": "mm, in the world (RAS) of space_volume_id",
+        },
+        "space_volume_id": target["id"],
+        "electrodes": electrode_records,
+        "channels": channel_records,
+        "sampling_rate_hz": stored.sfreq,
+        "n_samples": stored.n_samples,
+        "duration_s": duration,
+        "events": events,
+        "features": {
+            "rate_hz": signal.DISPLAY_RATE,
+            "names": stored.features,
+            "description": {k: signal.FEATURE_DOC[k] for k in stored.features},
+            "normalisation": stored.feature_stats,
+            "dtype": "float16",
+            "layout": "frames × channels (channel order of 'channels')",
+        },
+        "warnings": report.warnings,
+        "checks": [c.public() for c in report.checks],
+        "deidentification": {"dropped": report.dropped},
+        "created_at": time.time(),
+        "created_by": created_by,
+    }
+
+
+def _space_name_check(filename: str, coordsys: dict[str, Any], report: Report) -> None:
+    """BIDS names carry space-<label>; a label that contradicts coordsystem.json gets a warning."""
+    for part in filename.split("_"):
+        if part.startswith("space-"):
+            label = part[6:]
+            system = str(coordsys.get("iEEGCoordinateSystem", ""))
+            if label.lower() != system.lower():
+                report.add(
+                    warning(
+                        "space_name_mismatch",
+                        f"the file name says space-{label} but coordsystem.json says {system!r}; coordsystem.json was followed",
+                    )
+                )
+
+
+def _drop_identifying(raw: Any, edf: bool, report: Report) -> None:
+    """Name what the signal file carried that is not stored: EDF header identification, dates, annotations."""
+    if edf:
+        report.drop("EDF patient identification field")
+        report.drop("EDF recording identification field")
+    subject = raw.info.get("subject_info") or {}
+    if subject:
+        report.drop(f"subject information parsed from the file ({', '.join(sorted(subject))})")
+    if raw.info.get("meas_date") is not None:
+        report.drop("recording start date and time")
+    if len(raw.annotations):
+        report.drop(f"{len(raw.annotations)} annotation(s) inside the signal file (events come from events.tsv)")
+
+
+def _match(stored: signal.Stored, chans: list[bids.Channel], elecs: list[bids.Electrode],
+           positions: dict[str, tuple[float, float, float]], report: Report) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
+    """Channel records in signal order, electrode records, and the links between them by name."""
+    by_name = {c.name.strip().lower(): c for c in chans}
+    electrode_keys = {names.canonical(e.name): e.name for e in elecs}
+    linked: dict[str, list[str]] = {e.name: [] for e in elecs}
+    channel_records: list[dict[str, Any]] = []
+    unmatched_tsv = set(by_name)
+    no_electrode = []
+    for index, name in enumerate(stored.names):
+        tsv = by_name.get(name.strip().lower())
+        if tsv is not None:
+            unmatched_tsv.discard(name.strip().lower())
+            if tsv.sampling_frequency and abs(tsv.sampling_frequency - stored.sfreq) > 1e-6:
+                report.add(
+                    warning(
+                        "sampling_rate_mismatch",
+                        f"channels.tsv gives {tsv.sampling_frequency:g} Hz for {name}, the signal file {stored.sfreq:g} Hz; the signal file was followed",
+                    )
+                )
+        contacts = names.contacts(name, electrode_keys)
+        for c in contacts:
+            linked[c].append(name)
+        ctype = tsv.type if tsv else "UNKNOWN"
+        if not contacts and ctype in IEEG_TYPES:
+            no_electrode.append(name)
+        channel_records.append({
+            "index": index,
+            "name": name,
+            "type": ctype,
+            "units": tsv.units if tsv else "µV",
+            "status": tsv.status if tsv else "good",
+            "status_description": tsv.status_description if tsv else None,
+            "sampling_rate_hz": stored.sfreq,
+            "low_cutoff_hz": tsv.low_cutoff if tsv else None,
+            "high_cutoff_hz": tsv.high_cutoff if tsv else None,
+            "electrodes": contacts,
+            "bipolar": len(contacts) == 2,
+        })  # fmt: skip
+    missing_tsv = [r["name"] for r in channel_records if r["name"].strip().lower() not in by_name]
+    if missing_tsv:
+        report.add(
+            warning(
+                "channels_not_described",
+                f"{len(missing_tsv)} signal channel(s) are not in channels.tsv: {', '.join(missing_tsv[:8])}",
+            )
+        )
+    if unmatched_tsv:
+        report.add(
+            warning(
+                "channels_without_signal",
+                f"{len(unmatched_tsv)} channel(s) of channels.tsv are not in the signal file: {', '.join(sorted(unmatched_tsv)[:8])}",
+            )
+        )
+    if no_electrode:
+        report.add(
+            warning(
+                "channels_without_electrode",
+                f"{len(no_electrode)} iEEG channel(s) match no electrode by name: {', '.join(no_electrode[:8])}",
+            )
+        )
+    implausible = [
+        (r["name"], stored.max_abs_uv[r["index"]])
+        for r in channel_records
+        if r["type"] in IEEG_TYPES and stored.max_abs_uv[r["index"]] > MAX_PLAUSIBLE_UV
+    ]
+    if implausible:
+        worst = max(v for _, v in implausible)
+        report.add(warning(
+            "implausible_amplitude",
+            f"{len(implausible)} iEEG channel(s) reach {worst:.3g} µV, far beyond brain signals (a few mV at most): "
+            "the file's units or scaling are probably wrong",
+            "check the physical dimension / resolution the recording system wrote",
+        ))  # fmt: skip
+    bad = [r["name"] for r in channel_records if r["status"] == "bad"]
+    if bad:
+        report.add(
+            info(
+                "bad_channels",
+                f"{len(bad)} channel(s) marked bad in channels.tsv, kept and flagged: {', '.join(bad[:8])}",
+            )
+        )
+    electrode_records = []
+    for e in elecs:
+        pos = positions.get(e.name)
+        electrode_records.append({
+            "name": e.name,
+            "group": e.group or names.shaft(e.name),
+            "group_source": "electrodes.tsv" if e.group else "name",
+            "position_mm": [round(v, 4) for v in pos] if pos is not None else None,
+            "placed": pos is not None,
+            "size": e.size,
+            "type": e.type,
+            "hemisphere": e.hemisphere,
+            "channels": linked[e.name],
+        })  # fmt: skip
+    return channel_records, electrode_records
+
+
+def feature_path(folder: Path, feature: str) -> Path:
+    return folder / f"feature_{feature}.npy"
+
+
+def load_levels(folder: Path) -> dict[int, np.ndarray]:
+    return {f: np.load(folder / f"minmax{f}.npy", mmap_mode="r") for f in signal.MINMAX_FACTORS}

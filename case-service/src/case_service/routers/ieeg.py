@@ -1,0 +1,213 @@
+"""iEEG recordings: BIDS import, records, display features and decimated traces."""
+
+from __future__ import annotations
+
+import io
+import logging
+from typing import Any, BinaryIO
+
+import anyio
+import numpy as np
+from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi.responses import FileResponse, JSONResponse
+from starlette.datastructures import UploadFile
+
+from stereotax_proto.auth import Principal, Role
+from stereotax_proto.errors import InvalidRequest
+
+from ..catalogue import new_id
+from ..deps import State, principal, state
+from ..ieeg import signal
+from ..ieeg.importer import IeegRequest, feature_path, import_ieeg, load_levels
+from ..store import write_json
+from ..trim import release_memory
+from .volumes import IMMUTABLE, not_modified
+
+router = APIRouter(prefix="/api/v1/cases/{case_id}/ieeg", tags=["ieeg"])
+log = logging.getLogger(__name__)
+MAX_POINTS = 20_000
+MAX_CHANNELS = 256
+
+
+@router.post("", status_code=201)
+async def import_recording(
+    case_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
+) -> dict[str, Any]:
+    """Multipart: every file of one BIDS iEEG recording (any field names), optional space_volume_id and label."""
+    who.require_import(case_id)
+    await st.catalogue.case(case_id)
+    form = await request.form(max_files=16, max_fields=16)
+    try:
+        uploads: list[tuple[str, BinaryIO]] = []
+        fields: dict[str, str] = {}
+        for key, value in form.multi_items():
+            if isinstance(value, UploadFile):
+                uploads.append((value.filename or key, value.file))
+            else:
+                fields[key] = value
+        unknown = set(fields) - {"space_volume_id", "label"}
+        if unknown:
+            raise InvalidRequest("unknown_field", f"unknown form field(s): {', '.join(sorted(unknown))}")
+        volumes = await st.catalogue.records(case_id, "volumes")
+        req = IeegRequest(space_volume_id=fields.get("space_volume_id") or None, label=fields.get("label"))
+        ieeg_id = new_id()
+        staged = st.store.staging()
+        try:
+            async with st.import_limiter:
+                record = await anyio.to_thread.run_sync(
+                    lambda: import_ieeg(
+                        uploads, req, volumes, staged, ieeg_id=ieeg_id, case_id=case_id, created_by=who.name
+                    )
+                )
+            await anyio.to_thread.run_sync(release_memory)
+            await anyio.to_thread.run_sync(write_json, staged / "record.json", record)
+            final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, "ieeg", ieeg_id)
+        except BaseException:
+            await anyio.to_thread.run_sync(st.store.discard, staged)
+            raise
+    finally:
+        await form.close()
+    try:
+        await st.catalogue.add_record(case_id, "ieeg", record)
+    except BaseException:
+        await anyio.to_thread.run_sync(st.store.discard, final)
+        raise
+    log.info("case %s: iEEG %s imported by %s", case_id, ieeg_id, who.name)
+    return record
+
+
+@router.get("")
+async def list_recordings(
+    case_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+) -> list[dict[str, Any]]:
+    who.require_read(case_id)
+    await st.catalogue.case(case_id)
+    return await st.catalogue.records(case_id, "ieeg")
+
+
+async def _record(st: State, who: Principal, case_id: str, ieeg_id: str) -> dict[str, Any]:
+    who.require_read(case_id)
+    return await st.catalogue.record(case_id, "ieeg", ieeg_id)
+
+
+@router.get("/{ieeg_id}")
+async def get_recording(
+    case_id: str, ieeg_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+) -> dict[str, Any]:
+    return await _record(st, who, case_id, ieeg_id)
+
+
+@router.delete("/{ieeg_id}", status_code=204)
+async def delete_recording(
+    case_id: str, ieeg_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+) -> None:
+    await _record(st, who, case_id, ieeg_id)
+    who.require_role(Role.ADMIN)
+    await st.catalogue.remove_record(case_id, "ieeg", ieeg_id)
+    await anyio.to_thread.run_sync(st.store.discard, st.store.record_dir(case_id, "ieeg", ieeg_id))
+
+
+def _channels(record: dict[str, Any], spec: str | None) -> list[int]:
+    if not spec:
+        return list(range(len(record["channels"])))
+    index = {c["name"].lower(): c["index"] for c in record["channels"]}
+    cols = []
+    for name in (n.strip() for n in spec.split(",") if n.strip()):
+        if name.lower() not in index:
+            raise InvalidRequest("unknown_channel", f"channel {name!r} is not in this recording")
+        cols.append(index[name.lower()])
+    if len(cols) > MAX_CHANNELS:
+        raise InvalidRequest("too_many_channels", f"{len(cols)} channels asked for; at most {MAX_CHANNELS} per request")
+    return cols
+
+
+def _window(record: dict[str, Any], t0: float | None, t1: float | None) -> tuple[float, float]:
+    start = 0.0 if t0 is None else t0
+    end = record["duration_s"] if t1 is None else min(t1, record["duration_s"])
+    if not 0 <= start < end:
+        raise InvalidRequest(
+            "bad_window", f"t0={start:g} s and t1={end:g} s do not make a window inside 0–{record['duration_s']:g} s"
+        )
+    return start, end
+
+
+@router.get("/{ieeg_id}/features")
+async def get_features(
+    case_id: str,
+    ieeg_id: str,
+    request: Request,
+    feature: str = Query("hg_power", description="line_length or hg_power"),
+    t0: float | None = Query(None, ge=0),
+    t1: float | None = Query(None, ge=0),
+    channels: str | None = Query(None, description="comma-separated channel names (default all)"),
+    max_points: int = Query(1000, ge=1, le=MAX_POINTS),
+    format: str = Query(
+        "json", pattern="^(json|npy)$", description="json (max per bucket) or npy (every frame, float16)"
+    ),
+    who: Principal = Depends(principal),
+    st: State = Depends(state),
+) -> Response:
+    """Feature series at the display rate for the time bar (json) or for render workers (npy)."""
+    record = await _record(st, who, case_id, ieeg_id)
+    if feature not in record["features"]["names"]:
+        raise InvalidRequest(
+            "unknown_feature",
+            f"feature {feature!r} is not available; this recording has {', '.join(record['features']['names'])}",
+        )
+    folder = st.store.record_dir(case_id, "ieeg", ieeg_id)
+    rate = record["features"]["rate_hz"]
+    if format == "npy" and t0 is None and t1 is None and channels is None:
+        etag = f'"{ieeg_id}-{feature}"'
+        if (cached := not_modified(request, etag)) is not None:
+            return cached
+        return FileResponse(
+            feature_path(folder, feature),
+            media_type="application/x-npy",
+            headers={"ETag": etag, "Cache-Control": IMMUTABLE},
+        )
+    start, end = _window(record, t0, t1)
+    cols = _channels(record, channels)
+
+    def compute() -> Response:
+        values = np.load(feature_path(folder, feature), mmap_mode="r")
+        f0, f1 = int(start * rate), max(int(np.ceil(end * rate)), int(start * rate) + 1)
+        part = np.asarray(values[f0:f1][:, cols], dtype=np.float32)
+        if format == "npy":
+            buf = io.BytesIO()
+            np.save(buf, part.astype(np.float16))
+            return Response(buf.getvalue(), media_type="application/x-npy")
+        n = part.shape[0]
+        edges = np.unique(np.linspace(0, n, min(max_points, n) + 1).astype(np.intp)[:-1])
+        reduced = np.maximum.reduceat(part, edges, axis=0) if n else part
+        return JSONResponse({
+            "feature": feature, "rate_hz": rate, "start_s": f0 / rate, "step_s": n / len(edges) / rate if n else 0,
+            "reduce": "max", "channels": [record["channels"][c]["name"] for c in cols],
+            "values": reduced.T.round(3).tolist(),
+        })  # fmt: skip
+
+    return await anyio.to_thread.run_sync(compute)
+
+
+@router.get("/{ieeg_id}/signal")
+async def get_signal(
+    case_id: str,
+    ieeg_id: str,
+    channels: str = Query(description="comma-separated channel names"),
+    t0: float | None = Query(None, ge=0),
+    t1: float | None = Query(None, ge=0),
+    max_points: int = Query(2000, ge=2, le=MAX_POINTS),
+    who: Principal = Depends(principal),
+    st: State = Depends(state),
+) -> dict[str, Any]:
+    """Raw traces (µV) for the trace strip: every sample if they fit in max_points, else min/max per bucket."""
+    record = await _record(st, who, case_id, ieeg_id)
+    start, end = _window(record, t0, t1)
+    cols = _channels(record, channels)
+    folder = st.store.record_dir(case_id, "ieeg", ieeg_id)
+
+    def compute() -> dict[str, Any]:
+        data = np.load(folder / "signal.npy", mmap_mode="r")
+        out = signal.decimate(data, load_levels(folder), record["sampling_rate_hz"], cols, start, end, max_points)
+        return {"channels": [record["channels"][c]["name"] for c in cols], "units": "µV", "t0": start, "t1": end} | out
+
+    return await anyio.to_thread.run_sync(compute)
