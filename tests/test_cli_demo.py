@@ -16,6 +16,7 @@ import httpx
 import nibabel as nib
 import numpy as np
 import pytest
+from ieeggen import Recording, noise, shaft
 
 ROOT = Path(__file__).resolve().parents[1]
 ADMIN = "cli-test-admin-token-0123456789"
@@ -80,6 +81,12 @@ def test_cli_imports_a_folder_into_a_new_case(service: str, tmp_path: Path) -> N
     pair.header.set_sform(np.eye(4), 2)
     nib.save(pair, folder / "pair.hdr")
     (folder / "broken.nii").write_bytes(b"not a nifti at all" * 30)
+    rec = Recording(
+        electrodes=shaft("LA", (-20.0, -5.0, -15.0), (-1, 0, 0), 4),
+        signals={f"LA{i}": noise(4, i) for i in range(1, 5)},
+    )
+    rec.coordsystem |= {"IntendedFor": "bids::sub-01/anat/sub-01_T1w.nii.gz"}
+    rec.write(folder / "ieeg", prefix="sub-01_task-rest")
     done = stereotax("import", str(folder), "--label", "CLI study", url=service)
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout)
@@ -89,12 +96,17 @@ def test_cli_imports_a_folder_into_a_new_case(service: str, tmp_path: Path) -> N
         "anat/sub-01_ct.nii": "imported",
         "pair.hdr": "imported",
         "broken.nii": "refused",
+        "ieeg/sub-01_task-rest_ieeg.edf": "imported",
     }
     assert "not_nifti" in next(f["error"] for f in out["files"] if f["file"] == "broken.nii")
     assert "refused" in done.stderr
     case = httpx.get(f"{service}/api/v1/cases/{out['case']['id']}", headers={"Authorization": f"Bearer {ADMIN}"}).json()
     assert case["label"] == "CLI study"
     assert sorted(v["modality"] for v in case["volumes"]) == ["CT", "MR", "MR"]
+    t1 = next(v for v in case["volumes"] if v["source"]["bids_name"] == "sub-01_T1w.nii.gz")
+    (ieeg,) = case["ieeg"]
+    assert ieeg["space_volume_id"] == t1["id"], "IntendedFor named the T1"
+    assert [e["channels"] for e in ieeg["electrodes"]] == [["LA1"], ["LA2"], ["LA3"], ["LA4"]]
 
 
 def test_cli_token_commands(service: str) -> None:

@@ -36,11 +36,17 @@ class Catalogue:
     def _index(self) -> str:
         return f"{self._p}:cases"
 
-    async def create_case(self, label: str, created_by: str) -> dict[str, Any]:
+    async def create_case(self, label: str, created_by: str, description: str | None = None) -> dict[str, Any]:
         label = label.strip()
         if not 1 <= len(label) <= 200:
             raise InvalidRequest("bad_label", "label must be 1 to 200 characters")
-        case: dict[str, Any] = {"id": new_id(), "label": label, "created_at": time.time(), "created_by": created_by}
+        case: dict[str, Any] = {
+            "id": new_id(),
+            "label": label,
+            "created_at": time.time(),
+            "created_by": created_by,
+            "description": description,
+        }
         async with self._r.pipeline(transaction=True) as pipe:
             pipe.set(self._case(case["id"]), json.dumps(case))
             pipe.zadd(self._index, {str(case["id"]): float(case["created_at"])})

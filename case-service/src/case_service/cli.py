@@ -22,6 +22,8 @@ import httpx
 from rich.console import Console
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn, TransferSpeedColumn
 
+from .bidsfolder import RecordingFiles, find_recordings
+
 NIFTI_SUFFIXES = (".nii", ".nii.gz", ".hdr")
 console = Console(stderr=True)
 
@@ -108,6 +110,17 @@ class Client:
         progress.update(task, completed=item.size)
         return response
 
+    def upload_recording(self, case_id: str, rec: RecordingFiles, progress: Progress) -> httpx.Response:
+        total = sum(p.stat().st_size for p in rec.files)
+        task = progress.add_task(rec.key, total=total)
+        with ExitStack() as stack:
+            files: list[tuple[str, Any]] = [
+                ("files", (p.name, _Progressed(stack.enter_context(p.open("rb")), progress, task))) for p in rec.files
+            ]
+            response = self.http.post(f"/api/v1/cases/{case_id}/ieeg", files=files, data={"label": rec.key})
+        progress.update(task, completed=total)
+        return response
+
 
 class CliError(Exception):
     """A failure to report in one line and exit 1."""
@@ -122,15 +135,22 @@ def _detail(r: httpx.Response) -> str:
 
 
 def import_folder(
-    client: Client, folder: Path, label: str | None, modality: str | None, frame: int | None = None
+    client: Client,
+    folder: Path,
+    label: str | None,
+    modality: str | None,
+    frame: int | None = None,
+    description: str | None = None,
 ) -> dict[str, Any]:
-    """Create a case and import every NIfTI file of ``folder``; returns the case with a per-file report."""
+    """Create a case from a folder: every NIfTI file, then every BIDS iEEG recording; returns a per-file report."""
     if not folder.is_dir():
         raise CliError(f"{folder} is not a folder")
     items = find_volumes(folder)
+    recordings = find_recordings(folder)
     if not items:
         raise CliError(f"no NIfTI files (.nii, .nii.gz, .hdr/.img) found under {folder}")
-    case = client.call("POST", "/api/v1/cases", json={"label": label or folder.name})
+    body = {"label": label or folder.name} | ({"description": description} if description else {})
+    case = client.call("POST", "/api/v1/cases", json=body)
     results = []
     columns = (
         TextColumn("{task.description}"),
@@ -160,6 +180,17 @@ def import_folder(
             else:
                 results.append({"file": rel, "status": "refused", "error": _detail(r)})
                 progress.console.print(f"  [red]refused[/] {rel}: {_detail(r)}")
+        for rec in recordings:
+            r = client.upload_recording(case["id"], rec, progress)
+            rel = str(rec.files[0].relative_to(folder))
+            if r.status_code == 201:
+                ieeg = r.json()
+                results.append({"file": rel, "status": "imported", "ieeg_id": ieeg["id"], "warnings": ieeg["warnings"]})
+                for w in ieeg["warnings"]:
+                    progress.console.print(f"  [yellow]warning[/] {rel}: {w['message']}")
+            else:
+                results.append({"file": rel, "status": "refused", "error": _detail(r)})
+                progress.console.print(f"  [red]refused[/] {rel}: {_detail(r)}")
     return {"case": case, "files": results}
 
 
@@ -175,7 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    imp = sub.add_parser("import", help="import a folder of NIfTI files into a new case")
+    imp = sub.add_parser(
+        "import", help="import a folder (NIfTI files; a BIDS subject folder with its iEEG) into a new case"
+    )
     imp.add_argument("folder", type=Path)
     imp.add_argument("--label", help="case label (default: the folder name)")
     imp.add_argument("--modality", choices=["CT", "MR", "PET", "OTHER"], help="default: guessed from each file name")

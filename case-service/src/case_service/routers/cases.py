@@ -18,6 +18,7 @@ router = APIRouter(prefix="/api/v1/cases", tags=["cases"])
 
 class CaseIn(BaseModel):
     label: str = Field(min_length=1, max_length=200)
+    description: str | None = Field(None, max_length=4000, description="free text, e.g. where each part came from")
 
 
 async def case_view(st: State, case_id: str) -> dict[str, Any]:
@@ -30,7 +31,7 @@ async def case_view(st: State, case_id: str) -> dict[str, Any]:
 @router.post("", status_code=201)
 async def create_case(body: CaseIn, who: Principal = Depends(principal), st: State = Depends(state)) -> dict[str, Any]:
     who.require_role(Role.ADMIN, Role.IMPORTER)
-    case = await st.catalogue.create_case(body.label, created_by=who.name)
+    case = await st.catalogue.create_case(body.label, created_by=who.name, description=body.description)
     await st.tokens.grant_case(who, case["id"])
     return case | {"volumes": [], "ieeg": []}
 
