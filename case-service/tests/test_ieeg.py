@@ -178,6 +178,7 @@ def test_edf_identification_is_nowhere(client: TestClient, case_id: str, t1: dic
     dropped = " | ".join(body["deidentification"]["dropped"])
     assert "EDF patient identification" in dropped
     assert "recording start date" in dropped
+    assert "subject information parsed from the file (" in dropped
     assert "1 annotation(s)" in dropped
     needles = ["Jane", "Doe", "MRN4711", "StMary", "TechSmith", "1961", "2024-02-29", "29-FEB-2024"]
     for f in settings.data_dir.rglob("*"):
@@ -224,7 +225,7 @@ def test_features_on_known_sines(client: TestClient, case_id: str, t1: dict[str,
     npy = client.get(base, params={"feature": "hg_power", "format": "npy"})
     arr = np.load(__import__("io").BytesIO(npy.content))
     assert arr.dtype == np.float16
-    assert arr.shape == (1000, 3)
+    assert arr.shape == (3, 1000), "channels × frames"
 
 
 def test_signal_window_is_bounded_and_exact(

@@ -25,7 +25,7 @@ from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeR
 from .bidsfolder import RecordingFiles, find_recordings
 
 NIFTI_SUFFIXES = (".nii", ".nii.gz", ".hdr")
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # long lines stay whole (logs, tests, copy-paste)
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,7 @@ class Client:
         return r.json() if r.content else None
 
     def upload(
-        self, case_id: str, item: Upload, modality: str, progress: Progress, frame: int | None
+        self, case_id: str, item: Upload, modality: str, progress: Progress, frame: int | None, label: str | None = None
     ) -> httpx.Response:
         task = progress.add_task(item.path.name, total=item.size)
         with ExitStack() as stack:
@@ -106,18 +106,21 @@ class Client:
                     _Progressed(stack.enter_context(item.image.open("rb")), progress, task),
                 )
             data = {"modality": modality} | ({"frame": str(frame)} if frame is not None else {})
+            data |= {"label": label} if label else {}
             response = self.http.post(f"/api/v1/cases/{case_id}/volumes", files=files, data=data)
         progress.update(task, completed=item.size)
         return response
 
-    def upload_recording(self, case_id: str, rec: RecordingFiles, progress: Progress) -> httpx.Response:
+    def upload_recording(
+        self, case_id: str, rec: RecordingFiles, progress: Progress, label: str | None = None
+    ) -> httpx.Response:
         total = sum(p.stat().st_size for p in rec.files)
         task = progress.add_task(rec.key, total=total)
         with ExitStack() as stack:
             files: list[tuple[str, Any]] = [
                 ("files", (p.name, _Progressed(stack.enter_context(p.open("rb")), progress, task))) for p in rec.files
             ]
-            response = self.http.post(f"/api/v1/cases/{case_id}/ieeg", files=files, data={"label": rec.key})
+            response = self.http.post(f"/api/v1/cases/{case_id}/ieeg", files=files, data={"label": label or rec.key})
         progress.update(task, completed=total)
         return response
 
@@ -141,6 +144,7 @@ def import_folder(
     modality: str | None,
     frame: int | None = None,
     description: str | None = None,
+    labels: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """Create a case from a folder: every NIfTI file, then every BIDS iEEG recording; returns a per-file report."""
     if not folder.is_dir():
@@ -162,8 +166,8 @@ def import_folder(
     with Progress(*columns, console=console, transient=False) as progress:
         for item in items:
             mod = modality or guess_modality(item.path)
-            r = client.upload(case["id"], item, mod, progress, frame)
             rel = str(item.path.relative_to(folder))
+            r = client.upload(case["id"], item, mod, progress, frame, (labels or {}).get(rel))
             if r.status_code == 201:
                 vol = r.json()
                 results.append(
@@ -181,8 +185,8 @@ def import_folder(
                 results.append({"file": rel, "status": "refused", "error": _detail(r)})
                 progress.console.print(f"  [red]refused[/] {rel}: {_detail(r)}")
         for rec in recordings:
-            r = client.upload_recording(case["id"], rec, progress)
             rel = str(rec.files[0].relative_to(folder))
+            r = client.upload_recording(case["id"], rec, progress, (labels or {}).get(rel))
             if r.status_code == 201:
                 ieeg = r.json()
                 results.append({"file": rel, "status": "imported", "ieeg_id": ieeg["id"], "warnings": ieeg["warnings"]})

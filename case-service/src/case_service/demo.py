@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -16,10 +15,30 @@ import httpx
 from stereotax_proto.redis_server import RedisServer
 
 from .cli import Client, console, import_folder
+from .demo_case import COLIN27, build_demo_subject
 from .settings import DEV_ADMIN_TOKEN
 
-DEMO_MRI = Path("/usr/share/mricron/templates/ch2.nii.gz")  # Colin27 T1 with skull (Debian mricron-data)
-DEMO_LABEL = "Demo: Colin27 T1 (real head MRI)"
+DEMO_MRI = COLIN27  # Colin27 T1 with skull (Debian mricron-data)
+DEMO_LABEL = "Demo: real T1 (Colin27) with synthetic CT and synthetic sEEG seizure"
+DEMO_VERSION = "1"  # bump when the generator's output changes, so an old cached subject is rebuilt
+PART_LABELS = {
+    "anat/sub-demo_T1w.nii.gz": "T1 (real: Colin27)",
+    "anat/sub-demo_ct.nii.gz": "CT (synthetic, derived from the T1)",
+    "ieeg/sub-demo_task-seizure_ieeg.edf": "sEEG seizure (synthetic)",
+}
+
+
+def demo_subject(home: Path) -> tuple[Path, str]:
+    """The demo BIDS subject folder (built once, about 15 s) and its provenance text."""
+    root = home / "bids"
+    stamp = root / ".stereotax-demo"
+    if not stamp.exists() or stamp.read_text().splitlines()[0] != DEMO_VERSION:
+        shutil.rmtree(root, ignore_errors=True)
+        console.print("building the demo subject (real T1, synthetic CT and sEEG; about 15 s) …")
+        subject = build_demo_subject(root)
+        provenance = "\n".join(f"{k}: {v}" for k, v in subject.provenance.items() if k != "seconds")
+        stamp.write_text(f"{DEMO_VERSION}\n{provenance}\n")
+    return root / "sub-demo", stamp.read_text().split("\n", 1)[1].strip()
 
 
 def _wait_healthy(url: str, proc: subprocess.Popen[bytes], timeout: float = 30) -> None:
@@ -68,15 +87,18 @@ def run_demo(port: int, once: bool) -> int:
         client = Client(url, env["STEREOTAX_ADMIN_TOKEN"])
         case = next((c for c in client.call("GET", "/api/v1/cases") if c["label"] == DEMO_LABEL), None)
         if case is None:
-            with tempfile.TemporaryDirectory() as tmp:
-                shutil.copy(DEMO_MRI, Path(tmp) / "ch2_T1w.nii.gz")
-                case = import_folder(client, Path(tmp), DEMO_LABEL, "MR")["case"]
+            subject, provenance = demo_subject(home)
+            case = import_folder(client, subject, DEMO_LABEL, None, description=provenance, labels=PART_LABELS)["case"]
         full = client.call("GET", f"/api/v1/cases/{case['id']}")
-        vol = full["volumes"][0]
         console.print(f"\n[bold]Stereotax demo[/] — case service at {url} (API docs: {url}/docs)")
         console.print(f"  case {full['id']}: {full['label']}")
-        console.print(f"  volume {vol['id']}: {vol['modality']} {'×'.join(map(str, vol['shape']))} {vol['dtype']}, "
-                      f"{'×'.join(f'{s:g}' for s in vol['spacing_mm'])} mm, geometry from {vol['geometry_source']}")  # fmt: skip
+        for vol in full["volumes"]:
+            console.print(f"  volume {vol['id']}: {vol['label']} — {vol['modality']} {'×'.join(map(str, vol['shape']))} "
+                          f"{vol['dtype']}, {'×'.join(f'{s:g}' for s in vol['spacing_mm'])} mm, geometry from {vol['geometry_source']}")  # fmt: skip
+        for rec in full["ieeg"]:
+            onset = next((e["onset_s"] for e in rec["events"] if "onset" in e["label"]), None)
+            console.print(f"  iEEG {rec['id']}: {rec['label']} — {len(rec['electrodes'])} contacts, {rec['duration_s']:.0f} s, "
+                          f"seizure onset at {onset} s")  # fmt: skip
         console.print(f"  admin token (dev mode): {env['STEREOTAX_ADMIN_TOKEN']}")
         console.print(
             f"  try: curl -H 'Authorization: Bearer {env['STEREOTAX_ADMIN_TOKEN']}' {url}/api/v1/cases/{full['id']}"

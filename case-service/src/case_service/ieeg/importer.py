@@ -159,7 +159,7 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
             "description": {k: signal.FEATURE_DOC[k] for k in stored.features},
             "normalisation": stored.feature_stats,
             "dtype": "float16",
-            "layout": "frames × channels (channel order of 'channels')",
+            "layout": "channels × frames (row i is channels[i]; frame k covers k/rate_hz to (k+1)/rate_hz s)",
         },
         "warnings": report.warnings,
         "checks": [c.public() for c in report.checks],
@@ -189,8 +189,8 @@ def _drop_identifying(raw: Any, edf: bool, report: Report) -> None:
     if edf:
         report.drop("EDF patient identification field")
         report.drop("EDF recording identification field")
-    subject = raw.info.get("subject_info") or {}
-    if subject:
+    subject = {k: v for k, v in (raw.info.get("subject_info") or {}).items() if v not in (None, "", "X", "x", 0)}
+    if subject:  # EDF's "X" placeholders for unknown fields are not information
         report.drop(f"subject information parsed from the file ({', '.join(sorted(subject))})")
     if raw.info.get("meas_date") is not None:
         report.drop("recording start date and time")

@@ -7,6 +7,7 @@ a 2-hour, 128-channel recording), whatever the recording length.
 from __future__ import annotations
 
 import configparser
+import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,32 +78,71 @@ class Stored:
     features: list[str] = field(default_factory=list)
 
 
-class _MinMax:
-    """Block min/max of a stream, carrying incomplete blocks from chunk to chunk."""
+class _Npy:
+    """An .npy file of known shape written row block by row block: no memory map, so written pages never
+    count against the import's resident memory."""
 
-    def __init__(self, n_ch: int, factor: int) -> None:
+    def __init__(self, path: Path, shape: tuple[int, ...], dtype: str = "<f4") -> None:
+        self.f = path.open("wb")
+        self.dtype = np.dtype(dtype)
+        np.lib.format.write_array_header_2_0(self.f, {"descr": dtype, "fortran_order": False, "shape": shape})
+        self.offset = self.f.tell()
+        self.path = path
+
+    def append(self, rows: npt.NDArray[Any]) -> None:
+        self.f.write(np.ascontiguousarray(rows, dtype=self.dtype).tobytes())
+
+    def put(self, data: npt.NDArray[Any], byte_offset: int) -> None:
+        os.pwrite(self.f.fileno(), np.ascontiguousarray(data, dtype=self.dtype).tobytes(), self.offset + byte_offset)
+
+    def close(self) -> None:
+        self.f.close()
+
+
+class _MinMax:
+    """Block min/max of a sample stream written as it comes, carrying incomplete blocks between chunks."""
+
+    def __init__(self, path: Path, n: int, n_ch: int, factor: int) -> None:
         self.factor = factor
         self.pending = np.empty((0, n_ch), np.float32)
-        self.blocks: list[F32] = []
+        self.out = _Npy(path, (-(-n // factor), n_ch, 2))
 
     def push(self, x: F32, final: bool = False) -> None:
         data = np.concatenate([self.pending, x]) if self.pending.size else x
         n_full = (data.shape[0] // self.factor) * self.factor
         if n_full:
             b = data[:n_full].reshape(-1, self.factor, data.shape[1])
-            self.blocks.append(np.stack([b.min(axis=1), b.max(axis=1)], axis=-1))
+            self.out.append(np.stack([b.min(axis=1), b.max(axis=1)], axis=-1))
         rest = data[n_full:]
         if final and rest.shape[0]:
-            self.blocks.append(np.stack([rest.min(axis=0), rest.max(axis=0)], axis=-1)[None])
+            self.out.append(np.stack([rest.min(axis=0), rest.max(axis=0)], axis=-1)[None])
             rest = rest[:0]
         self.pending = rest.copy()
+        if final:
+            self.out.close()
 
-    def result(self) -> F32:
-        return np.concatenate(self.blocks) if self.blocks else np.empty((0, self.pending.shape[1], 2), np.float32)
+
+def _coarser(fine_path: Path, out_path: Path, ratio: int) -> None:
+    """The next min/max level from the previous one, read in slices."""
+    fine = np.load(fine_path, mmap_mode="r")
+    out = _Npy(out_path, (-(-fine.shape[0] // ratio), fine.shape[1], 2))
+    step = ratio * 1024
+    for i in range(0, fine.shape[0], step):
+        part = np.asarray(fine[i : i + step])
+        edges = np.arange(0, part.shape[0], ratio)
+        out.append(
+            np.stack([np.minimum.reduceat(part[..., 0], edges), np.maximum.reduceat(part[..., 1], edges)], axis=-1)
+        )
+    out.close()
+    del fine
 
 
 def stream(raw: Any, out: Path, report: Report) -> Stored:
-    """Read the recording chunk by chunk; write signal.npy, minmax levels and feature files into ``out``."""
+    """Read the recording chunk by chunk; write signal.npy, minmax levels and feature files into ``out``.
+
+    Memory holds one chunk (10 s × channels) and one channel's feature series; everything else goes to
+    disk as it is computed.
+    """
     sfreq = float(raw.info["sfreq"])
     n = int(raw.n_times)
     names = list(raw.ch_names)
@@ -125,83 +165,96 @@ def stream(raw: Any, out: Path, report: Report) -> Stored:
             )
         )
     sos = sps.butter(4, HIGH_GAMMA, btype="bandpass", fs=sfreq, output="sos") if hg else None
-    zi: npt.NDArray[np.float64] | None = None
-    line = np.empty((n_frames, n_ch), np.float32)
-    power = np.empty((n_frames, n_ch), np.float32) if hg else None
-    levels = [_MinMax(n_ch, f) for f in MINMAX_FACTORS[:1]]
-    prev: npt.NDArray[np.float64] | None = None
+    features = ["line_length", *(["hg_power"] if hg else [])]
+    # Feature values go to channel-major scratch files: normalising then reads one channel contiguously.
+    scratch = {name: _Npy(out / f"_raw_{name}.npy", (n_ch, n_frames)) for name in features}
+    fine = _MinMax(out / f"minmax{MINMAX_FACTORS[0]}.npy", n, n_ch, MINMAX_FACTORS[0])
     peak = np.zeros(n_ch)
-
-    with (out / "signal.npy").open("wb") as f:
-        np.lib.format.write_array_header_2_0(f, {"descr": "<f4", "fortran_order": False, "shape": (n, n_ch)})
-        start = 0
-        for k0 in range(0, n_frames, CHUNK_FRAMES):
-            k1 = min(k0 + CHUNK_FRAMES, n_frames)
-            stop = int(bounds[k1]) if k1 < n_frames else n  # the last chunk takes the tail samples too
-            try:
-                x = raw.get_data(start=start, stop=stop, verbose="error") * 1e6  # volts → µV, (n_ch, samples)
-            except Exception as exc:  # a failure mid-file: truncated or damaged
-                report.refuse("bad_signal_data", f"the signal cannot be read at {start / sfreq:.1f} s: {_short(exc)}")
-            if not np.all(np.isfinite(x)):
-                x = np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
-            np.maximum(peak, np.abs(x).max(axis=1), out=peak)
-            block = np.ascontiguousarray(x.T, dtype=np.float32)
-            f.write(block.tobytes())
-            levels[0].push(block, final=stop == n)
-            rel = (bounds[k0:k1] - start).astype(np.intp)
-            with_prev = np.concatenate([prev, x], axis=1) if prev is not None else np.concatenate([x[:, :1], x], axis=1)
-            diffs = np.abs(np.diff(with_prev, axis=1))
-            counts = np.diff(np.append(rel, bounds[k1] - start if k1 < n_frames else x.shape[1]))
-            line[k0:k1] = (np.add.reduceat(diffs, rel, axis=1) / counts).T[: k1 - k0]
-            if sos is not None and power is not None:
-                if zi is None:
-                    zi = sps.sosfilt_zi(sos)[:, None, :] * x[:, :1][None, :, :]
-                y, zi = sps.sosfilt(sos, x, axis=1, zi=zi)
-                p = np.add.reduceat(y * y, rel, axis=1) / counts
-                power[k0:k1] = np.log10(p + 1e-6).T[: k1 - k0]
-            prev = x[:, -1:]
-            start = stop
-    fine = levels[0].result()
-    np.save(out / f"minmax{MINMAX_FACTORS[0]}.npy", fine)
-    ratio = MINMAX_FACTORS[1] // MINMAX_FACTORS[0]
-    coarse = _MinMax(n_ch, ratio)
-    coarse.push(fine[..., 0], final=True)
-    coarse_max = _MinMax(n_ch, ratio)
-    coarse_max.push(fine[..., 1], final=True)
-    np.save(
+    trace = _Npy(out / "signal.npy", (n, n_ch))
+    try:
+        _chunks(raw, report, n, n_ch, n_frames, bounds, sos, trace, fine, scratch, peak)
+    except BaseException:
+        for f in (trace, fine.out, *scratch.values()):
+            f.close()
+        raise
+    trace.close()
+    _coarser(
+        out / f"minmax{MINMAX_FACTORS[0]}.npy",
         out / f"minmax{MINMAX_FACTORS[1]}.npy",
-        np.stack([coarse.result()[..., 0], coarse_max.result()[..., 1]], axis=-1),
+        MINMAX_FACTORS[1] // MINMAX_FACTORS[0],
     )
 
     stored = Stored(n_samples=n, sfreq=sfreq, names=names, max_abs_uv=peak.tolist())
-    for name, values in (("line_length", line), ("hg_power", power)):
-        if values is None:
-            continue
-        med, mad = _normalise(values)
-        with np.errstate(under="ignore"):  # z-scores below float16's smallest normal simply become 0
-            np.save(out / f"feature_{name}.npy", values.astype(np.float16))
+    for name in features:
+        scratch[name].close()
+        header = scratch[name].offset
+        final = _Npy(out / f"feature_{name}.npy", (n_ch, n_frames), "<f2")
+        meds, mads = [], []
+        for c in range(n_ch):
+            # Plain reads, not a memory map: mapped pages would count as resident for the whole pass.
+            col = np.fromfile(out / f"_raw_{name}.npy", dtype="<f4", count=n_frames, offset=header + c * n_frames * 4)
+            med, mad = _normalise(col)
+            with np.errstate(under="ignore"):  # z-scores below float16's smallest normal simply become 0
+                final.append(col)
+            meds.append(med)
+            mads.append(mad)
+        final.close()
+        (out / f"_raw_{name}.npy").unlink()
         stored.features.append(name)
-        stored.feature_stats[name] = {"median": med, "mad": mad}
+        stored.feature_stats[name] = {"median": meds, "mad": mads}
     return stored
 
 
-def _normalise(values: F32) -> tuple[list[float], list[float]]:
-    """Robust z-score per channel in place: (v − median) / (1.4826 · MAD); flat channels get 0."""
-    meds, mads = [], []
-    for c in range(values.shape[1]):
-        col = values[:, c]
-        med = float(np.median(col))
-        mad = float(np.median(np.abs(col - med)))
-        scale = MAD_TO_SD * mad
-        if scale > 0:
-            col -= med
-            col /= scale
-        else:
-            col[:] = 0.0
-        np.clip(col, -60000.0, 60000.0, out=col)  # float16 range
-        meds.append(med)
-        mads.append(mad)
-    return meds, mads
+def _chunks(raw: Any, report: Report, n: int, n_ch: int, n_frames: int, bounds: npt.NDArray[np.int64], sos: Any,
+            trace: _Npy, fine: _MinMax, scratch: dict[str, _Npy], peak: npt.NDArray[np.float64]) -> None:  # fmt: skip
+    """The streaming loop: 10 s of every channel at a time, filter state carried across chunks."""
+    sfreq = float(raw.info["sfreq"])
+    zi: npt.NDArray[np.float64] | None = None
+    prev: npt.NDArray[np.float64] | None = None
+    start = 0
+    for k0 in range(0, n_frames, CHUNK_FRAMES):
+        k1 = min(k0 + CHUNK_FRAMES, n_frames)
+        stop = int(bounds[k1]) if k1 < n_frames else n  # the last chunk takes the tail samples too
+        try:
+            x = raw.get_data(start=start, stop=stop, verbose="error") * 1e6  # volts → µV, (n_ch, samples)
+        except Exception as exc:  # a failure mid-file: truncated or damaged
+            report.refuse("bad_signal_data", f"the signal cannot be read at {start / sfreq:.1f} s: {_short(exc)}")
+        if not np.all(np.isfinite(x)):
+            x = np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
+        np.maximum(peak, np.abs(x).max(axis=1), out=peak)
+        block = np.ascontiguousarray(x.T, dtype=np.float32)
+        trace.append(block)
+        fine.push(block, final=stop == n)
+        rel = (bounds[k0:k1] - start).astype(np.intp)
+        with_prev = np.concatenate([prev if prev is not None else x[:, :1], x], axis=1)
+        counts = np.diff(np.append(rel, bounds[k1] - start if k1 < n_frames else x.shape[1]))
+        line = np.add.reduceat(np.abs(np.diff(with_prev, axis=1)), rel, axis=1) / counts
+        offset = k0 * 4
+        for c in range(n_ch):
+            scratch["line_length"].put(line[c], (c * n_frames) * 4 + offset)
+        if sos is not None:
+            if zi is None:
+                zi = sps.sosfilt_zi(sos)[:, None, :] * x[:, :1][None, :, :]
+            y, zi = sps.sosfilt(sos, x, axis=1, zi=zi)
+            power = np.log10(np.add.reduceat(y * y, rel, axis=1) / counts + 1e-6)
+            for c in range(n_ch):
+                scratch["hg_power"].put(power[c], (c * n_frames) * 4 + offset)
+        prev = x[:, -1:]
+        start = stop
+
+
+def _normalise(col: F32) -> tuple[float, float]:
+    """Robust z-score of one channel in place: (v − median) / (1.4826 · MAD); a flat channel becomes 0."""
+    med = float(np.median(col))
+    mad = float(np.median(np.abs(col - med)))
+    scale = MAD_TO_SD * mad
+    if scale > 0:
+        col -= med
+        col /= scale
+    else:
+        col[:] = 0.0
+    np.clip(col, -60000.0, 60000.0, out=col)  # float16 range
+    return med, mad
 
 
 def decimate(signal: npt.NDArray[Any], levels: dict[int, npt.NDArray[Any]], sfreq: float, cols: list[int],

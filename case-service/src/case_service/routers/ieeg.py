@@ -171,18 +171,18 @@ async def get_features(
     def compute() -> Response:
         values = np.load(feature_path(folder, feature), mmap_mode="r")
         f0, f1 = int(start * rate), max(int(np.ceil(end * rate)), int(start * rate) + 1)
-        part = np.asarray(values[f0:f1][:, cols], dtype=np.float32)
+        part = np.asarray(values[cols, f0:f1], dtype=np.float32)  # channels × frames
         if format == "npy":
             buf = io.BytesIO()
             np.save(buf, part.astype(np.float16))
             return Response(buf.getvalue(), media_type="application/x-npy")
-        n = part.shape[0]
+        n = part.shape[1]
         edges = np.unique(np.linspace(0, n, min(max_points, n) + 1).astype(np.intp)[:-1])
-        reduced = np.maximum.reduceat(part, edges, axis=0) if n else part
+        reduced = np.maximum.reduceat(part, edges, axis=1) if n else part
         return JSONResponse({
             "feature": feature, "rate_hz": rate, "start_s": f0 / rate, "step_s": n / len(edges) / rate if n else 0,
             "reduce": "max", "channels": [record["channels"][c]["name"] for c in cols],
-            "values": reduced.T.round(3).tolist(),
+            "values": reduced.round(3).tolist(),
         })  # fmt: skip
 
     return await anyio.to_thread.run_sync(compute)
