@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import logging
+from pathlib import Path
 from typing import Any, BinaryIO
 
 import anyio
@@ -12,15 +13,14 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import FileResponse, JSONResponse
 from starlette.datastructures import UploadFile
 
-from stereotax_proto.auth import Principal, Role
+from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest
 
 from ..catalogue import new_id
 from ..deps import State, principal, state
 from ..ieeg import signal
 from ..ieeg.importer import IeegRequest, feature_path, import_ieeg, load_levels
-from ..store import write_json
-from ..trim import release_memory
+from ..records import delete_record, import_record, list_records, visible_record
 from .volumes import IMMUTABLE, not_modified
 
 router = APIRouter(prefix="/api/v1/cases/{case_id}/ieeg", tags=["ieeg"])
@@ -51,27 +51,13 @@ async def import_recording(
         volumes = await st.catalogue.records(case_id, "volumes")
         req = IeegRequest(space_volume_id=fields.get("space_volume_id") or None, label=fields.get("label"))
         ieeg_id = new_id()
-        staged = st.store.staging()
-        try:
-            async with st.import_limiter:
-                record = await anyio.to_thread.run_sync(
-                    lambda: import_ieeg(
-                        uploads, req, volumes, staged, ieeg_id=ieeg_id, case_id=case_id, created_by=who.name
-                    )
-                )
-            await anyio.to_thread.run_sync(release_memory)
-            await anyio.to_thread.run_sync(write_json, staged / "record.json", record)
-            final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, "ieeg", ieeg_id)
-        except BaseException:
-            await anyio.to_thread.run_sync(st.store.discard, staged)
-            raise
+
+        def work(staged: Path) -> dict[str, Any]:
+            return import_ieeg(uploads, req, volumes, staged, ieeg_id=ieeg_id, case_id=case_id, created_by=who.name)
+
+        record = await import_record(st, case_id, "ieeg", ieeg_id, work)
     finally:
         await form.close()
-    try:
-        await st.catalogue.add_record(case_id, "ieeg", record)
-    except BaseException:
-        await anyio.to_thread.run_sync(st.store.discard, final)
-        raise
     log.info("case %s: iEEG %s imported by %s", case_id, ieeg_id, who.name)
     return record
 
@@ -80,14 +66,11 @@ async def import_recording(
 async def list_recordings(
     case_id: str, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> list[dict[str, Any]]:
-    who.require_read(case_id)
-    await st.catalogue.case(case_id)
-    return await st.catalogue.records(case_id, "ieeg")
+    return await list_records(st, who, case_id, "ieeg")
 
 
 async def _record(st: State, who: Principal, case_id: str, ieeg_id: str) -> dict[str, Any]:
-    who.require_read(case_id)
-    return await st.catalogue.record(case_id, "ieeg", ieeg_id)
+    return await visible_record(st, who, case_id, "ieeg", ieeg_id)
 
 
 @router.get("/{ieeg_id}")
@@ -101,10 +84,7 @@ async def get_recording(
 async def delete_recording(
     case_id: str, ieeg_id: str, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> None:
-    await _record(st, who, case_id, ieeg_id)
-    who.require_role(Role.ADMIN)
-    await st.catalogue.remove_record(case_id, "ieeg", ieeg_id)
-    await anyio.to_thread.run_sync(st.store.discard, st.store.record_dir(case_id, "ieeg", ieeg_id))
+    await delete_record(st, who, case_id, "ieeg", ieeg_id)
 
 
 def _channels(record: dict[str, Any], spec: str | None) -> list[int]:

@@ -12,14 +12,13 @@ import numpy as np
 from fastapi import APIRouter, Depends, File, Form, Request, Response, UploadFile
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
-from stereotax_proto.auth import Principal, Role
+from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest, NotFound
 
 from ..catalogue import new_id
 from ..deps import State, principal, state
 from ..importer import FORMAT, VolumeRequest, import_nifti
-from ..store import write_json
-from ..trim import release_memory
+from ..records import delete_record, import_record, list_records, visible_record
 
 router = APIRouter(prefix="/api/v1/cases/{case_id}/volumes", tags=["volumes"])
 log = logging.getLogger(__name__)
@@ -50,34 +49,22 @@ async def import_volume(
     who.require_import(case_id)
     await st.catalogue.case(case_id)
     volume_id = new_id()
-    staged = st.store.staging()
     request = VolumeRequest(modality=modality, label=label, frame=frame)
-    try:
-        async with st.import_limiter:
-            record = await anyio.to_thread.run_sync(
-                lambda: import_nifti(
-                    file.file,
-                    request,
-                    st.settings,
-                    staged,
-                    volume_id=volume_id,
-                    case_id=case_id,
-                    created_by=who.name,
-                    image=image.file if image is not None else None,
-                    filename=file.filename,
-                )
-            )
-        await anyio.to_thread.run_sync(release_memory)
-        await anyio.to_thread.run_sync(write_json, staged / "record.json", record)
-        final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, "volumes", volume_id)
-    except BaseException:
-        await anyio.to_thread.run_sync(st.store.discard, staged)
-        raise
-    try:
-        await st.catalogue.add_record(case_id, "volumes", record)
-    except BaseException:
-        await anyio.to_thread.run_sync(st.store.discard, final)
-        raise
+
+    def work(staged: Path) -> dict[str, Any]:
+        return import_nifti(
+            file.file,
+            request,
+            st.settings,
+            staged,
+            volume_id=volume_id,
+            case_id=case_id,
+            created_by=who.name,
+            image=image.file if image is not None else None,
+            filename=file.filename,
+        )
+
+    record = await import_record(st, case_id, "volumes", volume_id, work)
     log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record["modality"])
     return public_volume(record)
 
@@ -86,14 +73,11 @@ async def import_volume(
 async def list_volumes(
     case_id: str, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> list[dict[str, Any]]:
-    who.require_read(case_id)
-    await st.catalogue.case(case_id)
-    return [public_volume(v) for v in await st.catalogue.records(case_id, "volumes")]
+    return [public_volume(v) for v in await list_records(st, who, case_id, "volumes")]
 
 
 async def _record(st: State, who: Principal, case_id: str, volume_id: str) -> dict[str, Any]:
-    who.require_read(case_id)
-    return await st.catalogue.record(case_id, "volumes", volume_id)
+    return await visible_record(st, who, case_id, "volumes", volume_id)
 
 
 @router.get("/{volume_id}")
@@ -107,10 +91,7 @@ async def get_volume(
 async def delete_volume(
     case_id: str, volume_id: str, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> None:
-    await _record(st, who, case_id, volume_id)
-    who.require_role(Role.ADMIN)
-    await st.catalogue.remove_record(case_id, "volumes", volume_id)
-    await anyio.to_thread.run_sync(st.store.discard, st.store.record_dir(case_id, "volumes", volume_id))
+    await delete_record(st, who, case_id, "volumes", volume_id)
 
 
 def not_modified(request: Request, etag: str) -> Response | None:
