@@ -31,6 +31,7 @@ import zlib
 from pathlib import Path
 from typing import Any
 
+import benchlib
 import nibabel as nib
 import numpy as np
 
@@ -214,28 +215,11 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def machine() -> dict[str, Any]:
-    """CPU count, CPU model and versions of what the import runs on."""
-    model = "unknown"
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        for line in cpuinfo.read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    mem = "unknown"
-    meminfo = Path("/proc/meminfo")
-    if meminfo.exists():
-        mem = f"{int(meminfo.read_text().split()[1]) / 1024**2:.1f} GiB"
-    return {
-        "nproc": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-        "cpu_model": model,
-        "memory": mem,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "nibabel": nib.__version__,
-        "zlib": zlib.ZLIB_RUNTIME_VERSION,
-        "platform": platform.platform(),
-    }
+    """CPU, memory and versions of what the import runs on."""
+
+    return benchlib.machine(
+        numpy=np.__version__, nibabel=nib.__version__, zlib=zlib.ZLIB_RUNTIME_VERSION, platform=platform.platform()
+    )
 
 
 def table(summaries: dict[str, dict[str, Any]]) -> str:

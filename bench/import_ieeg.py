@@ -36,6 +36,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import benchlib
 import numpy as np
 import numpy.typing as npt
 
@@ -567,31 +568,13 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def machine() -> dict[str, Any]:
-    """CPU count, CPU model, memory and versions of what the import runs on."""
+    """CPU, memory and versions of what the import runs on."""
     import mne
     import scipy
 
-    model = "unknown"
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        for line in cpuinfo.read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    mem = "unknown"
-    meminfo = Path("/proc/meminfo")
-    if meminfo.exists():
-        mem = f"{int(meminfo.read_text().split()[1]) / 1024**2:.1f} GiB"
-    return {
-        "nproc": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-        "cpu_model": model,
-        "memory": mem,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "mne": mne.__version__,
-        "platform": platform.platform(),
-    }
+    return benchlib.machine(
+        numpy=np.__version__, scipy=scipy.__version__, mne=mne.__version__, platform=platform.platform()
+    )
 
 
 def table(s: dict[str, Any]) -> str:
