@@ -39,6 +39,11 @@ class Settings(BaseSettings):
     geometry_tolerance_mm: float = Field(
         0.5, gt=0, description="sform/qform disagreement (at the corners) that earns a warning."
     )
+    max_ieeg_channels: int = Field(1024, gt=0, description="Most channels in one iEEG recording.")
+    max_ieeg_duration_s: float = Field(48 * 3600.0, gt=0, description="Longest iEEG recording (seconds).")
+    max_ieeg_values: int = Field(
+        4_000_000_000, gt=0, description="Most samples × channels in one iEEG recording (16 GB as float32 traces)."
+    )
     fsync: bool = Field(True, description="fsync imported files before they become visible (durability).")
     import_concurrency: int = Field(2, ge=1, description="Imports processed at the same time.")
 

@@ -52,6 +52,8 @@ def read_json(raw: bytes, name: str, report: Report) -> dict[str, Any]:
         data = json.loads(_text(raw, name, report))
     except json.JSONDecodeError as exc:
         report.refuse("bad_json", f"{name} is not valid JSON ({exc.msg} at line {exc.lineno})")
+    except RecursionError:
+        report.refuse("bad_json", f"{name} nests too deeply to be a BIDS sidecar")
     if not isinstance(data, dict):
         report.refuse("bad_json", f"{name} must hold a JSON object")
     result: dict[str, Any] = data
@@ -67,7 +69,7 @@ def number(value: str, what: str, report: Report) -> float | None:
     except ValueError:
         report.refuse("bad_number", f"{what}: {value!r} is not a number")
     if not math.isfinite(x):
-        return None
+        report.refuse("bad_number", f"{what}: {value!r} is not a finite number (write n/a for a missing value)")
     return x
 
 
@@ -143,7 +145,7 @@ def channels(raw: bytes, name: str, report: Report) -> list[Channel]:
             type=row["type"].upper(),
             units=row["units"],
             status=status,
-            status_description=_opt(row.get("status_description")),
+            status_description=(_opt(row.get("status_description")) or "")[:200] or None,
             sampling_frequency=number(row.get("sampling_frequency", "n/a"), f"{name} line {line} sampling_frequency", report),
             low_cutoff=number(row.get("low_cutoff", "n/a"), f"{name} line {line} low_cutoff", report),
             high_cutoff=number(row.get("high_cutoff", "n/a"), f"{name} line {line} high_cutoff", report),

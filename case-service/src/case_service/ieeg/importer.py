@@ -28,15 +28,26 @@ KINDS = (
 REQUIRED = ("electrodes", "coordsystem", "channels")
 IEEG_TYPES = {"SEEG", "ECOG", "DBS", "EEG"}
 UPLOAD_DIR = "_upload"
+MAX_ROWS = 20_000  # electrodes, channels or events in one recording's sidecars
 MAX_PLAUSIBLE_UV = 20_000.0  # 20 mV: above any intracranial signal, below a wrong-units factor of 1000
 
 
 @dataclass(frozen=True)
+class IeegLimits:
+    """Size limits checked from the signal file's header, before any sample is read."""
+
+    max_channels: int = 1024
+    max_duration_s: float = 48 * 3600.0
+    max_values: int = 4_000_000_000
+
+
+@dataclass(frozen=True)
 class IeegRequest:
-    """Form fields that go with the files."""
+    """Form fields that go with the files, and the service's limits."""
 
     space_volume_id: str | None = None
     label: str | None = None
+    limits: IeegLimits = IeegLimits()
 
 
 def classify(uploads: list[tuple[str, BinaryIO]], report: Report) -> dict[str, tuple[str, BinaryIO]]:
@@ -85,13 +96,15 @@ def save_signal_files(found: dict[str, tuple[str, BinaryIO]], folder: Path, repo
         paths["edf"] = _copy(found["edf"][1], folder / "recording.edf")
         return paths
     vhdr_bytes = found["vhdr"][1].read()
-    data_name, marker_name, has_comment = signal.brainvision_names(vhdr_bytes)
+    data_name, _marker_name, has_comment = signal.brainvision_names(vhdr_bytes)
     if not data_name:
         report.refuse("bad_vhdr", "the .vhdr file names no DataFile in its [Common Infos] section")
+    # The reader opens whatever DataFile/MarkerFile name: point them at our own copies, never at a path
+    # the uploader chose.
     paths["vhdr"] = folder / "recording.vhdr"
-    paths["vhdr"].write_bytes(vhdr_bytes)
-    paths["eeg"] = _copy(found["eeg"][1], folder / Path(str(data_name)).name)
-    paths["vmrk"] = _copy(found["vmrk"][1], folder / Path(marker_name or "recording.vmrk").name)
+    paths["vhdr"].write_bytes(signal.pin_brainvision_files(vhdr_bytes, "recording.eeg", "recording.vmrk"))
+    paths["eeg"] = _copy(found["eeg"][1], folder / "recording.eeg")
+    paths["vmrk"] = _copy(found["vmrk"][1], folder / "recording.vmrk")
     if has_comment:
         report.drop("BrainVision header comments ([Comment] section of the .vhdr)")
     report.drop(
@@ -113,9 +126,13 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
     report = Report()
     found = classify(uploads, report)
     read = {k: found[k][1].read() for k in ("electrodes", "coordsystem", "channels", "events") if k in found}
-    coordsys = bids.read_json(read["coordsystem"], found["coordsystem"][0], report)
-    elecs = bids.electrodes(read["electrodes"], found["electrodes"][0], report)
-    chans = bids.channels(read["channels"], found["channels"][0], report)
+    # Messages name the file by its role, not its upload name (names can carry identifying text).
+    coordsys = bids.read_json(read["coordsystem"], "coordsystem.json", report)
+    elecs = bids.electrodes(read["electrodes"], "electrodes.tsv", report)
+    chans = bids.channels(read["channels"], "channels.tsv", report)
+    for what, count, cap in (("electrodes", len(elecs), MAX_ROWS), ("channels", len(chans), MAX_ROWS)):
+        if count > cap:
+            report.refuse("too_many_rows", f"{what}.tsv lists {count:,} rows; at most {cap:,} are accepted")
     factor = placement.units_factor(coordsys, report)
     target = placement.choose_volume(coordsys, volumes, request.space_volume_id, report)
     positions = placement.check_positions(elecs, factor, volumes, report)
@@ -125,14 +142,18 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
     try:
         paths = save_signal_files(found, upload_dir, report)
         raw = signal.open_raw(paths, report)
+        resampled = signal.check_header(raw, paths, request.limits, report)
         _drop_identifying(raw, "edf" in paths, report)
         stored = signal.stream(raw, staged, report)
+        stored.resampled_from = resampled
         del raw
     finally:
         shutil.rmtree(upload_dir, ignore_errors=True)
 
     duration = stored.n_samples / stored.sfreq
-    events = bids.events(read["events"], found["events"][0], duration, report) if "events" in read else []
+    events = bids.events(read["events"], "events.tsv", duration, report) if "events" in read else []
+    if len(events) > MAX_ROWS:
+        report.refuse("too_many_rows", f"events.tsv lists {len(events):,} events; at most {MAX_ROWS:,} are accepted")
     channel_records, electrode_records = _match(stored, chans, elecs, positions, report)
     return {
         "id": ieeg_id,
@@ -142,7 +163,7 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
         "coordinate_system": {
             "name": coordsys.get("iEEGCoordinateSystem"),
             "units": coordsys.get("iEEGCoordinateUnits"),
-            "description": coordsys.get("iEEGCoordinateSystemDescription"),
+            "description": str(coordsys.get("iEEGCoordinateSystemDescription") or "")[:1000] or None,
             "intended_for": placement.intended_names(coordsys),
             "converted_to": "mm, in the world (RAS) of space_volume_id",
         },
@@ -231,7 +252,8 @@ def _match(stored: signal.Stored, chans: list[bids.Channel], elecs: list[bids.El
             "units": tsv.units if tsv else "µV",
             "status": tsv.status if tsv else "good",
             "status_description": tsv.status_description if tsv else None,
-            "sampling_rate_hz": stored.sfreq,
+            "sampling_rate_hz": stored.resampled_from.get(name, stored.sfreq),
+            "resampled_to_hz": stored.sfreq if name in stored.resampled_from else None,
             "low_cutoff_hz": tsv.low_cutoff if tsv else None,
             "high_cutoff_hz": tsv.high_cutoff if tsv else None,
             "electrodes": contacts,

@@ -11,6 +11,7 @@ from ..nifti.checks import Report, warning
 from .bids import Electrode
 
 UNIT_TO_MM = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
+MAX_POSITION_MM = 10_000.0
 # Systems whose positions live in one subject image's world (BIDS "image-based" systems).
 IMAGE_SYSTEMS = {"scanras", "other", "acpc"}
 # Template systems and the volume 'space' (from the NIfTI xform code) that can hold them.
@@ -115,6 +116,12 @@ def check_positions(
         return {}
     pts = np.array(list(placed.values()))
     extent = float(np.max(np.abs(pts)))
+    if not np.isfinite(extent) or extent > MAX_POSITION_MM:
+        report.refuse(
+            "position_out_of_range",
+            f"electrode positions reach {extent:.3g} mm from the origin after unit conversion; no head is that large",
+            "check iEEGCoordinateUnits and the x, y, z columns",
+        )
     if extent <= 0.2:
         report.add(
             warning(

@@ -7,8 +7,8 @@ a 2-hour, 128-channel recording), whatever the recording length.
 from __future__ import annotations
 
 import configparser
+import itertools
 import os
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,8 +21,10 @@ from ..nifti.checks import Report, warning
 
 DISPLAY_RATE = 50.0  # feature frames per second
 HIGH_GAMMA = (70.0, 150.0)
-MINMAX_FACTORS = (64, 4096)  # samples per min/max block in the two coarse levels
-CHUNK_FRAMES = 500  # 10 s of display frames per chunk
+MINMAX_FACTORS = (64, 512, 4096, 32768)  # samples per min/max block; each level 8× the previous
+CHUNK_FRAMES = 500  # at most 10 s of display frames per chunk
+CHUNK_VALUES = 2_000_000  # and at most this many samples × channels (bounds memory for wide/fast recordings)
+MIN_SFREQ, MAX_SFREQ = 100.0, 100_000.0  # display features need ≥ 2 samples per 20 ms frame
 MAD_TO_SD = 1.4826
 FEATURES = ("line_length", "hg_power")
 FEATURE_DOC = {
@@ -37,20 +39,115 @@ def open_raw(files: dict[str, Path], report: Report) -> Any:
     """The MNE raw object (data not loaded) for an EDF or BrainVision recording."""
     import mne  # imported here: heavy, and only import needs it
 
+    if "vhdr" in files:
+        n_ch = _vhdr_channel_count(files["vhdr"].read_bytes())
+        if n_ch is not None and n_ch > 100_000:
+            report.refuse("too_many_channels", f"the .vhdr declares {n_ch:,} channels")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # MNE's remarks on channel types/units are not the user's business
-            if "edf" in files:
-                return mne.io.read_raw_edf(files["edf"], preload=False, stim_channel=None, verbose="error")
-            return mne.io.read_raw_brainvision(files["vhdr"], preload=False, verbose="error")
+        if "edf" in files:
+            return mne.io.read_raw_edf(files["edf"], preload=False, stim_channel=None, verbose="error")
+        return mne.io.read_raw_brainvision(files["vhdr"], preload=False, verbose="error")
     except Exception as exc:  # any reader failure refuses this file, in words
         kind = "EDF" if "edf" in files else "BrainVision"
-        report.refuse("bad_signal_file", f"the {kind} recording cannot be read: {_short(exc)}")
+        report.refuse("bad_signal_file", f"the {kind} recording cannot be read: {_short(exc, files)}")
 
 
-def _short(exc: BaseException) -> str:
+def _short(exc: BaseException, files: dict[str, Path] | None = None) -> str:
+    """The first line of a reader's error, without this server's paths."""
     text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    for path in (files or {}).values():
+        text = text.replace(str(path.parent) + "/", "").replace(str(path.parent), "")
     return text[:300]
+
+
+def _vhdr_channel_count(vhdr: bytes) -> int | None:
+    for line in vhdr.decode("utf-8", errors="replace").splitlines():
+        key, _, value = line.partition("=")
+        if key.strip().lower() == "numberofchannels":
+            try:
+                return int(value.strip())
+            except ValueError:
+                return None
+    return None
+
+
+def pin_brainvision_files(vhdr: bytes, data_file: str, marker_file: str) -> bytes:
+    """The .vhdr with DataFile and MarkerFile replaced by fixed names in the same folder."""
+    out = []
+    for line in vhdr.decode("utf-8", errors="replace").splitlines():
+        key = line.partition("=")[0].strip().lower()
+        if key == "datafile":
+            line = f"DataFile={data_file}"
+        elif key == "markerfile":
+            line = f"MarkerFile={marker_file}"
+        out.append(line)
+    return ("\r\n".join(out) + "\r\n").encode("utf-8")
+
+
+def check_header(raw: Any, files: dict[str, Path], limits: Any, report: Report) -> dict[str, float]:
+    """Refuse what no display can use or the service will not hold; warn about what the reader changed.
+
+    Returns the channels the reader resampled to the common rate, with their own rate.
+    """
+    sfreq = float(raw.info["sfreq"])
+    n_ch, n = len(raw.ch_names), int(raw.n_times)
+    if not np.isfinite(sfreq) or not MIN_SFREQ <= sfreq <= MAX_SFREQ:
+        report.refuse(
+            "bad_sampling_rate",
+            f"sampling rate {sfreq:g} Hz is outside {MIN_SFREQ:g}–{MAX_SFREQ:g} Hz (iEEG display features need at least {MIN_SFREQ:g} Hz)",
+        )
+    if n_ch > limits.max_channels:
+        report.refuse(
+            "too_many_channels",
+            f"the recording has {n_ch:,} channels; the limit is {limits.max_channels:,} (STEREOTAX_MAX_IEEG_CHANNELS)",
+        )
+    duration = n / sfreq
+    if duration > limits.max_duration_s:
+        report.refuse(
+            "recording_too_long",
+            f"the recording lasts {duration / 3600:.1f} h; the limit is {limits.max_duration_s / 3600:.1f} h (STEREOTAX_MAX_IEEG_DURATION_S)",
+        )
+    if n * n_ch > limits.max_values:
+        report.refuse(
+            "recording_too_large",
+            f"{n_ch:,} channels × {n:,} samples exceed the limit of {limits.max_values:,} values (STEREOTAX_MAX_IEEG_VALUES)",
+        )
+    if "edf" not in files:
+        return {}
+    import edfio  # header only (lazy): per-channel rates and labels as the file states them
+
+    header = edfio.read_edf(files["edf"], lazy_load_data=True)
+    labels = [s.label for s in header.signals]
+    dupes = sorted({x for x in labels if labels.count(x) > 1})
+    if dupes:
+        report.refuse(
+            "duplicate_channels",
+            f"the EDF holds several channels named {', '.join(dupes[:5])}; channel names must be unique",
+        )
+    declared = _declared_records(files["edf"])
+    if declared is not None and declared > header.num_data_records:
+        secs = header.data_record_duration
+        report.add(
+            warning(
+                "truncated_edf",
+                f"the EDF header declares {declared * secs:g} s but the file holds only {header.num_data_records * secs:g} s; the part present was imported",
+                "copy the file again from the recording system",
+            )
+        )
+    rates = {s.label: float(s.sampling_frequency) for s in header.signals}
+    resampled = {name: rate for name, rate in rates.items() if abs(rate - sfreq) > 1e-9 and name in raw.ch_names}
+    if resampled:
+        report.add(warning("channels_resampled", f"{len(resampled)} channel(s) were sampled slower than {sfreq:g} Hz and are shown resampled: "
+                           + ", ".join(f"{k} ({v:g} Hz)" for k, v in list(resampled.items())[:6]), "their high-gamma power is not meaningful"))  # fmt: skip
+    return resampled
+
+
+def _declared_records(edf: Path) -> int | None:
+    """The record count field of the EDF header (bytes 236–244), as written before any repair."""
+    with edf.open("rb") as f:
+        f.seek(236)
+        field = f.read(8).decode("ascii", errors="replace").strip()
+    return int(field) if field.lstrip("-").isdigit() and int(field) >= 0 else None
 
 
 def brainvision_names(vhdr: bytes) -> tuple[str | None, str | None, bool]:
@@ -74,6 +171,7 @@ class Stored:
     sfreq: float
     names: list[str]
     max_abs_uv: list[float] = field(default_factory=list)
+    resampled_from: dict[str, float] = field(default_factory=dict)
     feature_stats: dict[str, dict[str, list[float]]] = field(default_factory=dict)
     features: list[str] = field(default_factory=list)
 
@@ -178,11 +276,8 @@ def stream(raw: Any, out: Path, report: Report) -> Stored:
             f.close()
         raise
     trace.close()
-    _coarser(
-        out / f"minmax{MINMAX_FACTORS[0]}.npy",
-        out / f"minmax{MINMAX_FACTORS[1]}.npy",
-        MINMAX_FACTORS[1] // MINMAX_FACTORS[0],
-    )
+    for finer, coarser in itertools.pairwise(MINMAX_FACTORS):
+        _coarser(out / f"minmax{finer}.npy", out / f"minmax{coarser}.npy", coarser // finer)
 
     stored = Stored(n_samples=n, sfreq=sfreq, names=names, max_abs_uv=peak.tolist())
     for name in features:
@@ -212,8 +307,9 @@ def _chunks(raw: Any, report: Report, n: int, n_ch: int, n_frames: int, bounds: 
     zi: npt.NDArray[np.float64] | None = None
     prev: npt.NDArray[np.float64] | None = None
     start = 0
-    for k0 in range(0, n_frames, CHUNK_FRAMES):
-        k1 = min(k0 + CHUNK_FRAMES, n_frames)
+    per_chunk = max(1, min(CHUNK_FRAMES, int(CHUNK_VALUES / (n_ch * sfreq / DISPLAY_RATE))))
+    for k0 in range(0, n_frames, per_chunk):
+        k1 = min(k0 + per_chunk, n_frames)
         stop = int(bounds[k1]) if k1 < n_frames else n  # the last chunk takes the tail samples too
         try:
             x = raw.get_data(start=start, stop=stop, verbose="error") * 1e6  # volts → µV, (n_ch, samples)
@@ -259,27 +355,58 @@ def _normalise(col: F32) -> tuple[float, float]:
 
 def decimate(signal: npt.NDArray[Any], levels: dict[int, npt.NDArray[Any]], sfreq: float, cols: list[int],
              t0: float, t1: float, max_points: int) -> dict[str, Any]:  # fmt: skip
-    """Traces of ``cols`` between t0 and t1: raw when they fit in max_points, else min/max per bucket."""
+    """Traces of ``cols`` between t0 and t1: raw when they fit in max_points, else min/max per bucket.
+
+    Buckets read the coarsest min/max level whose blocks fit in a bucket (at most 8 blocks per bucket
+    beyond the first level); the partial blocks at t0 and t1 are read from the raw samples, so no extreme
+    from outside the window shows. Reads go slab by slab, so memory stays bounded.
+    """
     n = signal.shape[0]
     s0, s1 = max(0, int(np.floor(t0 * sfreq))), min(n, int(np.ceil(t1 * sfreq)))
     count = max(s1 - s0, 0)
     if count <= max_points:
-        values = np.asarray(signal[s0:s1, cols], dtype=np.float32).T
+        values = np.asarray(signal[s0:s1, cols], dtype=np.float64).T
         return {"mode": "raw", "start_s": s0 / sfreq, "step_s": 1 / sfreq, "values": values.round(3).tolist()}
     per_bucket = count / max_points
     factor = max([1, *(f for f in levels if f <= per_bucket)])
-    edges = np.linspace(s0, s1, max_points + 1)
+    starts = np.floor(s0 + np.arange(max_points) * per_bucket).astype(np.int64)  # bucket start samples
+    lo = np.full((len(cols), max_points), np.inf)
+    hi = np.full((len(cols), max_points), -np.inf)
     if factor == 1:
-        src_lo = src_hi = np.asarray(signal[s0:s1, cols], dtype=np.float32)
-        idx = (edges[:-1] - s0).astype(np.intp)
+        _reduce_into(lo, hi, signal, signal, s0, s1, starts, 1, cols)
     else:
-        b0, b1 = s0 // factor, -(-s1 // factor)
-        block = np.asarray(levels[factor][b0:b1][:, cols], dtype=np.float32)
-        src_lo, src_hi = block[..., 0], block[..., 1]
-        idx = np.minimum((edges[:-1] // factor - b0).astype(np.intp), src_lo.shape[0] - 1)
-    idx = np.unique(idx)
-    lo = np.minimum.reduceat(src_lo, idx, axis=0).T
-    hi = np.maximum.reduceat(src_hi, idx, axis=0).T
-    step = count / len(idx) / sfreq
+        b0, b1 = -(-s0 // factor), s1 // factor  # blocks wholly inside the window
+        if b1 > b0:
+            level = levels[factor]
+            _reduce_into(lo, hi, level, level, b0 * factor, b1 * factor, starts, factor, cols, minmax=True)
+            head, tail = (s0, b0 * factor), (b1 * factor, s1)
+        else:
+            head, tail = (s0, s1), (s1, s1)
+        for a, b in (head, tail):
+            if b > a:
+                _reduce_into(lo, hi, signal, signal, a, b, starts, 1, cols)
+    step = count / max_points / sfreq
     return {"mode": "minmax", "start_s": s0 / sfreq, "step_s": step, "source_factor": factor,
             "min": lo.round(3).tolist(), "max": hi.round(3).tolist()}  # fmt: skip
+
+
+SLAB_ROWS = 1 << 16
+
+
+def _reduce_into(lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64], src_lo: npt.NDArray[Any], src_hi: npt.NDArray[Any],
+                 a: int, b: int, starts: npt.NDArray[np.int64], factor: int, cols: list[int], minmax: bool = False) -> None:  # fmt: skip
+    """Fold samples a..b into the bucket extremes; the source has one row per ``factor`` samples.
+
+    A row goes to the bucket holding its first sample (rows never straddle the window: the caller reads
+    partial blocks from the raw samples).
+    """
+    row_a, row_b = a // factor, b // factor
+    for r0 in range(row_a, row_b, SLAB_ROWS):
+        r1 = min(r0 + SLAB_ROWS, row_b)
+        block = np.asarray(src_lo[r0:r1][:, cols], dtype=np.float64)
+        part_lo, part_hi = (block[..., 0], block[..., 1]) if minmax else (block, block)
+        bucket = np.searchsorted(starts, np.arange(r0, r1) * factor, side="right") - 1
+        first_rows = np.concatenate([[0], np.flatnonzero(np.diff(bucket)) + 1])
+        ids = bucket[first_rows]
+        lo[:, ids] = np.minimum(lo[:, ids], np.minimum.reduceat(part_lo, first_rows, axis=0).T)
+        hi[:, ids] = np.maximum(hi[:, ids], np.maximum.reduceat(part_hi, first_rows, axis=0).T)

@@ -19,7 +19,7 @@ from stereotax_proto.errors import InvalidRequest
 from ..catalogue import new_id
 from ..deps import State, principal, state
 from ..ieeg import signal
-from ..ieeg.importer import IeegRequest, feature_path, import_ieeg, load_levels
+from ..ieeg.importer import IeegLimits, IeegRequest, feature_path, import_ieeg, load_levels
 from ..records import delete_record, import_record, list_records, visible_record
 from .volumes import IMMUTABLE, not_modified
 
@@ -27,6 +27,8 @@ router = APIRouter(prefix="/api/v1/cases/{case_id}/ieeg", tags=["ieeg"])
 log = logging.getLogger(__name__)
 MAX_POINTS = 20_000
 MAX_CHANNELS = 256
+MAX_NPY_VALUES = 200_000_000  # a windowed npy answer: 400 MB of float16 at most
+FRAME_SLAB = 1 << 16
 
 
 @router.post("", status_code=201)
@@ -49,7 +51,10 @@ async def import_recording(
         if unknown:
             raise InvalidRequest("unknown_field", f"unknown form field(s): {', '.join(sorted(unknown))}")
         volumes = await st.catalogue.records(case_id, "volumes")
-        req = IeegRequest(space_volume_id=fields.get("space_volume_id") or None, label=fields.get("label"))
+        limits = IeegLimits(st.settings.max_ieeg_channels, st.settings.max_ieeg_duration_s, st.settings.max_ieeg_values)
+        req = IeegRequest(
+            space_volume_id=fields.get("space_volume_id") or None, label=fields.get("label"), limits=limits
+        )
         ieeg_id = new_id()
 
         def work(staged: Path) -> dict[str, Any]:
@@ -89,7 +94,12 @@ async def delete_recording(
 
 def _channels(record: dict[str, Any], spec: str | None) -> list[int]:
     if not spec:
-        return list(range(len(record["channels"])))
+        cols = list(range(len(record["channels"])))
+        if len(cols) > MAX_CHANNELS:
+            raise InvalidRequest(
+                "too_many_channels", f"the recording has {len(cols)} channels: name at most {MAX_CHANNELS} in channels="
+            )
+        return cols
     index = {c["name"].lower(): c["index"] for c in record["channels"]}
     cols = []
     for name in (n.strip() for n in spec.split(",") if n.strip()):
@@ -149,16 +159,28 @@ async def get_features(
     cols = _channels(record, channels)
 
     def compute() -> Response:
-        values = np.load(feature_path(folder, feature), mmap_mode="r")
+        values = np.load(feature_path(folder, feature), mmap_mode="r")  # channels × frames, float16
         f0, f1 = int(start * rate), max(int(np.ceil(end * rate)), int(start * rate) + 1)
-        part = np.asarray(values[cols, f0:f1], dtype=np.float32)  # channels × frames
+        f1 = min(f1, values.shape[1])
         if format == "npy":
+            if (f1 - f0) * len(cols) > MAX_NPY_VALUES:
+                raise InvalidRequest(
+                    "window_too_large",
+                    f"{len(cols)} channels × {f1 - f0:,} frames exceed {MAX_NPY_VALUES:,} values; ask for a shorter window or fewer channels",
+                )
             buf = io.BytesIO()
-            np.save(buf, part.astype(np.float16))
+            np.save(buf, np.asarray(values[cols, f0:f1]))
             return Response(buf.getvalue(), media_type="application/x-npy")
-        n = part.shape[1]
+        n = f1 - f0
         edges = np.unique(np.linspace(0, n, min(max_points, n) + 1).astype(np.intp)[:-1])
-        reduced = np.maximum.reduceat(part, edges, axis=1) if n else part
+        reduced = np.full((len(cols), len(edges)), -np.inf)
+        for a in range(0, n, FRAME_SLAB):  # bounded memory whatever the window
+            b = min(a + FRAME_SLAB, n)
+            part = np.asarray(values[cols, f0 + a : f0 + b], dtype=np.float64)
+            bucket = np.searchsorted(edges, np.arange(a, b), side="right") - 1
+            first = np.concatenate([[0], np.flatnonzero(np.diff(bucket)) + 1])
+            ids = bucket[first]
+            reduced[:, ids] = np.maximum(reduced[:, ids], np.maximum.reduceat(part, first, axis=1))
         return JSONResponse({
             "feature": feature, "rate_hz": rate, "start_s": f0 / rate, "step_s": n / len(edges) / rate if n else 0,
             "reduce": "max", "channels": [record["channels"][c]["name"] for c in cols],
