@@ -1,0 +1,1 @@
+"""Everything that touches OpenGL. The only package of the service that imports moderngl."""

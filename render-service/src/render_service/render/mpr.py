@@ -1,0 +1,45 @@
+"""Planar (MPR) images of every layer through a world-space cursor."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import moderngl
+import numpy as np
+import numpy.typing as npt
+
+from ..scene import Convention, Layer, PlaneFrame, View, frame
+from . import shaders
+from .shaders import uniform
+from .volumes import set_layers
+
+
+class MprRenderer:
+    """Axial, coronal and sagittal images; one per call, RGB uint8 (row 0 at the top)."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self.prog = shaders.program(ctx, "fullscreen.vert.glsl", "mpr.frag.glsl")
+        self.vao = ctx.vertex_array(self.prog, [])
+        self._textures: dict[int, Any] = {}
+
+    def render(self, layers: list[Layer], view: View, cursor: npt.ArrayLike, width: int, height: int,
+               convention: Convention = "radiological") -> tuple[npt.NDArray[np.uint8], PlaneFrame]:  # fmt: skip
+        cursor = np.asarray(cursor, dtype=np.float64)
+        plane = frame(view, cursor, layers, width, height, convention)
+        reference = cursor  # local frame: shader coordinates stay small wherever the world origin is
+        maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
+        bottom_left = plane.origin - (height - 1) * plane.dy
+        uniform(self.prog, "origin_local").value = tuple(bottom_left - reference)
+        uniform(self.prog, "step_right").value = tuple(plane.dx)
+        uniform(self.prog, "step_up").value = tuple(plane.dy)
+        fbo = self.ctx.simple_framebuffer((width, height), components=4)
+        try:
+            fbo.use()
+            fbo.clear(0.0, 0.0, 0.0, 1.0)
+            self.vao.render(moderngl.TRIANGLES, vertices=3)
+            pixels = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(height, width, 3)
+        finally:
+            fbo.release()
+            maps.release()
+        return np.ascontiguousarray(pixels[::-1]), plane

@@ -1,0 +1,32 @@
+// Volume layers: each sampled through its own world→texture matrix, values mapped to world units,
+// windowed and coloured through its row of the colormap texture.
+#define MAX_LAYERS 4
+
+uniform int n_layers;
+uniform sampler3D volume[MAX_LAYERS];
+uniform mat4 world_to_tex[MAX_LAYERS];  // from the local world frame (world minus a reference point)
+uniform vec2 value_map[MAX_LAYERS];     // world value = value_map.x * texel + value_map.y
+uniform vec2 window_lo_width[MAX_LAYERS];
+uniform float opacity[MAX_LAYERS];
+uniform sampler2D colormaps;            // 256 × MAX_LAYERS RGBA, row i for layer i
+
+bool inside_unit(vec3 t) {
+    return all(greaterThanEqual(t, vec3(0.0))) && all(lessThanEqual(t, vec3(1.0)));
+}
+
+// Composite every layer at one world point (local frame); layer 0 first, later layers over it.
+vec3 layers_at(vec3 local_world) {
+    vec3 colour = vec3(0.0);
+    for (int i = 0; i < MAX_LAYERS; ++i) {
+        if (i >= n_layers) break;
+        vec3 t = (world_to_tex[i] * vec4(local_world, 1.0)).xyz;
+        if (!inside_unit(t)) continue;
+        float raw = texture(volume[i], t).r;
+        if (isnan(raw)) continue;  // NaN voxels hold no data
+        float value = value_map[i].x * raw + value_map[i].y;
+        float g = clamp((value - window_lo_width[i].x) / window_lo_width[i].y, 0.0, 1.0);
+        vec4 c = texture(colormaps, vec2(g * (255.0 / 256.0) + 0.5 / 256.0, (float(i) + 0.5) / float(MAX_LAYERS)));
+        colour = mix(colour, c.rgb, c.a * opacity[i]);
+    }
+    return colour;
+}

@@ -1,0 +1,98 @@
+"""Volume layers on the GPU: textures in the smallest exact format, world→texture matrices, colormaps."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import moderngl
+import numpy as np
+import numpy.typing as npt
+
+from ..scene import Layer
+from .shaders import uniform
+
+MAX_LAYERS = 4
+
+
+def colormap(name: str) -> npt.NDArray[np.uint8]:
+    """256 RGBA entries; 'grey' is opaque, 'hot' (for bone and metal over MR) fades in with value."""
+    g = np.linspace(0.0, 1.0, 256)
+    if name == "grey":
+        rgba = np.stack([g, g, g, np.ones_like(g)], axis=1)
+    elif name == "hot":
+        rgba = np.stack([np.clip(3 * g, 0, 1), np.clip(3 * g - 1, 0, 1), np.clip(3 * g - 2, 0, 1), g], axis=1)
+    else:
+        raise ValueError(f"unknown colormap {name!r} (grey, hot)")
+    return np.asarray(np.rint(rgba * 255), dtype=np.uint8)
+
+
+def upload(ctx: moderngl.Context, layer: Layer) -> tuple[moderngl.Texture3D, tuple[float, float]]:
+    """A linearly filtered 3D texture and the map from texel to world value (world = a·texel + b).
+
+    Integers up to 16 bits go to R16 (normalised) after subtracting their minimum, which is exact;
+    floating point data go to R32F.
+    """
+    data = np.asarray(layer.data)
+    if data.dtype.kind in "iu" and data.dtype.itemsize <= 2:
+        lo = int(data.min())
+        texels = np.asfortranarray((data.astype(np.int32) - lo).astype("<u2"))
+        tex = ctx.texture3d(data.shape[:3], 1, texels.tobytes(order="F"), dtype="nu2")
+        a, b = 65535.0, float(lo)
+    else:
+        texels = np.asfortranarray(data, dtype="<f4")
+        tex = ctx.texture3d(data.shape[:3], 1, texels.tobytes(order="F"), dtype="f4")
+        a, b = 1.0, 0.0
+    tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+    tex.repeat_x = tex.repeat_y = tex.repeat_z = False
+    return tex, (layer.slope * a, layer.slope * b + layer.inter)
+
+
+def world_to_texture(layer: Layer, reference: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """4×4 matrix from local world coordinates (world − reference) to texture coordinates in [0, 1]³.
+
+    Computed in float64 so a world origin far from the data loses no precision in the shader.
+    """
+    shape = np.array(layer.data.shape[:3], dtype=np.float64)
+    to_voxel = np.linalg.inv(layer.affine)
+    shift = np.eye(4)
+    shift[:3, 3] = reference
+    scale = np.diag([*(1.0 / shape), 1.0])
+    scale[:3, 3] = 0.5 / shape
+    return np.asarray(scale @ to_voxel @ shift)
+
+
+def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer], reference: npt.NDArray[np.float64],
+               cache: dict[int, Any]) -> moderngl.Texture:  # fmt: skip
+    """Bind every visible layer's texture and set the layer uniforms; textures are uploaded once per layer.
+
+    Returns the colormap texture of this draw (the caller releases it).
+    """
+    visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
+    matrices = np.tile(np.eye(4, dtype="f4"), (MAX_LAYERS, 1, 1))
+    value_map = np.zeros((MAX_LAYERS, 2), "f4")
+    windows = np.tile(np.array([0.0, 1.0], "f4"), (MAX_LAYERS, 1))
+    opacity = np.zeros(MAX_LAYERS, "f4")
+    lut = np.zeros((MAX_LAYERS, 256, 4), np.uint8)
+    for i, layer in enumerate(visible):
+        if id(layer) not in cache:
+            cache[id(layer)] = (layer, *upload(ctx, layer))  # the layer is kept so its id stays unique
+        _, tex, (a, b) = cache[id(layer)]
+        tex.use(location=i)
+        matrices[i] = world_to_texture(layer, reference).T  # column-major for GLSL
+        value_map[i] = (a, b)
+        centre, width = layer.window
+        windows[i] = (centre - width / 2, max(width, 1e-12))
+        opacity[i] = layer.opacity
+        lut[i] = colormap(layer.colormap)
+    uniform(prog, "volume").value = list(range(MAX_LAYERS))
+    uniform(prog, "world_to_tex").write(matrices.tobytes())
+    uniform(prog, "value_map").write(value_map.tobytes())
+    uniform(prog, "window_lo_width").write(windows.tobytes())
+    uniform(prog, "opacity").write(opacity.tobytes())
+    maps = ctx.texture((256, MAX_LAYERS), 4, lut.tobytes())
+    maps.filter = (moderngl.LINEAR, moderngl.NEAREST)
+    maps.repeat_x = maps.repeat_y = False
+    maps.use(location=MAX_LAYERS)
+    uniform(prog, "colormaps").value = MAX_LAYERS
+    uniform(prog, "n_layers").value = len(visible)
+    return maps
