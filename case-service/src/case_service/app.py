@@ -11,9 +11,10 @@ import anyio
 from fastapi import FastAPI
 from redis.asyncio import Redis
 
+from stereotax_proto import http as errors
 from stereotax_proto.auth import TokenStore
 
-from . import __version__, errors
+from . import __version__
 from .catalogue import Catalogue
 from .deps import State
 from .limits import BodyLimit

@@ -4,24 +4,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field, SecretStr, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field
 
-DEV_ADMIN_TOKEN = "stx-dev-admin-token"  # noqa: S105 - only ever used with STEREOTAX_DEV_MODE=1
+from stereotax_proto.settings import DEV_ADMIN_TOKEN, ServiceSettings
+
+__all__ = ["DEV_ADMIN_TOKEN", "Settings"]
 
 GIB = 1024**3
 
 
-class Settings(BaseSettings):
-    """Configuration of the case service. Secrets have no default outside dev mode."""
+class Settings(ServiceSettings):
+    """Configuration of the case service."""
 
-    model_config = SettingsConfigDict(env_prefix="STEREOTAX_", extra="ignore")
-
-    dev_mode: bool = Field(False, description="Local development: allows the built-in admin token.")
-    redis_url: str = Field("redis://localhost:6379/0", description="Catalogue and token store (redis:// or unix://).")
     data_dir: Path = Field(description="Where volume data is written (atomically).")
-    admin_token: SecretStr | None = Field(None, description="Bearer token with every right.")
-    key_prefix: str = Field("stereotax", description="Prefix of every Redis key.")
 
     max_upload_bytes: int = Field(4 * GIB, gt=0, description="Largest accepted request body.")
     max_voxels: int = Field(1024**3, gt=0, description="Most voxels in one imported 3D volume.")
@@ -46,20 +41,3 @@ class Settings(BaseSettings):
     )
     fsync: bool = Field(True, description="fsync imported files before they become visible (durability).")
     import_concurrency: int = Field(2, ge=1, description="Imports processed at the same time.")
-
-    @model_validator(mode="after")
-    def _secrets_present(self) -> Settings:
-        if self.admin_token is None:
-            if not self.dev_mode:
-                raise ValueError(
-                    "STEREOTAX_ADMIN_TOKEN must be set (or STEREOTAX_DEV_MODE=1 for local "
-                    "development with a built-in admin token)"
-                )
-            self.admin_token = SecretStr(DEV_ADMIN_TOKEN)
-        elif not self.dev_mode and len(self.admin_token.get_secret_value()) < 16:
-            raise ValueError("STEREOTAX_ADMIN_TOKEN must be at least 16 characters long")
-        return self
-
-    def admin_secret(self) -> str:
-        assert self.admin_token is not None  # set by the validator
-        return self.admin_token.get_secret_value()

@@ -1,4 +1,4 @@
-"""Map domain errors and request-validation failures to the one JSON error body."""
+"""Map domain errors and request-validation failures to the one JSON error body (every service's FastAPI app)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from stereotax_proto.errors import StereotaxError
+from .errors import StereotaxError
 
 
 def install(app: FastAPI) -> None:

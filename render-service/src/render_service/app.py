@@ -1,0 +1,114 @@
+"""The render service ASGI application: ``render_service.app:app``."""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any, Literal
+
+import anyio
+from fastapi import Depends, FastAPI, Header, Query, Request
+from fastapi.responses import Response
+from redis.asyncio import Redis
+
+from stereotax_proto import http as errors
+from stereotax_proto.auth import Principal, TokenStore
+from stereotax_proto.errors import InvalidRequest, StereotaxError
+
+from . import __version__
+from .settings import Settings
+from .worker import WorkerClient
+
+log = logging.getLogger("render_service")
+
+
+class NotAvailable(StereotaxError, NotImplementedError):
+    """A feature of the contract that this build does not render yet."""
+
+    status = 501
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app; settings are read from the environment at start-up when not given."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        cfg = settings if settings is not None else Settings()
+        redis = Redis.from_url(cfg.redis_url)
+        await redis.ping()
+        worker = WorkerClient(
+            cfg.case_service_url, cfg.admin_secret(), cfg.gl_device_index, cfg.max_texture_bytes, cfg.worker_timeout_s
+        )
+        await anyio.to_thread.run_sync(worker.start)
+        app.state.cfg, app.state.redis, app.state.worker = cfg, redis, worker
+        app.state.tokens = TokenStore(redis, cfg.admin_secret(), cfg.key_prefix)
+        try:
+            yield
+        finally:
+            await anyio.to_thread.run_sync(worker.stop)
+            await redis.aclose()
+
+    app = FastAPI(title="Stereotax render service", version=__version__, lifespan=lifespan)
+    errors.install(app)
+
+    async def principal(
+        request: Request, authorization: str | None = Header(None, include_in_schema=False)
+    ) -> Principal:
+        tokens: TokenStore = request.app.state.tokens
+        return await tokens.authenticate(authorization)
+
+    @app.get("/healthz", tags=["ops"])
+    async def healthz(request: Request) -> dict[str, Any]:
+        worker: WorkerClient = request.app.state.worker
+        return {"status": "ok", "service": "render-service", "version": __version__, "renderer": worker.renderer,
+                "worker_restarts": worker.restarts}  # fmt: skip
+
+    @app.get("/api/v1/cases/{case_id}/snapshot.png", tags=["snapshot"], response_class=Response)
+    async def snapshot(
+        case_id: str,
+        request: Request,
+        view: Literal["axial", "coronal", "sagittal", "3d"] = Query("axial"),
+        x: float | None = Query(None, description="cursor, RAS mm (default: the centre of the case's volumes)"),
+        y: float | None = Query(None),
+        z: float | None = Query(None),
+        width: int = Query(512, ge=16, le=4096),
+        height: int = Query(512, ge=16, le=4096),
+        convention: Literal["radiological", "neurological"] = Query("radiological"),
+        who: Principal = Depends(principal),
+    ) -> Response:
+        """One image rendered by the render worker: planar views frame the whole slice of the case's volumes."""
+        who.require_read(case_id)
+        cfg: Settings = request.app.state.cfg
+        if width * height > cfg.max_snapshot_pixels:
+            raise InvalidRequest(
+                "snapshot_too_large", f"{width}×{height} pixels exceed the limit of {cfg.max_snapshot_pixels:,}"
+            )
+        if view == "3d":
+            raise NotAvailable(
+                "view_not_available",
+                "the 3D view needs the ray caster, which this build does not have yet; use axial, coronal or sagittal",
+            )
+        given = [c is not None for c in (x, y, z)]
+        if any(given) and not all(given):
+            raise InvalidRequest("bad_cursor", "give all of x, y and z (RAS mm), or none for the centre of the volumes")
+        cursor = [x, y, z] if all(given) else None
+        worker: WorkerClient = request.app.state.worker
+        answer = await worker.call({"case_id": case_id, "view": view, "cursor": cursor, "width": width,
+                                    "height": height, "convention": convention})  # fmt: skip
+        if "error" in answer:
+            return Response(content=_json(answer["error"]), status_code=answer["status"], media_type="application/json")
+        labels = answer["frame"]["edge_labels"]
+        headers = {"X-Stereotax-Edge-Labels": ",".join(f"{k}={v}" for k, v in labels.items()),
+                   "X-Stereotax-Mm-Per-Pixel": f"{answer['frame']['mm_per_pixel']:.6g}", "Cache-Control": "no-store"}  # fmt: skip
+        return Response(content=answer["png"], media_type="image/png", headers=headers)
+
+    return app
+
+
+def _json(body: dict[str, Any]) -> bytes:
+    return json.dumps(body).encode()
+
+
+app = create_app()

@@ -1,0 +1,119 @@
+"""The render service's snapshot endpoint against a real case service, Redis and render worker process."""
+
+from __future__ import annotations
+
+import io
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import nibabel as nib
+import numpy as np
+import pytest
+from PIL import Image
+from test_cli_demo import free_port, wait_healthy
+
+ADMIN = "snapshot-test-admin-token-0123"
+
+
+def start(module: str, port: int, env: dict[str, str]) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "uvicorn", module, "--host", "127.0.0.1", "--port", str(port)]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+@pytest.fixture(scope="module")
+def services(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[tuple[str, str]]:
+    """Case service and render service sharing one Redis (so one token store), as deployed."""
+    tmp = tmp_path_factory.mktemp("snap")
+    case_port, render_port = free_port(), free_port()
+    env = os.environ | {"STEREOTAX_REDIS_URL": redis_url, "STEREOTAX_DATA_DIR": str(tmp / "data"), "STEREOTAX_ADMIN_TOKEN": ADMIN,
+                        "STEREOTAX_KEY_PREFIX": f"snap{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}"}  # fmt: skip
+    procs = [start("case_service.app:app", case_port, env), start("render_service.app:app", render_port, env)]
+    try:
+        for port, proc in ((case_port, procs[0]), (render_port, procs[1])):
+            wait_healthy(f"http://127.0.0.1:{port}", proc)
+        yield f"http://127.0.0.1:{case_port}", f"http://127.0.0.1:{render_port}"
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=20)
+
+
+def marker_case(case_url: str, tmp: Path) -> str:
+    """A case whose one MR volume (LPS-ordered, 2 mm) has a bright block on the patient's left, anterior and up."""
+    auth = {"Authorization": f"Bearer {ADMIN}"}
+    case = httpx.post(f"{case_url}/api/v1/cases", json={"label": "marker"}, headers=auth).json()
+    data = np.zeros((40, 40, 40), np.int16)
+    affine = np.diag([-2.0, -2.0, 2.0, 1.0])  # LPS voxel axes
+    affine[:3, 3] = [39.0, 39.0, -39.0]
+    inv = np.linalg.inv(affine)
+    lo = np.rint(inv[:3, :3] @ [-30, 10, 10] + inv[:3, 3]).astype(int)
+    hi = np.rint(inv[:3, :3] @ [-10, 30, 30] + inv[:3, 3]).astype(int)
+    sl = tuple(slice(min(a, b), max(a, b) + 1) for a, b in zip(lo, hi, strict=True))
+    data[sl] = 1000
+    img = nib.Nifti1Image(data, affine)
+    img.header.set_sform(affine, 1)
+    path = tmp / "marker.nii"
+    nib.save(img, path)
+    r = httpx.post(f"{case_url}/api/v1/cases/{case['id']}/volumes", files={"file": ("m.nii", path.read_bytes())},
+                   data={"modality": "MR"}, headers=auth)  # fmt: skip
+    assert r.status_code == 201, r.text
+    return str(case["id"])
+
+
+def snapshot(render_url: str, case_id: str, token: str = ADMIN, **params: object) -> httpx.Response:
+    return httpx.get(
+        f"{render_url}/api/v1/cases/{case_id}/snapshot.png",
+        params=params,
+        headers={"Authorization": f"Bearer {token}"},
+        timeout=120,
+    )
+
+
+def test_healthz_names_the_renderer(services: tuple[str, str]) -> None:
+    body = httpx.get(f"{services[1]}/healthz").json()
+    assert body["status"] == "ok"
+    assert body["renderer"]["renderer"]
+    assert body["renderer"]["gl_version"].startswith("4.")
+
+
+def test_snapshot_planes_put_the_patient_where_conventions_say(services: tuple[str, str], tmp_path: Path) -> None:
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    for view, convention, expect, labels in [
+        ("axial", "radiological", ("right", "top"), "right=L,left=R,top=A,bottom=P"),
+        ("axial", "neurological", ("left", "top"), "right=R,left=L,top=A,bottom=P"),
+        ("coronal", "radiological", ("right", "top"), "right=L,left=R,top=S,bottom=I"),
+        ("sagittal", "radiological", ("left", "top"), "right=P,left=A,top=S,bottom=I"),
+    ]:  # fmt: skip
+        r = snapshot(render_url, case_id, view=view, convention=convention, x=-20, y=20, z=20, width=64, height=64)
+        assert r.status_code == 200, r.text
+        assert r.headers["content-type"] == "image/png"
+        assert r.headers["x-stereotax-edge-labels"] == labels
+        img = np.asarray(Image.open(io.BytesIO(r.content)))
+        assert img.shape == (64, 64, 3)
+        rows, cols = np.nonzero(img[..., 0] > 128)
+        assert rows.size, f"{view}: marker not drawn"
+        where = ("right" if cols.mean() > 32 else "left", "top" if rows.mean() < 32 else "bottom")
+        assert where == expect, f"{view}/{convention}: marker at {where}"
+
+
+def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -> None:
+    case_url, render_url = services
+    case_a, case_b = marker_case(case_url, tmp_path), marker_case(case_url, tmp_path)
+    auth = {"Authorization": f"Bearer {ADMIN}"}
+    viewer = httpx.post(
+        f"{case_url}/api/v1/tokens", json={"name": "v", "role": "viewer", "cases": [case_a]}, headers=auth
+    ).json()["token"]
+    assert snapshot(render_url, case_a, viewer, width=32, height=32).status_code == 200
+    r = snapshot(render_url, case_b, viewer, width=32, height=32)
+    assert (r.status_code, r.json()["detail"]["code"]) == (404, "case_not_found")
+    r = httpx.get(f"{render_url}/api/v1/cases/{case_a}/snapshot.png")
+    assert r.status_code == 401
+    assert snapshot(render_url, case_a, view="3d").status_code == 501
+    assert snapshot(render_url, case_a, view="oblique").status_code == 422
+    assert snapshot(render_url, case_a, x=1).json()["detail"]["code"] == "bad_cursor"
+    assert snapshot(render_url, "nope", width=32, height=32).status_code == 404
