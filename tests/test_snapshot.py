@@ -101,6 +101,21 @@ def test_snapshot_planes_put_the_patient_where_conventions_say(services: tuple[s
         assert where == expect, f"{view}/{convention}: marker at {where}"
 
 
+def test_snapshot_3d_shows_the_patient_face_to_face(services: tuple[str, str], tmp_path: Path) -> None:
+    """From the front (azimuth 0) the patient's left is on the screen's right; from their left side (90) anterior is
+    on the screen's left, as in a sagittal view; from behind (180) their left is on the left."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    for azimuth, expect in ((0, "right"), (90, "left"), (180, "left")):
+        r = snapshot(render_url, case_id, view="3d", azimuth=azimuth, width=64, height=64, mode="mip")
+        assert r.status_code == 200, r.text
+        img = np.asarray(Image.open(io.BytesIO(r.content)))
+        rows, cols = np.nonzero(img[..., 0] > 128)
+        assert rows.size, f"azimuth {azimuth}: marker not drawn"
+        assert ("right" if cols.mean() > 32 else "left") == expect, f"azimuth {azimuth}"
+        assert rows.mean() < 32, "the marker is superior: upper half"
+
+
 def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -> None:
     case_url, render_url = services
     case_a, case_b = marker_case(case_url, tmp_path), marker_case(case_url, tmp_path)
@@ -113,7 +128,7 @@ def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -
     assert (r.status_code, r.json()["detail"]["code"]) == (404, "case_not_found")
     r = httpx.get(f"{render_url}/api/v1/cases/{case_a}/snapshot.png")
     assert r.status_code == 401
-    assert snapshot(render_url, case_a, view="3d").status_code == 501
+    assert snapshot(render_url, case_a, view="3d", elevation=100).status_code == 422
     assert snapshot(render_url, case_a, view="oblique").status_code == 422
     assert snapshot(render_url, case_a, x=1).json()["detail"]["code"] == "bad_cursor"
     assert snapshot(render_url, "nope", width=32, height=32).status_code == 404

@@ -15,19 +15,13 @@ from redis.asyncio import Redis
 
 from stereotax_proto import http as errors
 from stereotax_proto.auth import Principal, TokenStore
-from stereotax_proto.errors import InvalidRequest, StereotaxError
+from stereotax_proto.errors import InvalidRequest
 
 from . import __version__
 from .settings import Settings
 from .worker import WorkerClient
 
 log = logging.getLogger("render_service")
-
-
-class NotAvailable(StereotaxError, NotImplementedError):
-    """A feature of the contract that this build does not render yet."""
-
-    status = 501
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -76,6 +70,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         width: int = Query(512, ge=16, le=4096),
         height: int = Query(512, ge=16, le=4096),
         convention: Literal["radiological", "neurological"] = Query("radiological"),
+        azimuth: float = Query(0.0, description="3d: degrees; 0 looks from the front, 90 from the patient's left"),
+        elevation: float = Query(0.0, ge=-90, le=90, description="3d: degrees above the axial plane"),
+        mode: Literal["composite", "mip"] = Query("composite", description="3d render mode"),
         who: Principal = Depends(principal),
     ) -> Response:
         """One image rendered by the render worker: planar views frame the whole slice of the case's volumes."""
@@ -85,20 +82,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise InvalidRequest(
                 "snapshot_too_large", f"{width}×{height} pixels exceed the limit of {cfg.max_snapshot_pixels:,}"
             )
-        if view == "3d":
-            raise NotAvailable(
-                "view_not_available",
-                "the 3D view needs the ray caster, which this build does not have yet; use axial, coronal or sagittal",
-            )
         given = [c is not None for c in (x, y, z)]
         if any(given) and not all(given):
             raise InvalidRequest("bad_cursor", "give all of x, y and z (RAS mm), or none for the centre of the volumes")
         cursor = [x, y, z] if all(given) else None
         worker: WorkerClient = request.app.state.worker
-        answer = await worker.call({"case_id": case_id, "view": view, "cursor": cursor, "width": width,
-                                    "height": height, "convention": convention})  # fmt: skip
+        answer = await worker.call({"case_id": case_id, "view": view, "cursor": cursor, "width": width, "height": height,
+                                    "convention": convention, "azimuth": azimuth, "elevation": elevation, "mode": mode})  # fmt: skip
         if "error" in answer:
             return Response(content=_json(answer["error"]), status_code=answer["status"], media_type="application/json")
+        if view == "3d":
+            return Response(content=answer["png"], media_type="image/png", headers={"Cache-Control": "no-store"})
         labels = answer["frame"]["edge_labels"]
         headers = {"X-Stereotax-Edge-Labels": ",".join(f"{k}={v}" for k, v in labels.items()),
                    "X-Stereotax-Mm-Per-Pixel": f"{answer['frame']['mm_per_pixel']:.6g}", "Cache-Control": "no-store"}  # fmt: skip

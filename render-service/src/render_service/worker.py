@@ -36,14 +36,17 @@ def _png(img: np.ndarray) -> bytes:
 
 def worker_main(conn: Connection, case_url: str, token: str, device_index: int | None, max_texture_bytes: int) -> None:
     """The worker process: create the context, say which renderer it got, then serve requests until None."""
+    from .camera import OrbitCamera
     from .casedata import CaseData
     from .render.context import create_context
     from .render.mpr import MprRenderer
+    from .render.raycast import RayCaster
     from .scene import Layer
 
     ctx, renderer = create_context(device_index)
     conn.send({"ready": renderer.public()})
     mpr = MprRenderer(ctx)
+    caster = RayCaster(ctx)
     cases = CaseData(case_url, token, max_texture_bytes)
     while True:
         try:
@@ -56,10 +59,29 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
             first = cases.layers(request["case_id"])
             extent = max(float(np.ptp(np.vstack([layer.corners() for layer in first]), axis=0).max()), 1e-3)
             layers: list[Layer] = cases.layers(request["case_id"], extent / max(request["width"], request["height"]))
-            cursor = request["cursor"]
-            if cursor is None:
-                corners = np.vstack([layer.corners() for layer in layers])
-                cursor = (corners.min(axis=0) + corners.max(axis=0)) / 2
+            corners = np.vstack([layer.corners() for layer in layers])
+            centre = (corners.min(axis=0) + corners.max(axis=0)) / 2
+            cursor = request["cursor"] if request["cursor"] is not None else centre
+            if request["view"] == "3d":
+                for layer in layers:
+                    layer.tf_opacity = (
+                        0.02 if layer.colormap == "grey" else 0.5
+                    )  # skin surface of MR; CT bone and metal
+                radius = float(np.linalg.norm(corners.max(axis=0) - corners.min(axis=0))) / 2
+                fov = 30.0
+                camera = OrbitCamera(tuple(float(c) for c in centre), request["azimuth"], request["elevation"],  # type: ignore[arg-type]
+                                     1.05 * radius / np.sin(np.radians(fov / 2)), fov)  # fmt: skip
+                img = caster.render(layers, camera, request["width"], request["height"], request["mode"])
+                eye, right, up, _ = camera.basis()
+                frame = {
+                    "view": "3d",
+                    "eye_mm": eye.tolist(),
+                    "target_mm": list(camera.target),
+                    "right": right.tolist(),
+                    "up": up.tolist(),
+                }
+                conn.send({"png": _png(img), "frame": frame})
+                continue
             img, plane = mpr.render(
                 layers, request["view"], cursor, request["width"], request["height"], request["convention"]
             )

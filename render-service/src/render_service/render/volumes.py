@@ -93,6 +93,7 @@ def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer
     maps.filter = (moderngl.LINEAR, moderngl.NEAREST)
     maps.repeat_x = maps.repeat_y = False
     maps.use(location=MAX_LAYERS)
-    uniform(prog, "colormaps").value = MAX_LAYERS
+    if prog.get("colormaps", None) is not None:  # the ray caster uses its own transfer-function table
+        uniform(prog, "colormaps").value = MAX_LAYERS
     uniform(prog, "n_layers").value = len(visible)
     return maps

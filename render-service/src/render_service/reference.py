@@ -1,0 +1,90 @@
+"""An independent numpy reference renderer (float64, tiny steps, no GL): the oracle for the ray caster."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+from .camera import OrbitCamera
+from .render.raycast import REFERENCE_MM, finest_voxel_mm, tf3d_table
+from .scene import Layer
+
+
+def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Linear interpolation between the 256 entries, as a filtered texture reads them."""
+    x = g * 255.0
+    i0 = np.clip(np.floor(x).astype(int), 0, 255)
+    i1 = np.clip(i0 + 1, 0, 255)
+    f = (x - i0)[..., None]
+    out: npt.NDArray[np.float64] = table[i0] * (1 - f) + table[i1] * f
+    return out
+
+
+def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
+           mode: Literal["composite", "mip"] = "composite", step_fraction: float = 0.05) -> npt.NDArray[np.float64]:  # fmt: skip
+    """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter
+    or early termination, sampled every ``step_fraction`` of the finest voxel."""
+    layers = [layer for layer in layers if layer.visible]
+    eye, dirs = camera.rays(width, height)
+    d = dirs.reshape(-1, 3)
+    finest = finest_voxel_mm(layers)
+    step = step_fraction * finest
+    t0 = np.full(len(d), np.inf)
+    t1 = np.full(len(d), -np.inf)
+    inv_affines = [np.linalg.inv(layer.affine) for layer in layers]
+    for layer, inv in zip(layers, inv_affines, strict=True):
+        shape = np.array(layer.data.shape[:3], dtype=np.float64)
+        o = inv[:3, :3] @ eye + inv[:3, 3]
+        v = d @ inv[:3, :3].T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a, b = (-0.5 - o) / v, (shape - 0.5 - o) / v
+        lo, hi = np.nanmax(np.minimum(a, b), axis=1), np.nanmin(np.maximum(a, b), axis=1)
+        hit = lo <= hi
+        t0[hit] = np.minimum(t0[hit], lo[hit])
+        t1[hit] = np.maximum(t1[hit], hi[hit])
+    t0 = np.maximum(t0, 0.0)
+    colour = np.zeros((len(d), 3))
+    alpha = np.zeros(len(d))
+    peak = np.full((len(layers), len(d)), -1.0)
+    tables = [tf3d_table(layer) for layer in layers]
+    active = t0 < t1
+    n_steps = int(np.ceil(np.max(np.where(active, t1 - t0, 0.0)) / step)) + 1 if active.any() else 0
+    for n in range(n_steps):
+        t = t0 + n * step
+        live = active & (t <= t1)
+        if not live.any():
+            break
+        p = eye + t[live, None] * d[live]
+        for li, (layer, inv, table) in enumerate(zip(layers, inv_affines, tables, strict=True)):
+            vox = p @ inv[:3, :3].T + inv[:3, 3]
+            shape = np.array(layer.data.shape[:3])
+            inside = np.all((vox >= -0.5) & (vox <= shape - 0.5), axis=1)
+            raw = ndimage.map_coordinates(layer.data.astype(np.float64), vox.T, order=1, mode="nearest")
+            value = layer.slope * raw + layer.inter
+            centre, width_w = layer.window
+            g = np.clip((value - (centre - width_w / 2)) / width_w, 0.0, 1.0)
+            idx = np.flatnonzero(live)[inside & ~np.isnan(raw)]
+            g = g[inside & ~np.isnan(raw)]
+            if mode == "mip":
+                peak[li, idx] = np.maximum(peak[li, idx], g)
+                continue
+            s = _lookup(table, g)
+            a = 1.0 - (1.0 - np.clip(s[:, 3] * layer.opacity, 0.0, 0.999999)) ** (step / REFERENCE_MM)
+            colour[idx] += ((1.0 - alpha[idx]) * a)[:, None] * s[:, :3]
+            alpha[idx] += (1.0 - alpha[idx]) * a
+    if mode == "mip":
+        for li, (layer, table) in enumerate(zip(layers, tables, strict=True)):
+            seen = peak[li] >= 0
+            c = _lookup(table, np.clip(peak[li][seen], 0, 1))[:, :3]
+            colour[seen] = colour[seen] * (1 - layer.opacity) + c * layer.opacity
+    return colour.reshape(height, width, 3)
+
+
+def psnr(image_u8: npt.NDArray[np.uint8], reference: npt.NDArray[np.float64]) -> tuple[float, float]:
+    """PSNR (dB) and max error (of 255) of an 8-bit image against a [0, 1] float reference."""
+    err = image_u8.astype(np.float64) - reference * 255.0
+    mse = float(np.mean(err**2))
+    return (float("inf") if mse == 0 else 10 * np.log10(255.0**2 / mse)), float(np.max(np.abs(err)))

@@ -1,0 +1,91 @@
+"""3D views: front-to-back ray casting (composite or MIP) through every layer on its own grid."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import moderngl
+import numpy as np
+import numpy.typing as npt
+
+from ..camera import OrbitCamera
+from ..scene import Layer
+from . import shaders
+from .shaders import uniform
+from .volumes import MAX_LAYERS, colormap, set_layers
+
+
+@dataclass(frozen=True)
+class Quality:
+    """How a 3D frame trades speed for error."""
+
+    step_fraction: float = 0.5  # sample spacing as a fraction of the finest voxel
+    jitter: bool = True  # per-pixel start offset: removes wood-grain banding
+    termination: float = 0.99  # early ray termination at this accumulated opacity (1.0: off)
+
+
+REFERENCE_MM = 1.0  # transfer-function opacity is per millimetre of ray, so a grid's resolution never changes it
+
+
+def tf3d_table(layer: Layer) -> npt.NDArray[np.float64]:
+    """256 RGBA entries: the layer's colormap, opacity rising linearly with the windowed value.
+
+    The opacity is per REFERENCE_MM of ray; opacity correction keeps the image the same whatever the step
+    and whatever the voxel size."""
+    rgba = colormap(layer.colormap).astype(np.float64) / 255.0
+    rgba[:, 3] = np.linspace(0.0, 1.0, 256) * layer.tf_opacity
+    return rgba
+
+
+def finest_voxel_mm(layers: list[Layer]) -> float:
+    return float(min(np.linalg.norm(layer.affine[:3, :3], axis=0).min() for layer in layers if layer.visible))
+
+
+class RayCaster:
+    """One frame per call, RGB uint8 (row 0 at the top)."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self.prog = shaders.program(ctx, "fullscreen.vert.glsl", "raycast.frag.glsl")
+        self.vao = ctx.vertex_array(self.prog, [])
+        self._textures: dict[int, Any] = {}
+
+    def render(self, layers: list[Layer], camera: OrbitCamera, width: int, height: int,
+               mode: Literal["composite", "mip"] = "composite", quality: Quality = Quality()) -> npt.NDArray[np.uint8]:  # fmt: skip
+        reference = np.asarray(camera.target, dtype=np.float64)  # shader coordinates stay small
+        maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
+        visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
+        table = np.zeros((MAX_LAYERS, 256, 4), np.float32)
+        for i, layer in enumerate(visible):
+            table[i] = tf3d_table(layer)
+        tf = self.ctx.texture((256, MAX_LAYERS), 4, table.tobytes(), dtype="f4")
+        tf.filter = (moderngl.LINEAR, moderngl.NEAREST)
+        tf.repeat_x = tf.repeat_y = False
+        tf.use(location=MAX_LAYERS + 1)
+        eye, right, up, forward = camera.basis()
+        tan_half = math.tan(math.radians(camera.fov_y_deg) / 2)
+        finest = finest_voxel_mm(layers)
+        u = lambda name: uniform(self.prog, name)  # noqa: E731 - local shorthand
+        u("tf3d").value = MAX_LAYERS + 1
+        u("eye_local").value = tuple(eye - reference)
+        u("cam_right").value, u("cam_up").value, u("cam_forward").value = tuple(right), tuple(up), tuple(forward)
+        u("tan_half").value = (tan_half * width / height, tan_half)
+        u("viewport").value = (float(width), float(height))
+        u("step_mm").value = quality.step_fraction * finest
+        u("reference_mm").value = REFERENCE_MM
+        u("jitter").value = 1.0 if quality.jitter else 0.0
+        u("termination").value = quality.termination
+        u("mode").value = 1 if mode == "mip" else 0
+        fbo = self.ctx.simple_framebuffer((width, height), components=4)
+        try:
+            fbo.use()
+            fbo.clear(0.0, 0.0, 0.0, 1.0)
+            self.vao.render(moderngl.TRIANGLES, vertices=3)
+            pixels = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(height, width, 3)
+        finally:
+            fbo.release()
+            maps.release()
+            tf.release()
+        return np.ascontiguousarray(pixels[::-1])

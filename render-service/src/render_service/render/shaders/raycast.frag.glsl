@@ -1,0 +1,94 @@
+#version 450
+// Front-to-back ray casting in world space through every layer's own grid.
+#include "layers.glsl"
+
+uniform vec3 eye_local;       // camera position in the local frame
+uniform vec3 cam_right;       // screen right (world, unit), scaled below by tan(fov/2)·aspect
+uniform vec3 cam_up;
+uniform vec3 cam_forward;
+uniform vec2 tan_half;        // tan(fov_y/2)·aspect, tan(fov_y/2)
+uniform vec2 viewport;
+uniform float step_mm;        // sample spacing along the ray
+uniform float reference_mm;   // the distance the transfer-function opacity is defined for
+uniform float jitter;         // 0 or 1: offset each ray's first sample by a per-pixel fraction of a step
+uniform float termination;    // stop when accumulated opacity reaches this (early ray termination)
+uniform int mode;             // 0 composite, 1 maximum intensity projection
+uniform sampler2D tf3d;       // 256 × MAX_LAYERS RGBA: colour and opacity per unit reference distance
+out vec4 frag;
+
+// Ray–box in texture space: [0,1]^3 of layer i; returns (t_enter, t_exit), empty when enter > exit.
+vec2 hit_layer(int i, vec3 o, vec3 d) {
+    vec3 to = (world_to_tex[i] * vec4(o, 1.0)).xyz;
+    vec3 td = (world_to_tex[i] * vec4(d, 0.0)).xyz;
+    vec3 inv = 1.0 / td;
+    vec3 a = (vec3(0.0) - to) * inv, b = (vec3(1.0) - to) * inv;
+    vec3 lo = min(a, b), hi = max(a, b);
+    return vec2(max(max(lo.x, lo.y), lo.z), min(min(hi.x, hi.y), hi.z));
+}
+
+float hash(vec2 p) {  // a stable per-pixel fraction in [0, 1)
+    return fract(sin(dot(p, vec2(12.9898, 78.233))) * 43758.5453);
+}
+
+// The windowed value g in [0, 1] of layer i at p, or valid = false outside its grid or on NaN.
+float sample_g(int i, vec3 p, out bool valid) {
+    vec3 t = (world_to_tex[i] * vec4(p, 1.0)).xyz;
+    valid = inside_unit(t);
+    if (!valid) return 0.0;
+    float raw = texture(volume[i], t).r;
+    if (isnan(raw)) { valid = false; return 0.0; }
+    return clamp((value_map[i].x * raw + value_map[i].y - window_lo_width[i].x) / window_lo_width[i].y, 0.0, 1.0);
+}
+
+vec4 transfer(int i, float g) {
+    return texture(tf3d, vec2(g * (255.0 / 256.0) + 0.5 / 256.0, (float(i) + 0.5) / float(MAX_LAYERS)));
+}
+
+void main() {
+    vec2 ndc = (gl_FragCoord.xy / viewport) * 2.0 - 1.0;
+    vec3 dir = normalize(cam_forward + ndc.x * tan_half.x * cam_right + ndc.y * tan_half.y * cam_up);
+    float t0 = 1e30, t1 = -1e30;
+    for (int i = 0; i < MAX_LAYERS; ++i) {
+        if (i >= n_layers) break;
+        vec2 h = hit_layer(i, eye_local, dir);
+        if (h.x <= h.y) { t0 = min(t0, h.x); t1 = max(t1, h.y); }
+    }
+    t0 = max(t0, 0.0);  // a camera inside a volume starts at the eye
+    vec4 acc = vec4(0.0);
+    float peak[MAX_LAYERS];
+    bool seen[MAX_LAYERS];
+    for (int i = 0; i < MAX_LAYERS; ++i) { peak[i] = 0.0; seen[i] = false; }
+    if (t0 < t1) {
+        float t = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
+        float exponent = step_mm / reference_mm;
+        for (int n = 0; n < 100000 && t <= t1; ++n, t += step_mm) {
+            vec3 p = eye_local + t * dir;
+            for (int i = 0; i < MAX_LAYERS; ++i) {
+                if (i >= n_layers) break;
+                bool valid;
+                float g = sample_g(i, p, valid);
+                if (!valid) continue;
+                if (mode == 1) {
+                    peak[i] = max(peak[i], g);
+                    seen[i] = true;
+                } else {
+                    vec4 s = transfer(i, g);
+                    float alpha = 1.0 - pow(1.0 - clamp(s.a * opacity[i], 0.0, 0.999999), exponent);  // opacity correction
+                    acc.rgb += (1.0 - acc.a) * alpha * s.rgb;
+                    acc.a += (1.0 - acc.a) * alpha;
+                }
+            }
+            if (mode == 0 && acc.a >= termination) break;
+        }
+    }
+    if (mode == 1) {
+        for (int i = 0; i < MAX_LAYERS; ++i) {
+            if (i >= n_layers) break;
+            if (!seen[i]) continue;
+            vec4 c = transfer(i, peak[i]);
+            acc.rgb = mix(acc.rgb, c.rgb, opacity[i]);  // MIP: the brightest sample, fully shown
+            acc.a = 1.0;
+        }
+    }
+    frag = vec4(acc.rgb, 1.0);  // over black
+}

@@ -1,0 +1,146 @@
+"""The ray caster against the float64 numpy reference renderer, and its hard cases."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import moderngl
+import numpy as np
+import pytest
+
+from render_service import reference
+from render_service.camera import OrbitCamera
+from render_service.render.context import Renderer
+from render_service.render.raycast import Quality, RayCaster
+from render_service.scene import Layer
+
+OUT = Path(__file__).parent / "out"
+EXACT = Quality(step_fraction=0.5, jitter=True, termination=1.0)
+
+
+@pytest.fixture(scope="module")
+def rc(gl: tuple[moderngl.Context, Renderer]) -> RayCaster:
+    return RayCaster(gl[0])
+
+
+def sphere_layer(affine: np.ndarray, shape: tuple[int, int, int], radius: float = 12.0, centre: tuple[float, float, float] = (0, 0, 0),
+                 dtype: str = "int16") -> Layer:  # fmt: skip
+    """A soft-edged sphere defined in world space and sampled on the given grid."""
+    idx = np.indices(shape).reshape(3, -1).astype(np.float64)
+    world = (affine[:3, :3] @ idx).T + affine[:3, 3]
+    r = np.linalg.norm(world - np.asarray(centre), axis=1)
+    data = np.clip((radius - r) * 100, 0, 1000).reshape(shape)
+    return Layer(np.asfortranarray(data.astype(dtype)), affine, window=(500, 1000), tf_opacity=0.3)
+
+
+def grid(spacing: tuple[float, float, float], shape: tuple[int, int, int], m: np.ndarray | None = None) -> np.ndarray:
+    a = np.eye(4)
+    a[:3, :3] = (np.eye(3) if m is None else m) @ np.diag(spacing)
+    a[:3, 3] = -a[:3, :3] @ ((np.array(shape) - 1) / 2)
+    return a
+
+
+def check(name: str, img: np.ndarray, ref: np.ndarray, min_psnr: float = 40.0) -> float:
+    value, max_err = reference.psnr(img, ref)
+    if value < min_psnr:
+        OUT.mkdir(exist_ok=True)
+        np.savez(OUT / f"raycast-{name}.npz", got=img, want=np.rint(ref * 255).astype(np.uint8))
+        pytest.fail(f"{name}: PSNR {value:.1f} dB < {min_psnr} dB, max error {max_err:.1f}/255; images in {OUT}")
+    return value
+
+
+CAMERA = OrbitCamera((0.0, 0.0, 0.0), azimuth_deg=30, elevation_deg=20, distance_mm=120)
+
+
+def test_matches_reference_at_default_quality(rc: RayCaster) -> None:
+    """A soft sphere: a bright disc fading to its rim. Default quality (step ½ voxel, jitter, ERT 0.99)."""
+    layer = sphere_layer(grid((1, 1, 1), (32, 32, 32)), (32, 32, 32))
+    ref = reference.render([layer], CAMERA, 64, 64)
+    check("default", rc.render([layer], CAMERA, 64, 64), ref)
+    check("mip", rc.render([layer], CAMERA, 64, 64, mode="mip"), reference.render([layer], CAMERA, 64, 64, mode="mip"))
+
+
+@pytest.mark.parametrize("kind", ["oblique-anisotropic", "left-handed", "coarse"])
+def test_world_sphere_is_the_same_circle_on_any_grid(rc: RayCaster, kind: str) -> None:
+    """The same world-space sphere sampled on very different grids renders the same disc."""
+    base = sphere_layer(grid((1, 1, 1), (32, 32, 32)), (32, 32, 32))
+    rot = np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))[0]
+    if np.linalg.det(rot) < 0:
+        rot[:, 0] *= -1
+    other = {
+        "oblique-anisotropic": sphere_layer(grid((0.7, 0.9, 1.6), (48, 40, 24), rot), (48, 40, 24)),
+        "left-handed": sphere_layer(grid((1, 1, 1), (32, 32, 32), np.diag([-1.0, 1.0, 1.0])), (32, 32, 32)),
+        "coarse": sphere_layer(grid((1.5, 1.5, 1.5), (22, 22, 22)), (22, 22, 22)),
+    }[kind]
+    a = rc.render([base], CAMERA, 64, 64, quality=EXACT)
+    b = rc.render([other], CAMERA, 64, 64, quality=EXACT)
+    check(kind, b, reference.render([other], CAMERA, 64, 64))
+    lit_a, lit_b = int((a[..., 0] > 40).sum()), int((b[..., 0] > 40).sum())
+    assert abs(lit_a - lit_b) <= 0.06 * lit_a, f"disc areas {lit_a} vs {lit_b} px"
+
+
+def test_camera_inside_the_volume(rc: RayCaster) -> None:
+    """The eye 5 mm from the centre of a big soft blob: rays start at the eye, not at the far face."""
+    layer = sphere_layer(grid((1, 1, 1), (40, 40, 40)), (40, 40, 40), radius=30.0)
+    layer.tf_opacity = 0.05
+    cam = OrbitCamera((0.0, 0.0, 0.0), azimuth_deg=10, elevation_deg=5, distance_mm=5, fov_y_deg=60)
+    check("inside", rc.render([layer], cam, 48, 48, quality=EXACT), reference.render([layer], cam, 48, 48))
+
+
+def test_far_world_origin(rc: RayCaster) -> None:
+    near = sphere_layer(grid((1, 1, 1), (32, 32, 32)), (32, 32, 32))
+    far_affine = near.affine.copy()
+    far_affine[:3, 3] += 100_000.0
+    far = Layer(near.data, far_affine, window=near.window, tf_opacity=near.tf_opacity)
+    cam_far = OrbitCamera((100_000.0, 100_000.0, 100_000.0), 30, 20, 120)
+    a = rc.render([near], CAMERA, 64, 64, quality=EXACT)
+    b = rc.render([far], cam_far, 64, 64, quality=EXACT)
+    assert np.max(np.abs(a.astype(int) - b.astype(int))) <= 1
+
+
+def test_step_size_invariance_of_opacity(rc: RayCaster) -> None:
+    """Opacity correction: the same image (within 1.5/255 on average) whatever the step."""
+    layer = sphere_layer(grid((1, 1, 1), (32, 32, 32)), (32, 32, 32))
+    images = [
+        rc.render([layer], CAMERA, 64, 64, quality=Quality(s, False, 1.0)).astype(float) for s in (0.25, 0.5, 1.0)
+    ]
+    for img in images[1:]:
+        assert np.mean(np.abs(img - images[0])) < 1.5
+        assert np.max(np.abs(img - images[0])) <= 12
+
+
+@pytest.mark.parametrize("case", ["constant", "nan", "one-slice", "huge-range"])
+def test_degenerate_volumes(rc: RayCaster, case: str) -> None:
+    """Constant, NaN-holed, single-slice and −1024…3071 HU volumes render like the reference."""
+    if case == "constant":
+        layer = Layer(
+            np.full((16, 16, 16), 700, np.int16, order="F"),
+            grid((1, 1, 1), (16, 16, 16)),
+            window=(500, 1000),
+            tf_opacity=0.05,
+        )
+    elif case == "nan":
+        base = sphere_layer(grid((1, 1, 1), (32, 32, 32)), (32, 32, 32), dtype="float32")
+        base.data[10:14, :, :] = np.nan
+        layer = base
+    elif case == "one-slice":
+        layer = sphere_layer(grid((1, 1, 3), (32, 32, 1)), (32, 32, 1), radius=14.0)
+        layer.tf_opacity = 0.9
+    else:
+        rng = np.random.default_rng(2)
+        data = np.full((24, 24, 24), -1024, np.int16, order="F")
+        data[6:18, 6:18, 6:18] = 40
+        data[11:13, 11:13, :] = 3071  # a metal shaft through it
+        data += rng.integers(0, 3, data.shape).astype(np.int16)
+        layer = Layer(data, grid((1, 1, 1), (24, 24, 24)), window=(1000, 4200), tf_opacity=0.2)
+    img = rc.render([layer], CAMERA, 48, 48, quality=EXACT)
+    check(case, img, reference.render([layer], CAMERA, 48, 48))
+
+
+def test_two_volumes_mix_per_sample(rc: RayCaster) -> None:
+    """A grey blob and an offset 'hot' blob on a different, oblique grid: depth-correct mixing as in the reference."""
+    a = sphere_layer(grid((1, 1, 1), (32, 32, 32)), (32, 32, 32), centre=(-4, 0, 0))
+    rot = np.array([[np.cos(0.4), -np.sin(0.4), 0], [np.sin(0.4), np.cos(0.4), 0], [0, 0, 1]])
+    b = sphere_layer(grid((0.8, 0.8, 2.0), (40, 40, 16), rot), (40, 40, 16), radius=9.0, centre=(6, 2, 0))
+    b.colormap = "hot"
+    check("two-layers", rc.render([a, b], CAMERA, 64, 64, quality=EXACT), reference.render([a, b], CAMERA, 64, 64))
