@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import shutil
 import signal
@@ -41,18 +42,33 @@ def demo_subject(home: Path) -> tuple[Path, str]:
     return root / "sub-demo", stamp.read_text().split("\n", 1)[1].strip()
 
 
+def _uvicorn(module: str, port: int) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "uvicorn",
+        module,
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--log-level",
+        "warning",
+    ]
+
+
 def _wait_healthy(url: str, proc: subprocess.Popen[bytes], timeout: float = 30) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise RuntimeError(f"the case service exited at start (code {proc.returncode})")
+            raise RuntimeError(f"the service for {url} exited at start (code {proc.returncode})")
         try:
             if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
                 return
         except httpx.HTTPError:
             pass
         time.sleep(0.1)
-    raise RuntimeError(f"the case service did not answer on {url} within {timeout:.0f} s")
+    raise RuntimeError(f"no service answered on {url} within {timeout:.0f} s")
 
 
 def run_demo(port: int, once: bool) -> int:
@@ -69,19 +85,12 @@ def run_demo(port: int, once: bool) -> int:
         redis = RedisServer(home / "redis", persistent=True).start()
         env["STEREOTAX_REDIS_URL"] = redis.url
     url = f"http://127.0.0.1:{port}"
-    cmd = [
-        sys.executable,
-        "-m",
-        "uvicorn",
-        "case_service.app:app",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--log-level",
-        "warning",
-    ]
-    proc = subprocess.Popen(cmd, env=env)
+    proc = subprocess.Popen(_uvicorn("case_service.app:app", port), env=env)
+    render_url = f"http://127.0.0.1:{port + 100}"
+    render: subprocess.Popen[bytes] | None = None
+    if importlib.util.find_spec("render_service") is not None:
+        render_env = env | {"STEREOTAX_CASE_SERVICE_URL": url}
+        render = subprocess.Popen(_uvicorn("render_service.app:app", port + 100), env=render_env)
     try:
         _wait_healthy(url, proc)
         client = Client(url, env["STEREOTAX_ADMIN_TOKEN"])
@@ -99,6 +108,14 @@ def run_demo(port: int, once: bool) -> int:
             onset = next((e["onset_s"] for e in rec["events"] if "onset" in e["label"]), None)
             console.print(f"  iEEG {rec['id']}: {rec['label']} — {len(rec['electrodes'])} contacts, {rec['duration_s']:.0f} s, "
                           f"seizure onset at {onset} s")  # fmt: skip
+        if render is not None:
+            _wait_healthy(render_url, render, timeout=90)
+            token = env["STEREOTAX_ADMIN_TOKEN"]
+            console.print(f"  render service at {render_url}; snapshots, e.g.:")
+            for q in ("view=axial", "view=coronal&convention=neurological", "view=3d&azimuth=30&elevation=15"):
+                console.print(
+                    f"    curl -H 'Authorization: Bearer {token}' -o snap.png '{render_url}/api/v1/cases/{full['id']}/snapshot.png?{q}'"
+                )
         console.print(f"  admin token (dev mode): {env['STEREOTAX_ADMIN_TOKEN']}")
         console.print(
             f"  try: curl -H 'Authorization: Bearer {env['STEREOTAX_ADMIN_TOKEN']}' {url}/api/v1/cases/{full['id']}"
@@ -115,6 +132,12 @@ def run_demo(port: int, once: bool) -> int:
         console.print(f"[red]error:[/] the case service stopped (code {proc.returncode})")
         return 1
     finally:
+        if render is not None:
+            render.terminate()
+            try:
+                render.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                render.kill()
         proc.terminate()
         try:
             proc.wait(timeout=10)

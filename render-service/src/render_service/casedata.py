@@ -13,9 +13,9 @@ from stereotax_proto.errors import NotFound, StereotaxError
 
 from .scene import Layer
 
-# Default display per modality: base image grey, CT bone and PET over it in 'hot'.
+# Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)
-CT_BONE = (600.0, 2800.0)
+CT_BONE_OVERLAY = (1750.0, 2500.0)  # 500–3000 HU: soft tissue stays transparent over the MR; bone and metal show
 
 
 class UpstreamError(StereotaxError, RuntimeError):
@@ -102,6 +102,6 @@ class CaseData:
     @staticmethod
     def _window(rec: dict[str, Any], base: bool) -> tuple[float, float]:
         if rec["modality"] == "CT":
-            return CT_BRAIN if base else CT_BONE
+            return CT_BRAIN if base else CT_BONE_OVERLAY
         w = rec["stats"].get("window") or {"center": 0.5, "width": 1.0}
         return float(w["center"]), float(w["width"])
