@@ -11,7 +11,7 @@ import numpy.typing as npt
 from ..scene import Convention, Layer, PlaneFrame, View, frame
 from . import shaders
 from .shaders import uniform
-from .volumes import set_layers
+from .volumes import draw_fullscreen, set_layers
 
 
 class MprRenderer:
@@ -33,13 +33,7 @@ class MprRenderer:
         uniform(self.prog, "origin_local").value = tuple(bottom_left - reference)
         uniform(self.prog, "step_right").value = tuple(plane.dx)
         uniform(self.prog, "step_up").value = tuple(plane.dy)
-        fbo = self.ctx.simple_framebuffer((width, height), components=4)
         try:
-            fbo.use()
-            fbo.clear(0.0, 0.0, 0.0, 1.0)
-            self.vao.render(moderngl.TRIANGLES, vertices=3)
-            pixels = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(height, width, 3)
+            return draw_fullscreen(self.ctx, self.vao, width, height), plane
         finally:
-            fbo.release()
             maps.release()
-        return np.ascontiguousarray(pixels[::-1]), plane

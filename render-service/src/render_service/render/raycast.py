@@ -14,7 +14,7 @@ from ..camera import OrbitCamera
 from ..scene import Layer
 from . import shaders
 from .shaders import uniform
-from .volumes import MAX_LAYERS, colormap, set_layers
+from .volumes import MAX_LAYERS, colormap, draw_fullscreen, set_layers
 
 
 @dataclass(frozen=True)
@@ -78,14 +78,8 @@ class RayCaster:
         u("jitter").value = 1.0 if quality.jitter else 0.0
         u("termination").value = quality.termination
         u("mode").value = 1 if mode == "mip" else 0
-        fbo = self.ctx.simple_framebuffer((width, height), components=4)
         try:
-            fbo.use()
-            fbo.clear(0.0, 0.0, 0.0, 1.0)
-            self.vao.render(moderngl.TRIANGLES, vertices=3)
-            pixels = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(height, width, 3)
+            return draw_fullscreen(self.ctx, self.vao, width, height)
         finally:
-            fbo.release()
             maps.release()
             tf.release()
-        return np.ascontiguousarray(pixels[::-1])

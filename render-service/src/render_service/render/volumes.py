@@ -97,3 +97,16 @@ def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer
         uniform(prog, "colormaps").value = MAX_LAYERS
     uniform(prog, "n_layers").value = len(visible)
     return maps
+
+
+def draw_fullscreen(ctx: moderngl.Context, vao: moderngl.VertexArray, width: int, height: int) -> npt.NDArray[np.uint8]:
+    """Run a full-screen fragment shader into a fresh framebuffer; RGB uint8 with row 0 at the top."""
+    fbo = ctx.simple_framebuffer((width, height), components=4)
+    try:
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 1.0)
+        vao.render(moderngl.TRIANGLES, vertices=3)
+        pixels = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(height, width, 3)
+    finally:
+        fbo.release()
+    return np.ascontiguousarray(pixels[::-1])  # GL rows run bottom-up
