@@ -13,6 +13,7 @@ import httpx
 import nibabel as nib
 import numpy as np
 import pytest
+from ieeggen import Recording, noise, shaft
 from PIL import Image
 from test_cli_demo import free_port, wait_healthy
 
@@ -132,3 +133,29 @@ def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -
     assert snapshot(render_url, case_a, view="oblique").status_code == 422
     assert snapshot(render_url, case_a, x=1).json()["detail"]["code"] == "bad_cursor"
     assert snapshot(render_url, "nope", width=32, height=32).status_code == 404
+
+
+def test_snapshot_3d_draws_placed_contacts(services: tuple[str, str], tmp_path: Path) -> None:
+    """The case's placed sEEG contacts appear as cyan spheres in the 3D view (in front of the dim volume)."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    volume_id = httpx.get(f"{case_url}/api/v1/cases/{case_id}", headers={"Authorization": f"Bearer {ADMIN}"}).json()[
+        "volumes"
+    ][0]["id"]
+    rec = Recording(
+        electrodes=shaft("LA", (-25.0, 25.0, 0.0), (0, -1, 0), 8), signals={f"LA{i}": noise(2, i) for i in range(1, 9)}
+    )
+    for e in rec.electrodes:
+        e["size"] = 50.0  # mm²: 2 mm radius spheres, easy to see at this size
+    paths = rec.write(tmp_path / "ieeg")
+    files = [("files", (p.name, p.read_bytes())) for p in paths.values()]
+    r = httpx.post(f"{case_url}/api/v1/cases/{case_id}/ieeg", files=files, data={"space_volume_id": volume_id},
+                   headers={"Authorization": f"Bearer {ADMIN}"}, timeout=60)  # fmt: skip
+    assert r.status_code == 201, r.text
+    img = np.asarray(
+        Image.open(io.BytesIO(snapshot(render_url, case_id, view="3d", azimuth=0, width=128, height=128).content))
+    ).astype(int)
+    cyan = (img[..., 1] > 120) & (img[..., 2] > 120) & (img[..., 0] < img[..., 2] - 60)
+    assert cyan.sum() >= 8, "contacts not drawn"
+    cols = np.nonzero(cyan)[1]
+    assert cols.mean() > 64, "the contacts lie on the patient's left: the screen's right seen from the front"

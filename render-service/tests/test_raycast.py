@@ -12,7 +12,7 @@ from render_service import reference
 from render_service.camera import OrbitCamera
 from render_service.render.context import Renderer
 from render_service.render.raycast import Quality, RayCaster
-from render_service.scene import Layer
+from render_service.scene import Contact, Layer
 
 OUT = Path(__file__).parent / "out"
 EXACT = Quality(step_fraction=0.5, jitter=True, termination=1.0)
@@ -144,3 +144,51 @@ def test_two_volumes_mix_per_sample(rc: RayCaster) -> None:
     b = sphere_layer(grid((0.8, 0.8, 2.0), (40, 40, 16), rot), (40, 40, 16), radius=9.0, centre=(6, 2, 0))
     b.colormap = "hot"
     check("two-layers", rc.render([a, b], CAMERA, 64, 64, quality=EXACT), reference.render([a, b], CAMERA, 64, 64))
+
+
+def project(camera: OrbitCamera, point: np.ndarray, width: int, height: int) -> tuple[float, float]:
+    """Analytic pixel position (col, row from the top, in pixel units with centres at .5) of a world point."""
+    eye, right, up, forward = camera.basis()
+    v = point - eye
+    tan_half = np.tan(np.radians(camera.fov_y_deg) / 2)
+    x = (v @ right) / (v @ forward) / (tan_half * width / height)
+    y = (v @ up) / (v @ forward) / tan_half
+    return (x + 1) / 2 * width, (1 - y) / 2 * height
+
+
+def test_contact_centres_land_on_their_projection(rc: RayCaster) -> None:
+    """Three contacts in an empty scene: each disc's centroid within 0.5 px of the analytic projection."""
+    empty = Layer(
+        np.zeros((8, 8, 8), np.int16, order="F"), grid((1, 1, 1), (8, 8, 8)), window=(500, 1000), tf_opacity=0.0
+    )
+    points = [np.array(p) for p in ((0.0, 0.0, 0.0), (12.0, -5.0, 8.0), (-9.0, 6.0, -10.0))]
+    contacts = [Contact(tuple(p), 1.5, (1.0, 1.0, 1.0)) for p in points]
+    for azimuth in (0, 40, 200):
+        cam = OrbitCamera((0.0, 0.0, 0.0), azimuth, 15, 80)
+        img = rc.render([empty], cam, 128, 96, quality=EXACT, contacts=contacts)
+        for p in points:
+            col, row = project(cam, p, 128, 96)
+            r0, c0 = round(row), round(col)
+            patch = img[r0 - 6 : r0 + 7, c0 - 6 : c0 + 7, 0].astype(float)
+            rows, cols = np.mgrid[r0 - 6 : r0 + 7, c0 - 6 : c0 + 7]
+            w = patch / patch.sum()
+            got = ((cols + 0.5) * w).sum(), ((rows + 0.5) * w).sum()
+            assert abs(got[0] - col) < 0.5 and abs(got[1] - row) < 0.5, (
+                f"azimuth {azimuth}: {got} vs ({col:.2f}, {row:.2f})"
+            )
+        check(f"contacts-{azimuth}", img, reference.render([empty], cam, 128, 96, contacts=contacts))
+
+
+def test_contacts_hide_behind_opaque_bone(rc: RayCaster) -> None:
+    """A contact behind an opaque slab is not seen; in front of it, it is."""
+    slab = np.zeros((30, 30, 30), np.int16, order="F")
+    slab[:, 18:26, :] = 1000  # a wall at world y ≈ 3.5…11.5 mm, between the front camera (+y) and the origin
+    layer = Layer(slab, grid((1, 1, 1), (30, 30, 30)), window=(500, 1000), tf_opacity=0.8)
+    cam = OrbitCamera((0.0, 0.0, 0.0), 0, 0, 80)  # from the front: looking along −y
+    behind = rc.render([layer], cam, 64, 64, quality=EXACT, contacts=[Contact((0.0, 0.0, 0.0), 2.0, (0.0, 1.0, 0.0))])
+    front = rc.render([layer], cam, 64, 64, quality=EXACT, contacts=[Contact((0.0, 16.0, 0.0), 2.0, (0.0, 1.0, 0.0))])
+    centre = (32, 32)
+    assert behind[centre][1] <= behind[centre][0] + 2, f"hidden contact shows through: {behind[centre]}"
+    assert front[centre][1] > 150 and front[centre][0] < 60, f"contact in front of the wall not drawn: {front[centre]}"
+    # No PSNR check here: a binary wall under a steep transfer function is under-sampled at half-voxel steps
+    # (no pre-integration yet); the soft-edged scenes above carry the accuracy comparison.

@@ -11,7 +11,7 @@ import numpy as np
 
 from stereotax_proto.errors import NotFound, StereotaxError
 
-from .scene import Layer
+from .scene import Contact, Layer
 
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)
@@ -73,6 +73,19 @@ class CaseData:
                 colormap="grey" if base else "hot", opacity=1.0 if base else 0.7,
             ))  # fmt: skip
         return layers
+
+    def contacts(self, case_id: str, limit: int) -> list[Contact]:
+        """Placed electrode contacts of the case's iEEG recordings (world mm), as spheres sized from BIDS ``size``."""
+        case = self._get(f"/api/v1/cases/{case_id}").json()
+        out = []
+        for rec in case.get("ieeg", []):
+            for e in rec["electrodes"]:
+                if e.get("position_mm") is None:
+                    continue
+                size = e.get("size")  # BIDS: contact surface area in mm²
+                radius = float(np.clip(np.sqrt(size / (4 * np.pi)), 0.5, 3.0)) if size else 1.0
+                out.append(Contact(tuple(e["position_mm"]), radius))
+        return out[:limit]
 
     def _volume(self, rec: dict[str, Any]) -> CachedVolume:
         if rec["id"] not in self.volumes:

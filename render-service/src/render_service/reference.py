@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
@@ -10,7 +11,7 @@ from scipy import ndimage
 
 from .camera import OrbitCamera
 from .render.raycast import REFERENCE_MM, finest_voxel_mm, tf3d_table
-from .scene import Layer
+from .scene import Contact, Layer
 
 
 def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -24,7 +25,8 @@ def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.N
 
 
 def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
-           mode: Literal["composite", "mip"] = "composite", step_fraction: float = 0.05) -> npt.NDArray[np.float64]:  # fmt: skip
+           mode: Literal["composite", "mip"] = "composite", step_fraction: float = 0.05,
+           contacts: Sequence[Contact] = ()) -> npt.NDArray[np.float64]:  # fmt: skip
     """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter
     or early termination, sampled every ``step_fraction`` of the finest voxel."""
     layers = [layer for layer in layers if layer.visible]
@@ -46,6 +48,8 @@ def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
         t0[hit] = np.minimum(t0[hit], lo[hit])
         t1[hit] = np.maximum(t1[hit], hi[hit])
     t0 = np.maximum(t0, 0.0)
+    t_hit, which = _hit_contacts(eye, d, contacts)
+    t1 = np.where(which >= 0, np.minimum(t1, t_hit), t1)
     colour = np.zeros((len(d), 3))
     alpha = np.zeros(len(d))
     peak = np.full((len(layers), len(d)), -1.0)
@@ -75,12 +79,51 @@ def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
             a = 1.0 - (1.0 - np.clip(s[:, 3] * layer.opacity, 0.0, 0.999999)) ** (step / REFERENCE_MM)
             colour[idx] += ((1.0 - alpha[idx]) * a)[:, None] * s[:, :3]
             alpha[idx] += (1.0 - alpha[idx]) * a
+    hit = which >= 0
+    shaded = _shade(eye, d, t_hit, which, contacts)
     if mode == "mip":
         for li, (layer, table) in enumerate(zip(layers, tables, strict=True)):
             seen = peak[li] >= 0
             c = _lookup(table, np.clip(peak[li][seen], 0, 1))[:, :3]
             colour[seen] = colour[seen] * (1 - layer.opacity) + c * layer.opacity
+        colour[hit] = shaded[hit]
+    else:
+        colour[hit] += (1.0 - alpha[hit])[:, None] * shaded[hit]
     return colour.reshape(height, width, 3)
+
+
+def _hit_contacts(
+    eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], contacts: Sequence[Contact]
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """Nearest t >= 0 of every ray with any contact sphere, and which contact (-1: none)."""
+    best = np.full(len(d), np.inf)
+    which = np.full(len(d), -1, dtype=np.int64)
+    for i, c in enumerate(contacts):
+        oc = eye - np.asarray(c.position, dtype=np.float64)
+        b = d @ oc
+        disc = b * b - (oc @ oc - c.radius_mm**2)
+        ok = disc >= 0
+        root = np.sqrt(np.where(ok, disc, 0.0))
+        t = np.where(-b - root >= 0, -b - root, -b + root)
+        better = ok & (t >= 0) & (t < best)
+        best[better], which[better] = t[better], i
+    return best, which
+
+
+def _shade(eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], t: npt.NDArray[np.float64], which: npt.NDArray[np.int64],
+           contacts: Sequence[Contact]) -> npt.NDArray[np.float64]:  # fmt: skip
+    """The shader's head-light diffuse shading of each ray's contact hit."""
+    out = np.zeros((len(d), 3))
+    for i, c in enumerate(contacts):
+        sel = which == i
+        if not sel.any():
+            continue
+        p = eye + t[sel, None] * d[sel]
+        n = p - np.asarray(c.position, dtype=np.float64)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        light = 0.35 + 0.65 * np.maximum(np.einsum("ij,ij->i", n, -d[sel]), 0.0)
+        out[sel] = light[:, None] * np.asarray(c.colour)
+    return out
 
 
 def psnr(image_u8: npt.NDArray[np.uint8], reference: npt.NDArray[np.float64]) -> tuple[float, float]:

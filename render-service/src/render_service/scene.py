@@ -23,6 +23,15 @@ _AXES: dict[View, tuple[tuple[float, float, float], tuple[float, float, float]]]
 _NAMES = {(0, 1): "R", (0, -1): "L", (1, 1): "A", (1, -1): "P", (2, 1): "S", (2, -1): "I"}
 
 
+@dataclass(frozen=True)
+class Contact:
+    """An electrode contact drawn as a sphere in the 3D view."""
+
+    position: tuple[float, float, float]  # world RAS mm
+    radius_mm: float = 1.0
+    colour: tuple[float, float, float] = (0.1, 0.9, 1.0)  # linear RGB in [0, 1]
+
+
 @dataclass
 class Layer:
     """One volume as the renderer needs it: voxels in their own grid, the voxel→world affine, display settings."""

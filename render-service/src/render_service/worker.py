@@ -40,7 +40,7 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
     from .casedata import CaseData
     from .render.context import create_context
     from .render.mpr import MprRenderer
-    from .render.raycast import RayCaster
+    from .render.raycast import MAX_CONTACTS, RayCaster
     from .scene import Layer
 
     ctx, renderer = create_context(device_index)
@@ -71,7 +71,10 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
                 fov = 30.0
                 camera = OrbitCamera(tuple(float(c) for c in centre), request["azimuth"], request["elevation"],  # type: ignore[arg-type]
                                      1.05 * radius / np.sin(np.radians(fov / 2)), fov)  # fmt: skip
-                img = caster.render(layers, camera, request["width"], request["height"], request["mode"])
+                contacts = cases.contacts(request["case_id"], MAX_CONTACTS)
+                img = caster.render(
+                    layers, camera, request["width"], request["height"], request["mode"], contacts=contacts
+                )
                 eye, right, up, _ = camera.basis()
                 frame = {
                     "view": "3d",

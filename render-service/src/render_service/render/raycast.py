@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -11,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..camera import OrbitCamera
-from ..scene import Layer
+from ..scene import Contact, Layer
 from . import shaders
 from .shaders import uniform
 from .volumes import MAX_LAYERS, colormap, draw_fullscreen, set_layers
@@ -26,6 +27,7 @@ class Quality:
     termination: float = 0.99  # early ray termination at this accumulated opacity (1.0: off)
 
 
+MAX_CONTACTS = 256
 REFERENCE_MM = 1.0  # transfer-function opacity is per millimetre of ray, so a grid's resolution never changes it
 
 
@@ -53,7 +55,8 @@ class RayCaster:
         self._textures: dict[int, Any] = {}
 
     def render(self, layers: list[Layer], camera: OrbitCamera, width: int, height: int,
-               mode: Literal["composite", "mip"] = "composite", quality: Quality = Quality()) -> npt.NDArray[np.uint8]:  # fmt: skip
+               mode: Literal["composite", "mip"] = "composite", quality: Quality = Quality(),
+               contacts: Sequence[Contact] = ()) -> npt.NDArray[np.uint8]:  # fmt: skip
         reference = np.asarray(camera.target, dtype=np.float64)  # shader coordinates stay small
         maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
@@ -78,6 +81,16 @@ class RayCaster:
         u("jitter").value = 1.0 if quality.jitter else 0.0
         u("termination").value = quality.termination
         u("mode").value = 1 if mode == "mip" else 0
+        if len(contacts) > MAX_CONTACTS:
+            raise ValueError(f"{len(contacts)} contacts; at most {MAX_CONTACTS} are drawn at full speed")
+        spheres = np.zeros((MAX_CONTACTS, 4), "f4")
+        colours = np.zeros((MAX_CONTACTS, 3), "f4")
+        for i, c in enumerate(contacts):
+            spheres[i] = (*(np.asarray(c.position, dtype=np.float64) - reference), c.radius_mm)
+            colours[i] = c.colour
+        u("n_contacts").value = len(contacts)
+        u("contact").write(spheres.tobytes())
+        u("contact_colour").write(colours.tobytes())
         try:
             return draw_fullscreen(self.ctx, self.vao, width, height)
         finally:

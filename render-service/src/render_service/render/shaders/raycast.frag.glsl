@@ -14,7 +14,35 @@ uniform float jitter;         // 0 or 1: offset each ray's first sample by a per
 uniform float termination;    // stop when accumulated opacity reaches this (early ray termination)
 uniform int mode;             // 0 composite, 1 maximum intensity projection
 uniform sampler2D tf3d;       // 256 × MAX_LAYERS RGBA: colour and opacity per unit reference distance
+#define MAX_CONTACTS 256
+uniform int n_contacts;
+uniform vec4 contact[MAX_CONTACTS];         // centre (local frame) and radius, mm
+uniform vec3 contact_colour[MAX_CONTACTS];
 out vec4 frag;
+
+// Nearest ray–sphere hit (t >= 0) among the contacts; -1 when none.
+float hit_contacts(vec3 o, vec3 d, out int which) {
+    float best = 1e30;
+    which = -1;
+    for (int i = 0; i < MAX_CONTACTS; ++i) {
+        if (i >= n_contacts) break;
+        vec3 oc = o - contact[i].xyz;
+        float b = dot(oc, d);
+        float c = dot(oc, oc) - contact[i].w * contact[i].w;
+        float disc = b * b - c;
+        if (disc < 0.0) continue;
+        float t = -b - sqrt(disc);
+        if (t < 0.0) t = -b + sqrt(disc);  // the eye inside a contact sees its far side
+        if (t >= 0.0 && t < best) { best = t; which = i; }
+    }
+    return which >= 0 ? best : -1.0;
+}
+
+// Diffuse shading with a head light: the surface facing the eye is brightest.
+vec3 shade_contact(int i, vec3 p, vec3 d) {
+    vec3 n = normalize(p - contact[i].xyz);
+    return contact_colour[i] * (0.35 + 0.65 * max(dot(n, -d), 0.0));
+}
 
 // Ray–box in texture space: [0,1]^3 of layer i; returns (t_enter, t_exit), empty when enter > exit.
 vec2 hit_layer(int i, vec3 o, vec3 d) {
@@ -54,6 +82,9 @@ void main() {
         if (h.x <= h.y) { t0 = min(t0, h.x); t1 = max(t1, h.y); }
     }
     t0 = max(t0, 0.0);  // a camera inside a volume starts at the eye
+    int contact_id;
+    float t_contact = hit_contacts(eye_local, dir, contact_id);
+    if (contact_id >= 0) t1 = min(t1, t_contact);  // the volume in front of the contact only: depth-correct
     vec4 acc = vec4(0.0);
     float peak[MAX_LAYERS];
     bool seen[MAX_LAYERS];
@@ -81,6 +112,10 @@ void main() {
             if (mode == 0 && acc.a >= termination) break;
         }
     }
+    if (mode == 0 && contact_id >= 0 && acc.a < 1.0) {
+        acc.rgb += (1.0 - acc.a) * shade_contact(contact_id, eye_local + t_contact * dir, dir);
+        acc.a = 1.0;
+    }
     if (mode == 1) {
         for (int i = 0; i < MAX_LAYERS; ++i) {
             if (i >= n_layers) break;
@@ -89,6 +124,7 @@ void main() {
             acc.rgb = mix(acc.rgb, c.rgb, opacity[i]);  // MIP: the brightest sample, fully shown
             acc.a = 1.0;
         }
+        if (contact_id >= 0) acc.rgb = shade_contact(contact_id, eye_local + t_contact * dir, dir);  // contacts over a MIP
     }
     frag = vec4(acc.rgb, 1.0);  // over black
 }
