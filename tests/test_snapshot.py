@@ -132,6 +132,21 @@ def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -
     assert snapshot(render_url, case_a, view="3d", elevation=100).status_code == 422
     assert snapshot(render_url, case_a, view="oblique").status_code == 422
     assert snapshot(render_url, case_a, x=1).json()["detail"]["code"] == "bad_cursor"
+    assert snapshot(render_url, case_a, view="3d", crop="1,2,3").json()["detail"]["code"] == "bad_crop"
+    full = np.asarray(
+        Image.open(io.BytesIO(snapshot(render_url, case_a, view="3d", mode="mip", width=64, height=64).content))
+    )
+    cut = np.asarray(
+        Image.open(
+            io.BytesIO(
+                snapshot(
+                    render_url, case_a, view="3d", mode="mip", width=64, height=64, crop="0,-50,-50,50,50,50"
+                ).content
+            )
+        )
+    )
+    assert full[..., 0].max() > 128, "the marker (patient left, x < 0) shows uncropped"
+    assert cut[..., 0].max() < 20, "cropping to x >= 0 removes it"
     assert snapshot(render_url, "nope", width=32, height=32).status_code == 404
 
 

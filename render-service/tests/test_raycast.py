@@ -192,3 +192,18 @@ def test_contacts_hide_behind_opaque_bone(rc: RayCaster) -> None:
     assert front[centre][1] > 150 and front[centre][0] < 60, f"contact in front of the wall not drawn: {front[centre]}"
     # No PSNR check here: a binary wall under a steep transfer function is under-sampled at half-voxel steps
     # (no pre-integration yet); the soft-edged scenes above carry the accuracy comparison.
+
+
+def test_crop_box_and_clip_plane(rc: RayCaster) -> None:
+    """The sphere cropped to x ≥ 0 and, separately, clipped by an oblique plane: as the reference, and the
+    removed part really gone (the patient's right half, x > 0, is on the screen's left seen from the front)."""
+    layer = sphere_layer(grid((1, 1, 1), (32, 32, 32)), (32, 32, 32))
+    front = OrbitCamera((0.0, 0.0, 0.0), 0, 0, 120)
+    crop = ((0.0, -20.0, -20.0), (20.0, 20.0, 20.0))
+    img = rc.render([layer], front, 64, 64, quality=EXACT, crop=crop)
+    check("crop", img, reference.render([layer], front, 64, 64, crop=crop))
+    assert img[:, 33:, 0].max() < 10, "the cropped half (x < 0, screen right) is empty"
+    assert img[:, :31, 0].max() > 100
+    clip = ((2.0, 0.0, 0.0), (1.0, 0.3, -0.2))
+    img = rc.render([layer], CAMERA, 64, 64, quality=EXACT, clip=clip)
+    check("clip", img, reference.render([layer], CAMERA, 64, 64, clip=clip))

@@ -73,6 +73,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         azimuth: float = Query(0.0, description="3d: degrees; 0 looks from the front, 90 from the patient's left"),
         elevation: float = Query(0.0, ge=-90, le=90, description="3d: degrees above the axial plane"),
         mode: Literal["composite", "mip"] = Query("composite", description="3d render mode"),
+        crop: str | None = Query(None, description="3d: world crop box 'x0,y0,z0,x1,y1,z1' in RAS mm"),
         who: Principal = Depends(principal),
     ) -> Response:
         """One image rendered by the render worker: planar views frame the whole slice of the case's volumes."""
@@ -86,9 +87,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if any(given) and not all(given):
             raise InvalidRequest("bad_cursor", "give all of x, y and z (RAS mm), or none for the centre of the volumes")
         cursor = [x, y, z] if all(given) else None
+        box = None
+        if crop is not None:
+            try:
+                values = [float(v) for v in crop.split(",")]
+            except ValueError:
+                values = []
+            if len(values) != 6 or not all(lo < hi for lo, hi in zip(values[:3], values[3:], strict=True)):
+                raise InvalidRequest(
+                    "bad_crop", "crop must be six numbers x0,y0,z0,x1,y1,z1 (RAS mm) with x0<x1, y0<y1, z0<z1"
+                )
+            box = (values[:3], values[3:])
         worker: WorkerClient = request.app.state.worker
         answer = await worker.call({"case_id": case_id, "view": view, "cursor": cursor, "width": width, "height": height,
-                                    "convention": convention, "azimuth": azimuth, "elevation": elevation, "mode": mode})  # fmt: skip
+                                    "convention": convention, "azimuth": azimuth, "elevation": elevation, "mode": mode, "crop": box})  # fmt: skip
         if "error" in answer:
             return Response(content=_json(answer["error"]), status_code=answer["status"], media_type="application/json")
         if view == "3d":

@@ -26,7 +26,8 @@ def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.N
 
 def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
            mode: Literal["composite", "mip"] = "composite", step_fraction: float = 0.05,
-           contacts: Sequence[Contact] = ()) -> npt.NDArray[np.float64]:  # fmt: skip
+           contacts: Sequence[Contact] = (), crop: tuple[Sequence[float], Sequence[float]] | None = None,
+           clip: tuple[Sequence[float], Sequence[float]] | None = None) -> npt.NDArray[np.float64]:  # fmt: skip
     """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter
     or early termination, sampled every ``step_fraction`` of the finest voxel."""
     layers = [layer for layer in layers if layer.visible]
@@ -48,6 +49,21 @@ def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
         t0[hit] = np.minimum(t0[hit], lo[hit])
         t1[hit] = np.maximum(t1[hit], hi[hit])
     t0 = np.maximum(t0, 0.0)
+    if crop is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = (np.asarray(crop[0]) - eye) / d
+            b = (np.asarray(crop[1]) - eye) / d
+        t0 = np.maximum(t0, np.nanmax(np.minimum(a, b), axis=1))
+        t1 = np.minimum(t1, np.nanmin(np.maximum(a, b), axis=1))
+    if clip is not None:
+        normal = np.asarray(clip[1], dtype=np.float64) / np.linalg.norm(clip[1])
+        side = normal @ (eye - np.asarray(clip[0], dtype=np.float64))
+        dn = d @ normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tc = -side / dn
+        t0 = np.where(dn > 0, np.maximum(t0, tc), t0)
+        t1 = np.where(dn < 0, np.minimum(t1, tc), t1)
+        t1 = np.where((dn == 0) & (side < 0), -1.0, t1)
     t_hit, which = _hit_contacts(eye, d, contacts)
     t1 = np.where(which >= 0, np.minimum(t1, t_hit), t1)
     colour = np.zeros((len(d), 3))

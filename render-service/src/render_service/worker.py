@@ -72,9 +72,8 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
                 camera = OrbitCamera(tuple(float(c) for c in centre), request["azimuth"], request["elevation"],  # type: ignore[arg-type]
                                      1.05 * radius / np.sin(np.radians(fov / 2)), fov)  # fmt: skip
                 contacts = cases.contacts(request["case_id"], MAX_CONTACTS)
-                img = caster.render(
-                    layers, camera, request["width"], request["height"], request["mode"], contacts=contacts
-                )
+                img = caster.render(layers, camera, request["width"], request["height"], request["mode"],
+                                    contacts=contacts, crop=request.get("crop"))  # fmt: skip
                 eye, right, up, _ = camera.basis()
                 frame = {
                     "view": "3d",

@@ -56,7 +56,10 @@ class RayCaster:
 
     def render(self, layers: list[Layer], camera: OrbitCamera, width: int, height: int,
                mode: Literal["composite", "mip"] = "composite", quality: Quality = Quality(),
-               contacts: Sequence[Contact] = ()) -> npt.NDArray[np.uint8]:  # fmt: skip
+               contacts: Sequence[Contact] = (), crop: tuple[Sequence[float], Sequence[float]] | None = None,
+               clip: tuple[Sequence[float], Sequence[float]] | None = None) -> npt.NDArray[np.uint8]:  # fmt: skip
+        """One frame. ``crop`` is a world box (min corner, max corner); ``clip`` a plane (point, normal) whose
+        normal side is kept. Both cut the volumes only: contacts stay visible."""
         reference = np.asarray(camera.target, dtype=np.float64)  # shader coordinates stay small
         maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
@@ -88,6 +91,15 @@ class RayCaster:
         for i, c in enumerate(contacts):
             spheres[i] = (*(np.asarray(c.position, dtype=np.float64) - reference), c.radius_mm)
             colours[i] = c.colour
+        u("use_crop").value = 0 if crop is None else 1
+        if crop is not None:
+            u("crop_min").value = tuple(np.asarray(crop[0], dtype=np.float64) - reference)
+            u("crop_max").value = tuple(np.asarray(crop[1], dtype=np.float64) - reference)
+        u("use_clip").value = 0 if clip is None else 1
+        if clip is not None:
+            normal = np.asarray(clip[1], dtype=np.float64)
+            normal = normal / np.linalg.norm(normal)
+            u("clip").value = (*normal, -float(normal @ (np.asarray(clip[0], dtype=np.float64) - reference)))
         u("n_contacts").value = len(contacts)
         u("contact").write(spheres.tobytes())
         u("contact_colour").write(colours.tobytes())

@@ -14,6 +14,11 @@ uniform float jitter;         // 0 or 1: offset each ray's first sample by a per
 uniform float termination;    // stop when accumulated opacity reaches this (early ray termination)
 uniform int mode;             // 0 composite, 1 maximum intensity projection
 uniform sampler2D tf3d;       // 256 × MAX_LAYERS RGBA: colour and opacity per unit reference distance
+uniform int use_crop;         // 1: keep only the world box [crop_min, crop_max] (local frame)
+uniform vec3 crop_min;
+uniform vec3 crop_max;
+uniform int use_clip;         // 1: keep only the half-space dot(clip.xyz, p) + clip.w >= 0 (local frame)
+uniform vec4 clip;
 #define MAX_CONTACTS 256
 uniform int n_contacts;
 uniform vec4 contact[MAX_CONTACTS];         // centre (local frame) and radius, mm
@@ -82,6 +87,23 @@ void main() {
         if (h.x <= h.y) { t0 = min(t0, h.x); t1 = max(t1, h.y); }
     }
     t0 = max(t0, 0.0);  // a camera inside a volume starts at the eye
+    if (use_crop == 1) {  // crop box: one more slab test, in world space
+        vec3 inv = 1.0 / dir;
+        vec3 a = (crop_min - eye_local) * inv, b = (crop_max - eye_local) * inv;
+        vec3 lo = min(a, b), hi = max(a, b);
+        t0 = max(t0, max(max(lo.x, lo.y), lo.z));
+        t1 = min(t1, min(min(hi.x, hi.y), hi.z));
+    }
+    if (use_clip == 1) {  // free clip plane: the kept half-space cuts the ray at one t
+        float dn = dot(clip.xyz, dir);
+        float side = dot(clip.xyz, eye_local) + clip.w;
+        if (abs(dn) < 1e-12) {
+            if (side < 0.0) t1 = -1.0;  // parallel and outside: nothing kept
+        } else {
+            float tc = -side / dn;
+            if (dn > 0.0) t0 = max(t0, tc); else t1 = min(t1, tc);
+        }
+    }
     int contact_id;
     float t_contact = hit_contacts(eye_local, dir, contact_id);
     if (contact_id >= 0) t1 = min(t1, t_contact);  // the volume in front of the contact only: depth-correct
