@@ -207,3 +207,30 @@ def test_crop_box_and_clip_plane(rc: RayCaster) -> None:
     clip = ((2.0, 0.0, 0.0), (1.0, 0.3, -0.2))
     img = rc.render([layer], CAMERA, 64, 64, quality=EXACT, clip=clip)
     check("clip", img, reference.render([layer], CAMERA, 64, 64, clip=clip))
+
+
+def test_eye_on_a_face_plane_sees_the_volume(rc: RayCaster) -> None:
+    """Rays parallel to a face that starts exactly at the eye: no NaN from 0·∞ (odd width → a centre column)."""
+    data = np.full((16, 16, 16), 800, np.int16, order="F")
+    affine = np.eye(4)
+    affine[:3, 3] = [0.5, -7.5, -7.5]  # the box's x-face lies at x = 0, the eye's x
+    layer = Layer(data, affine, window=(500, 1000))
+    cam = OrbitCamera((0.0, 0.0, 0.0), 0, 0, 60)
+    img = rc.render([layer], cam, 65, 33, mode="mip")
+    ref = reference.render([layer], cam, 65, 33, mode="mip")
+    lit_gpu, lit_ref = int((img[:, 32, 0] > 100).sum()), int((ref[:, 32, 0] > 100 / 255).sum())
+    assert lit_gpu == lit_ref > 0, f"centre column: {lit_gpu} lit pixels, reference {lit_ref}"
+
+
+def test_texture_cache_is_keyed_and_bounded(gl: tuple[moderngl.Context, Renderer]) -> None:
+    """New Layer objects for the same (volume, level) reuse one texture; beyond the budget old ones are released."""
+    from render_service.render.volumes import TextureCache
+
+    cache = TextureCache(gl[0], max_bytes=3 * 32**3 * 2)
+    data = np.zeros((32, 32, 32), np.int16, order="F")
+    for _ in range(5):
+        cache.get(Layer(data, np.eye(4), key=("vol", 0)))
+    assert len(cache) == 1
+    for level in range(1, 6):
+        cache.get(Layer(data, np.eye(4), key=("vol", level)))
+    assert len(cache) == 3, "only three 64 KiB textures fit the budget"

@@ -33,7 +33,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         redis = Redis.from_url(cfg.redis_url)
         await redis.ping()
         worker = WorkerClient(
-            cfg.case_service_url, cfg.admin_secret(), cfg.gl_device_index, cfg.max_texture_bytes, cfg.worker_timeout_s
+            cfg.case_service_url,
+            cfg.admin_secret(),
+            cfg.gl_device_index,
+            cfg.max_texture_bytes,
+            cfg.worker_timeout_s,
+            cfg.fetch_timeout_s,
         )
         await anyio.to_thread.run_sync(worker.start)
         app.state.cfg, app.state.redis, app.state.worker = cfg, redis, worker
@@ -82,6 +87,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if width * height > cfg.max_snapshot_pixels:
             raise InvalidRequest(
                 "snapshot_too_large", f"{width}×{height} pixels exceed the limit of {cfg.max_snapshot_pixels:,}"
+            )
+        if view == "3d" and width * height > cfg.max_3d_pixels:
+            raise InvalidRequest(
+                "snapshot_too_large",
+                f"{width}×{height} pixels exceed the 3D limit of {cfg.max_3d_pixels:,} (STEREOTAX_MAX_3D_PIXELS)",
             )
         given = [c is not None for c in (x, y, z)]
         if any(given) and not all(given):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import io
+import itertools
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,16 +30,18 @@ class UpstreamError(StereotaxError, RuntimeError):
 class CachedVolume:
     record: dict[str, Any]
     manifest: dict[str, Any]
-    levels: dict[int, np.ndarray]
 
 
 class CaseData:
     """Volumes of the cases this worker has drawn, by volume id and level of detail (immutable, so never stale)."""
 
-    def __init__(self, base_url: str, token: str, max_texture_bytes: int) -> None:
-        self.http = httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {token}"}, timeout=120)
+    def __init__(self, base_url: str, token: str, max_texture_bytes: int, fetch_timeout_s: float = 60.0) -> None:
+        self.http = httpx.Client(
+            base_url=base_url, headers={"Authorization": f"Bearer {token}"}, timeout=fetch_timeout_s
+        )
         self.max_bytes = max_texture_bytes
         self.volumes: dict[str, CachedVolume] = {}
+        self.arrays: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
 
     def _get(self, path: str) -> httpx.Response:
         try:
@@ -45,19 +49,36 @@ class CaseData:
         except httpx.HTTPError as exc:
             raise UpstreamError("case_service_unreachable", f"the case service cannot be reached: {exc}") from exc
         if r.status_code == 404:
-            raise NotFound("case_not_found", r.json().get("detail", {}).get("message", "not found"))
+            try:
+                message = r.json()["detail"]["message"]
+            except (ValueError, KeyError, TypeError):
+                message = f"{path} was not found on the case service"
+            raise NotFound("case_not_found", message)
         if r.status_code != 200:
             raise UpstreamError("case_service_error", f"the case service answered {r.status_code} for {path}")
         return r
 
-    def layers(self, case_id: str, mm_per_pixel: float | None = None) -> list[Layer]:
-        """The case's volumes as layers, MR first (grey), then CT (bone, 'hot'), then PET; each at a fitting level."""
-        case = self._get(f"/api/v1/cases/{case_id}").json()
-        records = case["volumes"]
-        if not records:
+    def case(self, case_id: str) -> dict[str, Any]:
+        case: dict[str, Any] = self._get(f"/api/v1/cases/{case_id}").json()
+        if not case["volumes"]:
             raise NotFound("no_volumes", f"case {case_id!r} has no volumes to draw")
+        return case
+
+    @staticmethod
+    def extent(case: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """World bounding box (min, max corners) of every volume, from the records alone (no voxel data)."""
+        corners = []
+        for rec in case["volumes"]:
+            n = np.array(rec["shape"], dtype=np.float64)
+            pts = np.array([(*c, 1.0) for c in itertools.product(*[(-0.5, s - 0.5) for s in n])]).T
+            corners.append((np.asarray(rec["affine"]) @ pts)[:3].T)
+        allc = np.vstack(corners)
+        return allc.min(axis=0), allc.max(axis=0)
+
+    def layers(self, case: dict[str, Any], mm_per_pixel: float | None = None) -> list[Layer]:
+        """The case's volumes as layers, MR first (grey), then CT (bone, 'hot'), then PET; each at a fitting level."""
         order = {"MR": 0, "OTHER": 1, "CT": 2, "PET": 3}
-        records = sorted(records, key=lambda r: (order.get(r["modality"], 9), r["created_at"]))
+        records = sorted(case["volumes"], key=lambda r: (order.get(r["modality"], 9), r["created_at"]))
         layers, budget = [], self.max_bytes
         for i, rec in enumerate(records):
             cached = self._volume(rec)
@@ -70,13 +91,13 @@ class CaseData:
             layers.append(Layer(
                 data=data, affine=np.asarray(info["affine"], dtype=np.float64),
                 slope=float(rec["scale"]["slope"]), inter=float(rec["scale"]["inter"]), window=window,
-                colormap="grey" if base else "hot", opacity=1.0 if base else 0.7,
+                colormap="grey" if base else "hot", opacity=1.0 if base else 0.7, key=(rec["id"], level),
             ))  # fmt: skip
         return layers
 
-    def contacts(self, case_id: str, limit: int) -> list[Contact]:
+    @staticmethod
+    def contacts(case: dict[str, Any], limit: int) -> list[Contact]:
         """Placed electrode contacts of the case's iEEG recordings (world mm), as spheres sized from BIDS ``size``."""
-        case = self._get(f"/api/v1/cases/{case_id}").json()
         out = []
         for rec in case.get("ieeg", []):
             for e in rec["electrodes"]:
@@ -90,27 +111,35 @@ class CaseData:
     def _volume(self, rec: dict[str, Any]) -> CachedVolume:
         if rec["id"] not in self.volumes:
             manifest = self._get(rec["data_url"]).json()
-            self.volumes[rec["id"]] = CachedVolume(rec, manifest, {})
+            self.volumes[rec["id"]] = CachedVolume(rec, manifest)
         return self.volumes[rec["id"]]
 
     def _level(self, vol: CachedVolume, mm_per_pixel: float | None, budget: int) -> int:
-        """The coarsest level still as fine as the output pixels, and within the memory budget."""
+        """The coarsest level whose voxels are still as fine as the output pixels, within the memory budget.
+
+        Without a pixel size: the finest level that fits the budget. When nothing fits: the coarsest."""
         levels = vol.manifest["levels"]
-        itemsize = np.dtype(vol.manifest["dtype"]).itemsize
-        choice = len(levels) - 1
-        for lv in reversed(levels):
-            if mm_per_pixel is not None and min(lv["spacing_mm"]) > mm_per_pixel:
-                break
-            if int(np.prod(lv["shape"])) * max(itemsize, 2) > budget:
-                break
-            choice = lv["level"]
-        return int(choice)
+        itemsize = max(np.dtype(vol.manifest["dtype"]).itemsize, 2)
+        fits = [lv for lv in levels if int(np.prod(lv["shape"])) * itemsize <= budget]
+        if not fits:
+            return int(levels[-1]["level"])
+        if mm_per_pixel is not None:
+            for lv in reversed(fits):  # coarse to fine
+                if min(lv["spacing_mm"]) <= mm_per_pixel:
+                    return int(lv["level"])
+        return int(fits[0]["level"])
 
     def _data(self, vol: CachedVolume, level: int) -> np.ndarray:
-        if level not in vol.levels:
-            url = vol.manifest["levels"][level]["url"]
-            vol.levels[level] = np.load(io.BytesIO(self._get(url).content))
-        return vol.levels[level]
+        key = (vol.record["id"], level)
+        if key in self.arrays:
+            self.arrays.move_to_end(key)
+            return self.arrays[key]
+        url = vol.manifest["levels"][level]["url"]
+        data: np.ndarray = np.load(io.BytesIO(self._get(url).content))
+        self.arrays[key] = data
+        while sum(a.nbytes for a in self.arrays.values()) > 2 * self.max_bytes and len(self.arrays) > 1:
+            self.arrays.popitem(last=False)  # least recently used volume level goes
+        return data
 
     @staticmethod
     def _window(rec: dict[str, Any], base: bool) -> tuple[float, float]:

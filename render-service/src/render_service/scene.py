@@ -45,6 +45,7 @@ class Layer:
     opacity: float = 1.0
     visible: bool = True
     tf_opacity: float = 0.5  # 3D: opacity per millimetre of ray at the top of the window
+    key: tuple[str, int] | None = None  # (volume id, level): what the GPU texture cache is keyed on
 
     def corners(self) -> Vec:
         """World positions of the 8 outer corners of the voxel grid (half a voxel beyond the centres)."""

@@ -13,5 +13,13 @@ class Settings(ServiceSettings):
     case_service_url: str = Field("http://127.0.0.1:8000", description="Where render workers fetch volumes.")
     gl_device_index: int | None = Field(None, ge=0, description="EGL device to render on (default: the first GPU).")
     max_texture_bytes: int = Field(1024**3, gt=0, description="GPU memory a worker may use for one case's volumes.")
-    max_snapshot_pixels: int = Field(4096 * 4096, gt=0, description="Largest snapshot (width × height).")
+    max_snapshot_pixels: int = Field(4096 * 4096, gt=0, description="Largest planar snapshot (width × height).")
+    max_3d_pixels: int = Field(
+        1024 * 1024,
+        gt=0,
+        description="Largest 3D snapshot: ray casting costs far more per pixel (minutes on llvmpipe at 4096²).",
+    )
     worker_timeout_s: float = Field(120.0, gt=0, description="A render request taking longer restarts the worker.")
+    fetch_timeout_s: float = Field(
+        60.0, gt=0, description="Reading a volume from the case service (below the worker timeout)."
+    )

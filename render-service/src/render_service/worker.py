@@ -34,20 +34,20 @@ def _png(img: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def worker_main(conn: Connection, case_url: str, token: str, device_index: int | None, max_texture_bytes: int) -> None:
+def worker_main(conn: Connection, case_url: str, token: str, device_index: int | None, max_texture_bytes: int,
+                fetch_timeout_s: float = 60.0) -> None:  # fmt: skip
     """The worker process: create the context, say which renderer it got, then serve requests until None."""
-    from .camera import OrbitCamera
     from .casedata import CaseData
     from .render.context import create_context
     from .render.mpr import MprRenderer
-    from .render.raycast import MAX_CONTACTS, RayCaster
-    from .scene import Layer
+    from .render.raycast import RayCaster
+    from .render.volumes import TextureCache
 
     ctx, renderer = create_context(device_index)
     conn.send({"ready": renderer.public()})
-    mpr = MprRenderer(ctx)
-    caster = RayCaster(ctx)
-    cases = CaseData(case_url, token, max_texture_bytes)
+    textures = TextureCache(ctx, max_texture_bytes)  # shared: a volume level is uploaded once for both views
+    mpr, caster = MprRenderer(ctx, textures), RayCaster(ctx, textures)
+    cases = CaseData(case_url, token, max_texture_bytes, fetch_timeout_s)
     while True:
         try:
             request = conn.recv()
@@ -56,38 +56,7 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
         if request is None:
             return
         try:
-            first = cases.layers(request["case_id"])
-            extent = max(float(np.ptp(np.vstack([layer.corners() for layer in first]), axis=0).max()), 1e-3)
-            layers: list[Layer] = cases.layers(request["case_id"], extent / max(request["width"], request["height"]))
-            corners = np.vstack([layer.corners() for layer in layers])
-            centre = (corners.min(axis=0) + corners.max(axis=0)) / 2
-            cursor = request["cursor"] if request["cursor"] is not None else centre
-            if request["view"] == "3d":
-                for layer in layers:
-                    layer.tf_opacity = (
-                        0.02 if layer.colormap == "grey" else 0.5
-                    )  # skin surface of MR; CT bone and metal
-                radius = float(np.linalg.norm(corners.max(axis=0) - corners.min(axis=0))) / 2
-                fov = 30.0
-                camera = OrbitCamera(tuple(float(c) for c in centre), request["azimuth"], request["elevation"],  # type: ignore[arg-type]
-                                     1.05 * radius / np.sin(np.radians(fov / 2)), fov)  # fmt: skip
-                contacts = cases.contacts(request["case_id"], MAX_CONTACTS)
-                img = caster.render(layers, camera, request["width"], request["height"], request["mode"],
-                                    contacts=contacts, crop=request.get("crop"))  # fmt: skip
-                eye, right, up, _ = camera.basis()
-                frame = {
-                    "view": "3d",
-                    "eye_mm": eye.tolist(),
-                    "target_mm": list(camera.target),
-                    "right": right.tolist(),
-                    "up": up.tolist(),
-                }
-                conn.send({"png": _png(img), "frame": frame})
-                continue
-            img, plane = mpr.render(
-                layers, request["view"], cursor, request["width"], request["height"], request["convention"]
-            )
-            conn.send({"png": _png(img), "frame": plane.public() | {"cursor_mm": [float(c) for c in cursor]}})
+            conn.send(_serve(request, cases, mpr, caster))
         except StereotaxError as exc:
             conn.send({"error": exc.body(), "status": exc.status})
         except Exception as exc:  # the request fails, the worker stays up
@@ -97,13 +66,42 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
             )
 
 
+def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[str, Any]:
+    """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
+    from .camera import OrbitCamera
+    from .render.raycast import MAX_CONTACTS
+
+    case = cases.case(request["case_id"])
+    lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view
+    centre = (lo + hi) / 2
+    mm_per_pixel = max(float((hi - lo).max()), 1e-3) / max(request["width"], request["height"])
+    layers = cases.layers(case, mm_per_pixel)
+    width, height = request["width"], request["height"]
+    if request["view"] != "3d":
+        cursor = request["cursor"] if request["cursor"] is not None else centre
+        img, plane = mpr.render(layers, request["view"], cursor, width, height, request["convention"])
+        return {"png": _png(img), "frame": plane.public() | {"cursor_mm": [float(c) for c in cursor]}}
+    for layer in layers:
+        layer.tf_opacity = 0.02 if layer.colormap == "grey" else 0.5  # MR: its skin surface; CT: bone and metal
+    radius = float(np.linalg.norm(hi - lo)) / 2
+    fov = 30.0
+    target = (float(centre[0]), float(centre[1]), float(centre[2]))
+    camera = OrbitCamera(
+        target, request["azimuth"], request["elevation"], 1.05 * radius / np.sin(np.radians(fov / 2)), fov
+    )
+    contacts = cases.contacts(case, MAX_CONTACTS)
+    img = caster.render(layers, camera, width, height, request["mode"], contacts=contacts, crop=request.get("crop"))
+    eye, right, up, _ = camera.basis()
+    return {"png": _png(img), "frame": {"view": "3d", "eye_mm": eye.tolist(), "target_mm": list(target),
+                                        "right": right.tolist(), "up": up.tolist()}}  # fmt: skip
+
+
 class WorkerClient:
     """One render worker process, restarted when it dies; requests are serialised and run off the event loop."""
 
-    def __init__(
-        self, case_url: str, token: str, device_index: int | None, max_texture_bytes: int, timeout_s: float
-    ) -> None:
-        self._args = (case_url, token, device_index, max_texture_bytes)
+    def __init__(self, case_url: str, token: str, device_index: int | None, max_texture_bytes: int, timeout_s: float,
+                 fetch_timeout_s: float = 60.0) -> None:  # fmt: skip
+        self._args = (case_url, token, device_index, max_texture_bytes, min(fetch_timeout_s, timeout_s / 2))
         self._timeout = timeout_s
         self._lock = asyncio.Lock()
         self._thread_lock = threading.Lock()
@@ -121,10 +119,15 @@ class WorkerClient:
         self._proc.start()
         child.close()
         self._conn = parent
-        if not parent.poll(60):
+        try:
+            if not parent.poll(60):
+                raise TimeoutError
+            hello = parent.recv()
+        except (EOFError, OSError, TimeoutError) as exc:
             self.stop()
-            raise WorkerUnavailable("worker_start", "the render worker did not start within 60 s")
-        hello = parent.recv()
+            raise WorkerUnavailable(
+                "worker_start", "the render worker did not start (no GL context within 60 s)"
+            ) from exc
         self.renderer = hello["ready"]
         log.info("render worker %d ready on %s", self._proc.pid, self.renderer["renderer"])
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import moderngl
 import numpy as np
 import numpy.typing as npt
@@ -11,23 +9,24 @@ import numpy.typing as npt
 from ..scene import Convention, Layer, PlaneFrame, View, frame
 from . import shaders
 from .shaders import uniform
-from .volumes import draw_fullscreen, set_layers
+from .volumes import TextureCache, draw_fullscreen, set_layers
 
 
 class MprRenderer:
     """Axial, coronal and sagittal images; one per call, RGB uint8 (row 0 at the top)."""
 
-    def __init__(self, ctx: moderngl.Context) -> None:
+    def __init__(self, ctx: moderngl.Context, textures: TextureCache | None = None) -> None:
         self.ctx = ctx
         self.prog = shaders.program(ctx, "fullscreen.vert.glsl", "mpr.frag.glsl")
         self.vao = ctx.vertex_array(self.prog, [])
-        self._textures: dict[int, Any] = {}
+        self._textures = textures if textures is not None else TextureCache(ctx)
 
     def render(self, layers: list[Layer], view: View, cursor: npt.ArrayLike, width: int, height: int,
                convention: Convention = "radiological") -> tuple[npt.NDArray[np.uint8], PlaneFrame]:  # fmt: skip
         cursor = np.asarray(cursor, dtype=np.float64)
         plane = frame(view, cursor, layers, width, height, convention)
-        reference = cursor  # local frame: shader coordinates stay small wherever the world origin is
+        # Local frame at the image centre: shader coordinates stay small wherever the world origin is.
+        reference = plane.origin + (width - 1) / 2 * plane.dx - (height - 1) / 2 * plane.dy
         maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         bottom_left = plane.origin - (height - 1) * plane.dy
         uniform(self.prog, "origin_local").value = tuple(bottom_left - reference)

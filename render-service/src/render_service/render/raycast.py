@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import moderngl
 import numpy as np
@@ -15,7 +15,7 @@ from ..camera import OrbitCamera
 from ..scene import Contact, Layer
 from . import shaders
 from .shaders import uniform
-from .volumes import MAX_LAYERS, colormap, draw_fullscreen, set_layers
+from .volumes import MAX_LAYERS, TextureCache, colormap, draw_fullscreen, set_layers
 
 
 @dataclass(frozen=True)
@@ -48,11 +48,11 @@ def finest_voxel_mm(layers: list[Layer]) -> float:
 class RayCaster:
     """One frame per call, RGB uint8 (row 0 at the top)."""
 
-    def __init__(self, ctx: moderngl.Context) -> None:
+    def __init__(self, ctx: moderngl.Context, textures: TextureCache | None = None) -> None:
         self.ctx = ctx
         self.prog = shaders.program(ctx, "fullscreen.vert.glsl", "raycast.frag.glsl")
         self.vao = ctx.vertex_array(self.prog, [])
-        self._textures: dict[int, Any] = {}
+        self._textures = textures if textures is not None else TextureCache(ctx)
 
     def render(self, layers: list[Layer], camera: OrbitCamera, width: int, height: int,
                mode: Literal["composite", "mip"] = "composite", quality: Quality = Quality(),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Any
 
 import moderngl
@@ -61,8 +62,35 @@ def world_to_texture(layer: Layer, reference: npt.NDArray[np.float64]) -> npt.ND
     return np.asarray(scale @ to_voxel @ shift)
 
 
+class TextureCache:
+    """GPU textures of volume levels, shared by the renderers of one context, evicted least recently used
+    (and released) beyond a byte budget. Keyed on the layer's (volume id, level), else on the layer itself."""
+
+    def __init__(self, ctx: moderngl.Context, max_bytes: int = 1 << 30) -> None:
+        self.ctx = ctx
+        self.max_bytes = max_bytes
+        self._entries: OrderedDict[Any, tuple[Layer, moderngl.Texture3D, tuple[float, float], int]] = OrderedDict()
+
+    def get(self, layer: Layer) -> tuple[moderngl.Texture3D, tuple[float, float]]:
+        key = layer.key if layer.key is not None else ("layer", id(layer))
+        if key in self._entries:
+            self._entries.move_to_end(key)
+            _, tex, mapping, _ = self._entries[key]
+            return tex, mapping
+        tex, mapping = upload(self.ctx, layer)
+        nbytes = int(np.prod(layer.data.shape[:3])) * (2 if tex.dtype == "nu2" else 4)
+        self._entries[key] = (layer, tex, mapping, nbytes)  # the layer is kept so an id() key stays unique
+        while sum(e[3] for e in self._entries.values()) > self.max_bytes and len(self._entries) > 1:
+            _, (_, old, _, _) = self._entries.popitem(last=False)
+            old.release()
+        return tex, mapping
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
 def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer], reference: npt.NDArray[np.float64],
-               cache: dict[int, Any]) -> moderngl.Texture:  # fmt: skip
+               cache: TextureCache) -> moderngl.Texture:  # fmt: skip
     """Bind every visible layer's texture and set the layer uniforms; textures are uploaded once per layer.
 
     Returns the colormap texture of this draw (the caller releases it).
@@ -74,9 +102,7 @@ def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer
     opacity = np.zeros(MAX_LAYERS, "f4")
     lut = np.zeros((MAX_LAYERS, 256, 4), np.uint8)
     for i, layer in enumerate(visible):
-        if id(layer) not in cache:
-            cache[id(layer)] = (layer, *upload(ctx, layer))  # the layer is kept so its id stays unique
-        _, tex, (a, b) = cache[id(layer)]
+        tex, (a, b) = cache.get(layer)
         tex.use(location=i)
         matrices[i] = world_to_texture(layer, reference).T  # column-major for GLSL
         value_map[i] = (a, b)
@@ -101,7 +127,10 @@ def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer
 
 def draw_fullscreen(ctx: moderngl.Context, vao: moderngl.VertexArray, width: int, height: int) -> npt.NDArray[np.uint8]:
     """Run a full-screen fragment shader into a fresh framebuffer; RGB uint8 with row 0 at the top."""
-    fbo = ctx.simple_framebuffer((width, height), components=4)
+    # An explicit colour renderbuffer, released with the framebuffer: simple_framebuffer's own buffers are not
+    # released by fbo.release() (8 bytes per pixel leaked per frame). No depth buffer: nothing is depth-tested.
+    colour = ctx.renderbuffer((width, height), 4)
+    fbo = ctx.framebuffer(color_attachments=[colour])
     try:
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 1.0)
@@ -109,4 +138,5 @@ def draw_fullscreen(ctx: moderngl.Context, vao: moderngl.VertexArray, width: int
         pixels = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(height, width, 3)
     finally:
         fbo.release()
+        colour.release()
     return np.ascontiguousarray(pixels[::-1])  # GL rows run bottom-up

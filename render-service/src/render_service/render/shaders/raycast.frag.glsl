@@ -49,11 +49,18 @@ vec3 shade_contact(int i, vec3 p, vec3 d) {
     return contact_colour[i] * (0.35 + 0.65 * max(dot(n, -d), 0.0));
 }
 
+// 1/v with zero components replaced by a tiny value of the same sign: a ray parallel to a face whose
+// origin lies exactly on it gives 0·huge = 0, not 0·inf = NaN (which would empty the ray).
+vec3 safe_inverse(vec3 v) {
+    vec3 s = vec3(v.x < 0.0 ? -1.0 : 1.0, v.y < 0.0 ? -1.0 : 1.0, v.z < 0.0 ? -1.0 : 1.0);
+    return 1.0 / (s * max(abs(v), vec3(1e-12)));
+}
+
 // Ray–box in texture space: [0,1]^3 of layer i; returns (t_enter, t_exit), empty when enter > exit.
 vec2 hit_layer(int i, vec3 o, vec3 d) {
     vec3 to = (world_to_tex[i] * vec4(o, 1.0)).xyz;
     vec3 td = (world_to_tex[i] * vec4(d, 0.0)).xyz;
-    vec3 inv = 1.0 / td;
+    vec3 inv = safe_inverse(td);
     vec3 a = (vec3(0.0) - to) * inv, b = (vec3(1.0) - to) * inv;
     vec3 lo = min(a, b), hi = max(a, b);
     return vec2(max(max(lo.x, lo.y), lo.z), min(min(hi.x, hi.y), hi.z));
@@ -88,7 +95,7 @@ void main() {
     }
     t0 = max(t0, 0.0);  // a camera inside a volume starts at the eye
     if (use_crop == 1) {  // crop box: one more slab test, in world space
-        vec3 inv = 1.0 / dir;
+        vec3 inv = safe_inverse(dir);
         vec3 a = (crop_min - eye_local) * inv, b = (crop_max - eye_local) * inv;
         vec3 lo = min(a, b), hi = max(a, b);
         t0 = max(t0, max(max(lo.x, lo.y), lo.z));
