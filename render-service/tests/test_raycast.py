@@ -234,3 +234,19 @@ def test_texture_cache_is_keyed_and_bounded(gl: tuple[moderngl.Context, Renderer
     for level in range(1, 6):
         cache.get(Layer(data, np.eye(4), key=("vol", level)))
     assert len(cache) == 3, "only three 64 KiB textures fit the budget"
+
+
+@pytest.mark.parametrize("grid_kind", ["isotropic", "oblique-anisotropic"])
+def test_isosurface_matches_reference(rc: RayCaster, grid_kind: str) -> None:
+    """The 500 surface of the soft sphere (radius 7 mm), shaded by its gradient: as the reference on any grid."""
+    rot = np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))[0]
+    layer = (sphere_layer(grid((1, 1, 1), (32, 32, 32)), (32, 32, 32)) if grid_kind == "isotropic"
+             else sphere_layer(grid((0.7, 0.9, 1.6), (48, 40, 24), rot), (48, 40, 24)))  # fmt: skip
+    layer.iso_value = 500.0
+    img = rc.render([layer], CAMERA, 64, 64, mode="iso", quality=EXACT)
+    check(f"iso-{grid_kind}", img, reference.render([layer], CAMERA, 64, 64, mode="iso"))
+    lit = img[..., 0] > 10
+    # The disc of a 7 mm sphere seen from 120 mm with a 30° field of view: area π·r² in pixels.
+    px_per_mm = 64 / (2 * 120 * np.tan(np.radians(15)))
+    expected = np.pi * (7 * px_per_mm) ** 2
+    assert abs(lit.sum() - expected) < 0.08 * expected, f"disc of {lit.sum()} px, expected {expected:.0f}"

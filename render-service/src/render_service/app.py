@@ -77,7 +77,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         convention: Literal["radiological", "neurological"] = Query("radiological"),
         azimuth: float = Query(0.0, description="3d: degrees; 0 looks from the front, 90 from the patient's left"),
         elevation: float = Query(0.0, ge=-90, le=90, description="3d: degrees above the axial plane"),
-        mode: Literal["composite", "mip"] = Query("composite", description="3d render mode"),
+        mode: Literal["composite", "mip", "iso"] = Query("composite", description="3d render mode"),
         crop: str | None = Query(None, description="3d: world crop box 'x0,y0,z0,x1,y1,z1' in RAS mm"),
         who: Principal = Depends(principal),
     ) -> Response:

@@ -25,7 +25,7 @@ def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.N
 
 
 def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
-           mode: Literal["composite", "mip"] = "composite", step_fraction: float = 0.05,
+           mode: Literal["composite", "mip", "iso"] = "composite", step_fraction: float = 0.05,
            contacts: Sequence[Contact] = (), crop: tuple[Sequence[float], Sequence[float]] | None = None,
            clip: tuple[Sequence[float], Sequence[float]] | None = None) -> npt.NDArray[np.float64]:  # fmt: skip
     """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter
@@ -66,6 +66,8 @@ def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
         t1 = np.where((dn == 0) & (side < 0), -1.0, t1)
     t_hit, which = _hit_contacts(eye, d, contacts)
     t1 = np.where(which >= 0, np.minimum(t1, t_hit), t1)
+    if mode == "iso":
+        return _iso(layers, eye, d, t0, t1, step, finest, t_hit, which, contacts).reshape(height, width, 3)
     colour = np.zeros((len(d), 3))
     alpha = np.zeros(len(d))
     peak = np.full((len(layers), len(d)), -1.0)
@@ -106,6 +108,76 @@ def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
     else:
         colour[hit] += (1.0 - alpha[hit])[:, None] * shaded[hit]
     return colour.reshape(height, width, 3)
+
+
+def _value(layer: Layer, p: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """World value (slope·raw + inter) at points (n, 3), and whether each lies inside the grid."""
+    inv = np.linalg.inv(layer.affine)
+    vox = p @ inv[:3, :3].T + inv[:3, 3]
+    shape = np.array(layer.data.shape[:3])
+    inside = np.all((vox >= -0.5) & (vox <= shape - 0.5), axis=1)
+    raw = ndimage.map_coordinates(layer.data.astype(np.float64), vox.T, order=1, mode="nearest")
+    return layer.slope * raw + layer.inter, inside & ~np.isnan(raw)
+
+
+def _iso(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], t0: npt.NDArray[np.float64],
+         t1: npt.NDArray[np.float64], step: float, finest: float, t_hit: npt.NDArray[np.float64], which: npt.NDArray[np.int64],
+         contacts: Sequence[Contact]) -> npt.NDArray[np.float64]:  # fmt: skip
+    """First-hit isosurfaces: the first sample at or above each layer's iso value, refined by bisection,
+    shaded with central-difference normals and a two-sided head light."""
+    n_rays = len(d)
+    found_t = np.full(n_rays, np.inf)
+    found_layer = np.full(n_rays, -1)
+    active = t0 < t1
+    below = np.ones((len(layers), n_rays), bool)
+    n_steps = int(np.ceil(np.max(np.where(active, t1 - t0, 0.0)) / step)) + 1 if active.any() else 0
+    prev_t = t0.copy()
+    for n in range(n_steps):
+        t = t0 + n * step
+        live = np.flatnonzero(active & (t <= t1) & (found_layer < 0))
+        if live.size == 0:
+            break
+        for li, layer in enumerate(layers):
+            if layer.iso_value is None:
+                continue
+            v, ok = _value(layer, eye + t[live, None] * d[live])
+            hit = ok & (v >= layer.iso_value) & below[li, live] & (found_layer[live] < 0)
+            rays = live[hit]
+            lo, hi = prev_t[rays].copy(), t[rays].copy()
+            for _ in range(12):
+                mid = (lo + hi) / 2
+                vm, okm = _value(layer, eye + mid[:, None] * d[rays])
+                up = okm & (vm >= layer.iso_value)
+                hi = np.where(up, mid, hi)
+                lo = np.where(up, lo, mid)
+            found_t[rays], found_layer[rays] = hi, li
+            below[li, live] = ~ok | (v < layer.iso_value)
+        prev_t[live] = t[live]
+    out = np.zeros((n_rays, 3))
+    h = 0.5 * finest
+    for li, layer in enumerate(layers):
+        rays = np.flatnonzero(found_layer == li)
+        if rays.size == 0:
+            continue
+        p = eye + found_t[rays, None] * d[rays]
+        c, _ = _value(layer, p)
+        grad = np.zeros((rays.size, 3))
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = h
+            a, a_ok = _value(layer, p + e)
+            b, b_ok = _value(layer, p - e)
+            grad[:, k] = (np.where(a_ok, a, c) - np.where(b_ok, b, c)) / (2 * h)
+        norm = np.linalg.norm(grad, axis=1, keepdims=True)
+        normal = np.where(norm > 0, -grad / np.where(norm > 0, norm, 1.0), 0.0)
+        centre, width_w = layer.window
+        g = np.clip((c - (centre - width_w / 2)) / width_w, 0.0, 1.0)
+        light = 0.25 + 0.75 * np.abs(np.einsum("ij,ij->i", normal, d[rays]))
+        out[rays] = _lookup(tf3d_table(layer), g)[:, :3] * light[:, None]
+    shaded = _shade(eye, d, t_hit, which, contacts)
+    show_contact = (found_layer < 0) & (which >= 0)
+    out[show_contact] = shaded[show_contact]
+    return out
 
 
 def _hit_contacts(

@@ -45,6 +45,7 @@ class Layer:
     opacity: float = 1.0
     visible: bool = True
     tf_opacity: float = 0.5  # 3D: opacity per millimetre of ray at the top of the window
+    iso_value: float | None = None  # 3D isosurface mode: the world value of this layer's surface (e.g. 400 HU bone)
     key: tuple[str, int] | None = None  # (volume id, level): what the GPU texture cache is keyed on
 
     def corners(self) -> Vec:

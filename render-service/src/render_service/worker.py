@@ -83,6 +83,8 @@ def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[s
         return {"png": _png(img), "frame": plane.public() | {"cursor_mm": [float(c) for c in cursor]}}
     for layer in layers:
         layer.tf_opacity = 0.02 if layer.colormap == "grey" else 0.5  # MR: its skin surface; CT: bone and metal
+        # isosurfaces: the MR's skin (a quarter into its window) and CT bone (400 HU)
+        layer.iso_value = layer.window[0] - layer.window[1] / 4 if layer.colormap == "grey" else 400.0
     radius = float(np.linalg.norm(hi - lo)) / 2
     fov = 30.0
     target = (float(centre[0]), float(centre[1]), float(centre[2]))

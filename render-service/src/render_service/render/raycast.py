@@ -55,7 +55,7 @@ class RayCaster:
         self._textures = textures if textures is not None else TextureCache(ctx)
 
     def render(self, layers: list[Layer], camera: OrbitCamera, width: int, height: int,
-               mode: Literal["composite", "mip"] = "composite", quality: Quality = Quality(),
+               mode: Literal["composite", "mip", "iso"] = "composite", quality: Quality = Quality(),
                contacts: Sequence[Contact] = (), crop: tuple[Sequence[float], Sequence[float]] | None = None,
                clip: tuple[Sequence[float], Sequence[float]] | None = None) -> npt.NDArray[np.uint8]:  # fmt: skip
         """One frame. ``crop`` is a world box (min corner, max corner); ``clip`` a plane (point, normal) whose
@@ -83,7 +83,15 @@ class RayCaster:
         u("reference_mm").value = REFERENCE_MM
         u("jitter").value = 1.0 if quality.jitter else 0.0
         u("termination").value = quality.termination
-        u("mode").value = 1 if mode == "mip" else 0
+        u("mode").value = {"composite": 0, "mip": 1, "iso": 2}[mode]
+        iso_level = np.zeros(MAX_LAYERS, "f4")
+        iso_use = np.zeros(MAX_LAYERS, "i4")
+        for i, layer in enumerate(visible):
+            if layer.iso_value is not None:
+                iso_level[i], iso_use[i] = layer.iso_value, 1
+        u("iso_level").write(iso_level.tobytes())
+        u("iso_use").write(iso_use.tobytes())
+        u("gradient_mm").value = 0.5 * finest
         if len(contacts) > MAX_CONTACTS:
             raise ValueError(f"{len(contacts)} contacts; at most {MAX_CONTACTS} are drawn at full speed")
         spheres = np.zeros((MAX_CONTACTS, 4), "f4")

@@ -12,7 +12,10 @@ uniform float step_mm;        // sample spacing along the ray
 uniform float reference_mm;   // the distance the transfer-function opacity is defined for
 uniform float jitter;         // 0 or 1: offset each ray's first sample by a per-pixel fraction of a step
 uniform float termination;    // stop when accumulated opacity reaches this (early ray termination)
-uniform int mode;             // 0 composite, 1 maximum intensity projection
+uniform int mode;             // 0 composite, 1 maximum intensity projection, 2 first-hit isosurface
+uniform float iso_level[MAX_LAYERS];  // isosurface: the world value of each layer's surface
+uniform int iso_use[MAX_LAYERS];      // isosurface: 1 when the layer has a surface
+uniform float gradient_mm;            // isosurface: central-difference distance for normals
 uniform sampler2D tf3d;       // 256 × MAX_LAYERS RGBA: colour and opacity per unit reference distance
 uniform int use_crop;         // 1: keep only the world box [crop_min, crop_max] (local frame)
 uniform vec3 crop_min;
@@ -80,6 +83,62 @@ float sample_g(int i, vec3 p, out bool valid) {
     return clamp((value_map[i].x * raw + value_map[i].y - window_lo_width[i].x) / window_lo_width[i].y, 0.0, 1.0);
 }
 
+// The layer's value in world units (HU for CT) at p; valid = false outside its grid or on NaN.
+float world_value(int i, vec3 p, out bool valid) {
+    vec3 t = (world_to_tex[i] * vec4(p, 1.0)).xyz;
+    valid = inside_unit(t);
+    if (!valid) return 0.0;
+    float raw = texture(volume[i], t).r;
+    valid = !isnan(raw);
+    return value_map[i].x * raw + value_map[i].y;
+}
+
+// First crossing of layer surfaces along [ta, tb]: refined by bisection; returns t or -1, and the layer.
+float first_surface(vec3 o, vec3 d, float ta, float tb, out int layer_hit) {
+    layer_hit = -1;
+    bool below[MAX_LAYERS];
+    for (int i = 0; i < MAX_LAYERS; ++i) below[i] = true;
+    float t_prev = ta;
+    for (int n = 0; n < 100000; ++n) {
+        float t = ta + float(n) * step_mm;
+        if (t > tb) break;
+        for (int i = 0; i < MAX_LAYERS; ++i) {
+            if (i >= n_layers) break;
+            if (iso_use[i] == 0) continue;
+            bool valid;
+            float v = world_value(i, o + t * d, valid);
+            if (valid && v >= iso_level[i] && below[i]) {
+                float lo = t_prev, hi = t;
+                for (int k = 0; k < 12; ++k) {  // bisection to 1/4096 of a step
+                    float mid = 0.5 * (lo + hi);
+                    bool ok;
+                    float vm = world_value(i, o + mid * d, ok);
+                    if (ok && vm >= iso_level[i]) hi = mid; else lo = mid;
+                }
+                layer_hit = i;
+                return hi;
+            }
+            below[i] = !valid || v < iso_level[i];
+        }
+        t_prev = t;
+    }
+    return -1.0;
+}
+
+vec3 surface_normal(int i, vec3 p) {
+    bool ok;
+    float c = world_value(i, p, ok);
+    vec3 grad;
+    for (int k = 0; k < 3; ++k) {
+        vec3 e = vec3(0.0);
+        e[k] = gradient_mm;
+        bool a_ok, b_ok;
+        float a = world_value(i, p + e, a_ok), b = world_value(i, p - e, b_ok);
+        grad[k] = ((a_ok ? a : c) - (b_ok ? b : c)) / (2.0 * gradient_mm);
+    }
+    return length(grad) > 0.0 ? -normalize(grad) : vec3(0.0);
+}
+
 vec4 transfer(int i, float g) {
     return texture(tf3d, vec2(g * (255.0 / 256.0) + 0.5 / 256.0, (float(i) + 0.5) / float(MAX_LAYERS)));
 }
@@ -118,6 +177,23 @@ void main() {
     float peak[MAX_LAYERS];
     bool seen[MAX_LAYERS];
     for (int i = 0; i < MAX_LAYERS; ++i) { peak[i] = 0.0; seen[i] = false; }
+    if (mode == 2) {
+        int layer_hit;
+        float t_iso = t0 < t1 ? first_surface(eye_local, dir, t0, t1, layer_hit) : -1.0;
+        if (layer_hit >= 0) {
+            vec3 p = eye_local + t_iso * dir;
+            bool ok;
+            float v = world_value(layer_hit, p, ok);
+            float g = clamp((v - window_lo_width[layer_hit].x) / window_lo_width[layer_hit].y, 0.0, 1.0);
+            float light = 0.25 + 0.75 * abs(dot(surface_normal(layer_hit, p), dir));  // two-sided head light
+            frag = vec4(transfer(layer_hit, g).rgb * light, 1.0);
+        } else if (contact_id >= 0) {
+            frag = vec4(shade_contact(contact_id, eye_local + t_contact * dir, dir), 1.0);
+        } else {
+            frag = vec4(0.0, 0.0, 0.0, 1.0);
+        }
+        return;
+    }
     if (t0 < t1) {
         float t = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
         float exponent = step_mm / reference_mm;
