@@ -110,6 +110,9 @@ def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
     return colour.reshape(height, width, 3)
 
 
+SURFACE_G = 0.75  # surfaces take their colour from the upper part of the colormap (as the shader)
+
+
 def _value(layer: Layer, p: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
     """World value (slope·raw + inter) at points (n, 3), and whether each lies inside the grid."""
     inv = np.linalg.inv(layer.affine)
@@ -173,7 +176,7 @@ def _iso(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.fl
         centre, width_w = layer.window
         g = np.clip((c - (centre - width_w / 2)) / width_w, 0.0, 1.0)
         light = 0.25 + 0.75 * np.abs(np.einsum("ij,ij->i", normal, d[rays]))
-        out[rays] = _lookup(tf3d_table(layer), g)[:, :3] * light[:, None]
+        out[rays] = _lookup(tf3d_table(layer), np.maximum(g, SURFACE_G))[:, :3] * light[:, None]
     shaded = _shade(eye, d, t_hit, which, contacts)
     show_contact = (found_layer < 0) & (which >= 0)
     out[show_contact] = shaded[show_contact]

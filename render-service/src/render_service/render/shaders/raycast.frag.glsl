@@ -16,6 +16,7 @@ uniform int mode;             // 0 composite, 1 maximum intensity projection, 2 
 uniform float iso_level[MAX_LAYERS];  // isosurface: the world value of each layer's surface
 uniform int iso_use[MAX_LAYERS];      // isosurface: 1 when the layer has a surface
 uniform float gradient_mm;            // isosurface: central-difference distance for normals
+#define SURFACE_G 0.75
 uniform sampler2D tf3d;       // 256 × MAX_LAYERS RGBA: colour and opacity per unit reference distance
 uniform int use_crop;         // 1: keep only the world box [crop_min, crop_max] (local frame)
 uniform vec3 crop_min;
@@ -178,7 +179,7 @@ void main() {
     bool seen[MAX_LAYERS];
     for (int i = 0; i < MAX_LAYERS; ++i) { peak[i] = 0.0; seen[i] = false; }
     if (mode == 2) {
-        int layer_hit;
+        int layer_hit = -1;  // stays -1 when the ray misses every volume (first_surface is not called)
         float t_iso = t0 < t1 ? first_surface(eye_local, dir, t0, t1, layer_hit) : -1.0;
         if (layer_hit >= 0) {
             vec3 p = eye_local + t_iso * dir;
@@ -186,7 +187,8 @@ void main() {
             float v = world_value(layer_hit, p, ok);
             float g = clamp((v - window_lo_width[layer_hit].x) / window_lo_width[layer_hit].y, 0.0, 1.0);
             float light = 0.25 + 0.75 * abs(dot(surface_normal(layer_hit, p), dir));  // two-sided head light
-            frag = vec4(transfer(layer_hit, g).rgb * light, 1.0);
+            // A surface sits low in its window by construction: colour it from the upper part of the colormap.
+            frag = vec4(transfer(layer_hit, max(g, SURFACE_G)).rgb * light, 1.0);
         } else if (contact_id >= 0) {
             frag = vec4(shade_contact(contact_id, eye_local + t_contact * dir, dir), 1.0);
         } else {
