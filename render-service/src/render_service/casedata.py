@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import itertools
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
@@ -13,7 +12,7 @@ import numpy as np
 
 from stereotax_proto.errors import NotFound, StereotaxError
 
-from .scene import Contact, Layer
+from .scene import Contact, Layer, grid_corners
 
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)
@@ -67,12 +66,7 @@ class CaseData:
     @staticmethod
     def extent(case: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         """World bounding box (min, max corners) of every volume, from the records alone (no voxel data)."""
-        corners = []
-        for rec in case["volumes"]:
-            n = np.array(rec["shape"], dtype=np.float64)
-            pts = np.array([(*c, 1.0) for c in itertools.product(*[(-0.5, s - 0.5) for s in n])]).T
-            corners.append((np.asarray(rec["affine"]) @ pts)[:3].T)
-        allc = np.vstack(corners)
+        allc = np.vstack([grid_corners(rec["affine"], rec["shape"]) for rec in case["volumes"]])
         return allc.min(axis=0), allc.max(axis=0)
 
     def layers(self, case: dict[str, Any], mm_per_pixel: float | None = None) -> list[Layer]:

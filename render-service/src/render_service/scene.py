@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -21,6 +22,13 @@ _AXES: dict[View, tuple[tuple[float, float, float], tuple[float, float, float]]]
     "sagittal": ((0.0, -1.0, 0.0), (0.0, 0.0, 1.0)),
 }
 _NAMES = {(0, 1): "R", (0, -1): "L", (1, 1): "A", (1, -1): "P", (2, 1): "S", (2, -1): "I"}
+
+
+def grid_corners(affine: npt.ArrayLike, shape: Sequence[int]) -> Vec:
+    """World positions (8, 3) of the outer corners of a voxel grid (half a voxel beyond the centres)."""
+    pts = np.array([(*c, 1.0) for c in itertools.product(*[(-0.5, n - 0.5) for n in shape[:3]])]).T
+    world: Vec = (np.asarray(affine, dtype=np.float64) @ pts)[:3].T
+    return world
 
 
 @dataclass(frozen=True)
@@ -50,10 +58,7 @@ class Layer:
 
     def corners(self) -> Vec:
         """World positions of the 8 outer corners of the voxel grid (half a voxel beyond the centres)."""
-        n = np.array(self.data.shape[:3], dtype=np.float64)
-        pts = np.array([(*c, 1.0) for c in itertools.product(*[(-0.5, s - 0.5) for s in n])]).T
-        world: Vec = (self.affine @ pts)[:3].T
-        return world
+        return grid_corners(self.affine, self.data.shape[:3])
 
 
 def axes(view: View, convention: Convention) -> tuple[Vec, Vec, Vec]:
