@@ -7,19 +7,15 @@ import numpy as np
 import numpy.typing as npt
 
 from ..scene import Convention, Layer, PlaneFrame, View, frame
-from . import shaders
 from .shaders import uniform
-from .volumes import TextureCache, draw_fullscreen, set_layers
+from .volumes import FullscreenPass, TextureCache, draw_fullscreen, set_layers
 
 
-class MprRenderer:
+class MprRenderer(FullscreenPass):
     """Axial, coronal and sagittal images; one per call, RGB uint8 (row 0 at the top)."""
 
     def __init__(self, ctx: moderngl.Context, textures: TextureCache | None = None) -> None:
-        self.ctx = ctx
-        self.prog = shaders.program(ctx, "fullscreen.vert.glsl", "mpr.frag.glsl")
-        self.vao = ctx.vertex_array(self.prog, [])
-        self._textures = textures if textures is not None else TextureCache(ctx)
+        super().__init__(ctx, "mpr.frag.glsl", textures)
 
     def render(self, layers: list[Layer], view: View, cursor: npt.ArrayLike, width: int, height: int,
                convention: Convention = "radiological") -> tuple[npt.NDArray[np.uint8], PlaneFrame]:  # fmt: skip

@@ -13,9 +13,8 @@ import numpy.typing as npt
 
 from ..camera import OrbitCamera
 from ..scene import Contact, Layer
-from . import shaders
 from .shaders import uniform
-from .volumes import MAX_LAYERS, TextureCache, colormap, draw_fullscreen, set_layers
+from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, colormap, draw_fullscreen, set_layers
 
 
 @dataclass(frozen=True)
@@ -45,14 +44,11 @@ def finest_voxel_mm(layers: list[Layer]) -> float:
     return float(min(np.linalg.norm(layer.affine[:3, :3], axis=0).min() for layer in layers if layer.visible))
 
 
-class RayCaster:
+class RayCaster(FullscreenPass):
     """One frame per call, RGB uint8 (row 0 at the top)."""
 
     def __init__(self, ctx: moderngl.Context, textures: TextureCache | None = None) -> None:
-        self.ctx = ctx
-        self.prog = shaders.program(ctx, "fullscreen.vert.glsl", "raycast.frag.glsl")
-        self.vao = ctx.vertex_array(self.prog, [])
-        self._textures = textures if textures is not None else TextureCache(ctx)
+        super().__init__(ctx, "raycast.frag.glsl", textures)
 
     def render(self, layers: list[Layer], camera: OrbitCamera, width: int, height: int,
                mode: Literal["composite", "mip", "iso"] = "composite", quality: Quality = Quality(),

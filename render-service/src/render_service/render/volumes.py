@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..scene import Layer
+from . import shaders
 from .shaders import uniform
 
 MAX_LAYERS = 4
@@ -140,3 +141,13 @@ def draw_fullscreen(ctx: moderngl.Context, vao: moderngl.VertexArray, width: int
         fbo.release()
         colour.release()
     return np.ascontiguousarray(pixels[::-1])  # GL rows run bottom-up
+
+
+class FullscreenPass:
+    """A full-screen fragment program over the shared layer textures (base of the MPR and ray-cast renderers)."""
+
+    def __init__(self, ctx: moderngl.Context, fragment: str, textures: TextureCache | None = None) -> None:
+        self.ctx = ctx
+        self.prog = shaders.program(ctx, "fullscreen.vert.glsl", fragment)
+        self.vao = ctx.vertex_array(self.prog, [])
+        self._textures = textures if textures is not None else TextureCache(ctx)
