@@ -1,14 +1,64 @@
-"""Cameras without OpenGL: the orbit camera of the workstation and the rays it casts."""
+"""Cameras without OpenGL: the workstation's orbit camera, the Cardboard head-pose stereo camera, and the
+per-eye views (position, orientation, frustum) both hand to the renderers."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 Vec = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Eye:
+    """One view of a frame: where the eye is, where it looks, and its frustum as tangents of the half-angles
+    (left and bottom negative; asymmetric for stereo). ``viewport`` is (x, width) within the frame, in pixels."""
+
+    position: Vec
+    right: Vec
+    up: Vec
+    forward: Vec
+    tan_left: float
+    tan_right: float
+    tan_bottom: float
+    tan_top: float
+    viewport: tuple[int, int]
+
+    def rays(self, height: int) -> tuple[Vec, Vec]:
+        """Origin (3,) and unit directions (height, width, 3) through this eye's pixel centres, row 0 at the top."""
+        width = self.viewport[1]
+        xs = self.tan_left + (np.arange(width) + 0.5) / width * (self.tan_right - self.tan_left)
+        ys = self.tan_top - (np.arange(height) + 0.5) / height * (self.tan_top - self.tan_bottom)
+        d = self.forward + xs[None, :, None] * self.right + ys[:, None, None] * self.up
+        return self.position, d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def project(self, point: Sequence[float], height: int) -> tuple[float, float]:
+        """Frame pixel coordinates (x, y from the top-left corner) where a world point appears."""
+        v = np.asarray(point, dtype=np.float64) - self.position
+        z = float(v @ self.forward)
+        x, y = float(v @ self.right) / z, float(v @ self.up) / z
+        x0, width = self.viewport
+        return (x0 + (x - self.tan_left) / (self.tan_right - self.tan_left) * width,
+                (self.tan_top - y) / (self.tan_top - self.tan_bottom) * height)  # fmt: skip
+
+    def public(self) -> dict[str, Any]:
+        return {"position_mm": self.position.tolist(), "right": self.right.tolist(), "up": self.up.tolist(),
+                "forward": self.forward.tolist(), "viewport_x_width": list(self.viewport),
+                "tan_left_right_bottom_top": [self.tan_left, self.tan_right, self.tan_bottom, self.tan_top]}  # fmt: skip
+
+
+class Camera(Protocol):
+    """Anything that lays out the eyes of a frame of a given size."""
+
+    def eyes(self, width: int, height: int) -> list[Eye]: ...
+
+    @property
+    def focus(self) -> tuple[float, float, float]: ...
 
 
 @dataclass(frozen=True)
@@ -21,6 +71,10 @@ class OrbitCamera:
     elevation_deg: float = 0.0
     distance_mm: float = 400.0
     fov_y_deg: float = 30.0
+
+    @property
+    def focus(self) -> tuple[float, float, float]:
+        return self.target
 
     def basis(self) -> tuple[Vec, Vec, Vec, Vec]:
         """Eye position, and the screen right, screen up and forward unit vectors (world)."""
@@ -35,12 +89,80 @@ class OrbitCamera:
         up = np.cross(right, forward)
         return eye, right, up, forward
 
+    def eyes(self, width: int, height: int) -> list[Eye]:
+        """One symmetric view filling the frame."""
+        eye, right, up, forward = self.basis()
+        tan_y = math.tan(math.radians(self.fov_y_deg) / 2)
+        tan_x = tan_y * width / height
+        return [Eye(eye, right, up, forward, -tan_x, tan_x, -tan_y, tan_y, (0, width))]
+
     def rays(self, width: int, height: int) -> tuple[Vec, Vec]:
         """Origin (3,) and unit directions (height, width, 3) through pixel centres, row 0 at the top."""
-        eye, right, up, forward = self.basis()
-        tan_half = math.tan(math.radians(self.fov_y_deg) / 2)
-        aspect = width / height
-        xs = ((np.arange(width) + 0.5) / width * 2 - 1) * tan_half * aspect
-        ys = (1 - (np.arange(height) + 0.5) / height * 2) * tan_half
-        d = forward + xs[None, :, None] * right + ys[:, None, None] * up
-        return eye, d / np.linalg.norm(d, axis=-1, keepdims=True)
+        return self.eyes(width, height)[0].rays(height)
+
+
+# The head frame (as WebXR and DeviceOrientation-derived quaternions use it): x right, y up, z backwards.
+# At the identity pose the viewer faces the patient from the front, as the orbit camera at azimuth 0:
+# head right = patient's left (−x), head up = superior (+z), head backwards = anterior (+y).
+HEAD_TO_WORLD = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+
+
+def quaternion_matrix(q: Sequence[float]) -> Vec:
+    """Rotation matrix of a unit quaternion (w, x, y, z); normalised first, refused when zero or not finite."""
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-9:
+        raise ValueError(f"orientation must be a non-zero unit quaternion (w, x, y, z), got {tuple(q)}")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])  # fmt: skip
+
+
+@dataclass(frozen=True)
+class HeadPoseCamera:
+    """Cardboard stereo: a head at ``anchor`` + ``position`` (world mm; the anchor sits ``distance_mm`` in front
+    of the patient's ``target``, as the orbit camera at azimuth 0), turned by ``orientation`` (a unit quaternion
+    w, x, y, z from the head frame — x right, y up, z backwards — to the viewing frame). Two eyes ``ipd_mm``
+    apart, each with its own asymmetric frustum, side by side in one frame (left eye on the left).
+
+    ``fov_deg`` is the left eye's (outer, inner, down, up) half-angles; the right eye mirrors it. The default
+    is a typical Cardboard v2 on a 6-inch phone; clients send their own viewer's values.
+    """
+
+    target: tuple[float, float, float]
+    orientation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    distance_mm: float = 400.0
+    ipd_mm: float = 63.0
+    fov_deg: tuple[float, float, float, float] = (50.0, 40.0, 45.0, 45.0)
+    seq: int = 0  # the client's pose sequence number, returned with the frame
+
+    @property
+    def focus(self) -> tuple[float, float, float]:
+        return self.target
+
+    def head(self) -> tuple[Vec, Vec]:
+        """Head centre (world) and head→world rotation (columns: right, up, backwards)."""
+        rot = HEAD_TO_WORLD @ quaternion_matrix(self.orientation)
+        anchor = np.asarray(self.target, dtype=np.float64) + np.array([0.0, self.distance_mm, 0.0])
+        return anchor + np.asarray(self.position, dtype=np.float64), rot
+
+    def eyes(self, width: int, height: int) -> list[Eye]:
+        """Left and right eye, each half the frame wide."""
+        centre, rot = self.head()
+        right, up, forward = rot[:, 0], rot[:, 1], -rot[:, 2]
+        outer, inner, down, top = (math.tan(math.radians(a)) for a in self.fov_deg)
+        half = width // 2
+        left_eye = Eye(centre - right * self.ipd_mm / 2, right, up, forward, -outer, inner, -down, top, (0, half))
+        right_eye = Eye(
+            centre + right * self.ipd_mm / 2, right, up, forward, -inner, outer, -down, top, (half, width - half)
+        )
+        return [left_eye, right_eye]
+
+
+def frame_rays(camera: Camera, width: int, height: int) -> list[tuple[Eye, Vec, Vec]]:
+    """Every eye of a frame with its rays (origin, directions (height, eye width, 3))."""
+    return [(eye, *eye.rays(height)) for eye in camera.eyes(width, height)]

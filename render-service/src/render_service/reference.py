@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
-from .camera import OrbitCamera
-from .render.raycast import REFERENCE_MM, finest_voxel_mm, tf3d_table
-from .scene import Contact, Layer
+from .camera import Camera
+from .colormaps import colormap
+from .raymodel import REFERENCE_MM, Mode, Planes, finest_voxel_mm, tf3d_table
+from .scene import Contact, Layer, Shaft
 
 
 def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -24,15 +24,30 @@ def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.N
     return out
 
 
-def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
-           mode: Literal["composite", "mip", "iso"] = "composite", step_fraction: float = 0.05,
-           contacts: Sequence[Contact] = (), crop: tuple[Sequence[float], Sequence[float]] | None = None,
-           clip: tuple[Sequence[float], Sequence[float]] | None = None) -> npt.NDArray[np.float64]:  # fmt: skip
-    """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter
-    or early termination, sampled every ``step_fraction`` of the finest voxel."""
+def render(layers: list[Layer], camera: Camera, width: int, height: int, mode: Mode = "composite",
+           step_fraction: float = 0.05, contacts: Sequence[Contact] = (),
+           crop: tuple[Sequence[float], Sequence[float]] | None = None,
+           clip: tuple[Sequence[float], Sequence[float]] | None = None, shafts: Sequence[Shaft] = (),
+           planes: Planes | None = None) -> npt.NDArray[np.float64]:  # fmt: skip
+    """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter,
+    early termination or empty-space skipping, sampled every ``step_fraction`` of the finest voxel; every eye
+    of the camera into its own viewport."""
+    out = np.zeros((height, width, 3))
+    for eye in camera.eyes(width, height):
+        x0, w = eye.viewport
+        origin, dirs = eye.rays(height)
+        out[:, x0 : x0 + w] = _render_rays(layers, origin, dirs.reshape(-1, 3), mode, step_fraction, contacts, crop,
+                                           clip, shafts, planes).reshape(height, w, 3)  # fmt: skip
+    return out
+
+
+def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], mode: Mode,
+                 step_fraction: float, contacts: Sequence[Contact],
+                 crop: tuple[Sequence[float], Sequence[float]] | None,
+                 clip: tuple[Sequence[float], Sequence[float]] | None, shafts: Sequence[Shaft],
+                 planes: Planes | None) -> npt.NDArray[np.float64]:  # fmt: skip
+    """Colours (n, 3) of rays from ``eye`` along the unit directions ``d`` (n, 3)."""
     layers = [layer for layer in layers if layer.visible]
-    eye, dirs = camera.rays(width, height)
-    d = dirs.reshape(-1, 3)
     finest = finest_voxel_mm(layers)
     step = step_fraction * finest
     t0 = np.full(len(d), np.inf)
@@ -64,10 +79,15 @@ def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
         t0 = np.where(dn > 0, np.maximum(t0, tc), t0)
         t1 = np.where(dn < 0, np.minimum(t1, tc), t1)
         t1 = np.where((dn == 0) & (side < 0), -1.0, t1)
-    t_hit, which = _hit_contacts(eye, d, contacts)
-    t1 = np.where(which >= 0, np.minimum(t1, t_hit), t1)
+    t_hit, surface = _hit_electrodes(eye, d, contacts, shafts)
+    if planes is not None:
+        t_plane, plane_colour = _hit_planes(layers, eye, d, t0, np.where(t_hit >= 0, np.minimum(t1, t_hit), t1), planes)
+        nearer = t_plane >= 0
+        t_hit, surface[nearer] = np.where(nearer, t_plane, t_hit), plane_colour[nearer]
+    hit = t_hit >= 0
+    t1 = np.where(hit, np.minimum(t1, t_hit), t1)
     if mode == "iso":
-        return _iso(layers, eye, d, t0, t1, step, finest, t_hit, which, contacts).reshape(height, width, 3)
+        return _iso(layers, eye, d, t0, t1, step, finest, hit, surface)
     colour = np.zeros((len(d), 3))
     alpha = np.zeros(len(d))
     peak = np.full((len(layers), len(d)), -1.0)
@@ -97,17 +117,15 @@ def render(layers: list[Layer], camera: OrbitCamera, width: int, height: int,
             a = 1.0 - (1.0 - np.clip(s[:, 3] * layer.opacity, 0.0, 0.999999)) ** (step / REFERENCE_MM)
             colour[idx] += ((1.0 - alpha[idx]) * a)[:, None] * s[:, :3]
             alpha[idx] += (1.0 - alpha[idx]) * a
-    hit = which >= 0
-    shaded = _shade(eye, d, t_hit, which, contacts)
     if mode == "mip":
         for li, (layer, table) in enumerate(zip(layers, tables, strict=True)):
             seen = peak[li] >= 0
             c = _lookup(table, np.clip(peak[li][seen], 0, 1))[:, :3]
             colour[seen] = colour[seen] * (1 - layer.opacity) + c * layer.opacity
-        colour[hit] = shaded[hit]
+        colour[hit] = surface[hit]
     else:
-        colour[hit] += (1.0 - alpha[hit])[:, None] * shaded[hit]
-    return colour.reshape(height, width, 3)
+        colour[hit] += (1.0 - alpha[hit])[:, None] * surface[hit]
+    return colour
 
 
 SURFACE_G = 0.75  # surfaces take their colour from the upper part of the colormap (as the shader)
@@ -124,8 +142,8 @@ def _value(layer: Layer, p: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.flo
 
 
 def _iso(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], t0: npt.NDArray[np.float64],
-         t1: npt.NDArray[np.float64], step: float, finest: float, t_hit: npt.NDArray[np.float64], which: npt.NDArray[np.int64],
-         contacts: Sequence[Contact]) -> npt.NDArray[np.float64]:  # fmt: skip
+         t1: npt.NDArray[np.float64], step: float, finest: float, hit: npt.NDArray[np.bool_],
+         surface: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:  # fmt: skip
     """First-hit isosurfaces: the first sample at or above each layer's iso value, refined by bisection,
     shaded with central-difference normals and a two-sided head light."""
     n_rays = len(d)
@@ -177,44 +195,92 @@ def _iso(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.fl
         g = np.clip((c - (centre - width_w / 2)) / width_w, 0.0, 1.0)
         light = 0.25 + 0.75 * np.abs(np.einsum("ij,ij->i", normal, d[rays]))
         out[rays] = _lookup(tf3d_table(layer), np.maximum(g, SURFACE_G))[:, :3] * light[:, None]
-    shaded = _shade(eye, d, t_hit, which, contacts)
-    show_contact = (found_layer < 0) & (which >= 0)
-    out[show_contact] = shaded[show_contact]
+    show_surface = (found_layer < 0) & hit
+    out[show_surface] = surface[show_surface]
     return out
 
 
-def _hit_contacts(
-    eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], contacts: Sequence[Contact]
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
-    """Nearest t >= 0 of every ray with any contact sphere, and which contact (-1: none)."""
+def _hit_electrodes(eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], contacts: Sequence[Contact],
+                    shafts: Sequence[Shaft]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:  # fmt: skip
+    """Nearest t >= 0 of every ray with a contact sphere or shaft cylinder (-1: none), and its head-lit colour."""
     best = np.full(len(d), np.inf)
-    which = np.full(len(d), -1, dtype=np.int64)
-    for i, c in enumerate(contacts):
-        oc = eye - np.asarray(c.position, dtype=np.float64)
+    normal = np.zeros((len(d), 3))
+    base = np.zeros((len(d), 3))
+    for c in contacts:
+        centre = np.asarray(c.position, dtype=np.float64)
+        oc = eye - centre
         b = d @ oc
         disc = b * b - (oc @ oc - c.radius_mm**2)
         ok = disc >= 0
         root = np.sqrt(np.where(ok, disc, 0.0))
         t = np.where(-b - root >= 0, -b - root, -b + root)
         better = ok & (t >= 0) & (t < best)
-        best[better], which[better] = t[better], i
-    return best, which
+        best[better] = t[better]
+        n = eye + t[better, None] * d[better] - centre
+        normal[better] = n / np.linalg.norm(n, axis=1, keepdims=True)
+        base[better] = c.colour
+    for s in shafts:
+        a = np.asarray(s.start, dtype=np.float64)
+        ba, oc = np.asarray(s.end, dtype=np.float64) - a, eye - a
+        baba, bard, baoc = ba @ ba, d @ ba, ba @ oc
+        k2 = baba - bard**2
+        k1 = baba * (d @ oc) - baoc * bard
+        k0 = baba * (oc @ oc) - baoc**2 - s.radius_mm**2 * baba
+        h = k1**2 - k2 * k0
+        ok = (k2 >= 1e-9 * baba) & (h >= 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(ok, (-k1 - np.sqrt(np.where(ok, h, 0.0))) / np.where(ok, k2, 1.0), -1.0)
+        y = baoc + t * bard
+        better = ok & (t >= 0) & (y >= 0) & (y <= baba) & (t < best)
+        best[better] = t[better]
+        normal[better] = (oc + t[better, None] * d[better] - np.outer(y[better] / baba, ba)) / s.radius_mm
+        base[better] = s.colour
+    light = 0.35 + 0.65 * np.maximum(np.einsum("ij,ij->i", normal, -d), 0.0)
+    return np.where(np.isfinite(best), best, -1.0), base * light[:, None]
 
 
-def _shade(eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], t: npt.NDArray[np.float64], which: npt.NDArray[np.int64],
-           contacts: Sequence[Contact]) -> npt.NDArray[np.float64]:  # fmt: skip
-    """The shader's head-light diffuse shading of each ray's contact hit."""
-    out = np.zeros((len(d), 3))
-    for i, c in enumerate(contacts):
-        sel = which == i
-        if not sel.any():
+def _hit_planes(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64],
+                t0: npt.NDArray[np.float64], t1: npt.NDArray[np.float64], planes: Planes
+                ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:  # fmt: skip
+    """Nearest hit of the cursor's planes within [t0, t1] inside a layer (-1: none), coloured as the MPR."""
+    best = np.full(len(d), np.inf)
+    cursor = np.asarray(planes.cursor, dtype=np.float64)
+    mask = planes.mask()
+    for k in range(3):
+        if not mask & (1 << k):
             continue
-        p = eye + t[sel, None] * d[sel]
-        n = p - np.asarray(c.position, dtype=np.float64)
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
-        light = 0.35 + 0.65 * np.maximum(np.einsum("ij,ij->i", n, -d[sel]), 0.0)
-        out[sel] = light[:, None] * np.asarray(c.colour)
-    return out
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (cursor[k] - eye[k]) / d[:, k]
+        ok = (np.abs(d[:, k]) >= 1e-12) & (t >= t0) & (t <= t1) & (t < best)
+        p = eye + np.where(ok, t, 0.0)[:, None] * d
+        inside = np.zeros(len(d), bool)
+        for layer in layers:
+            inside |= _inside(layer, p)
+        best = np.where(ok & inside, t, best)
+    hit = np.isfinite(best)
+    colour = np.zeros((len(d), 3))
+    if hit.any():
+        colour[hit] = _mpr_colour(layers, eye + best[hit, None] * d[hit])
+    return np.where(hit, best, -1.0), colour
+
+
+def _inside(layer: Layer, p: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+    vox = p @ np.linalg.inv(layer.affine)[:3, :3].T + np.linalg.inv(layer.affine)[:3, 3]
+    inside: npt.NDArray[np.bool_] = np.all((vox >= -0.5) & (vox <= np.array(layer.data.shape[:3]) - 0.5), axis=1)
+    return inside
+
+
+def _mpr_colour(layers: list[Layer], p: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The MPR's layer blend at world points: each layer's 8-bit colormap, mixed by its alpha × opacity."""
+    colour = np.zeros((len(p), 3))
+    for layer in layers:
+        value, ok = _value(layer, p)
+        centre, width_w = layer.window
+        g = np.clip((value - (centre - width_w / 2)) / max(width_w, 1e-12), 0.0, 1.0)
+        c = _lookup(colormap(layer.colormap).astype(np.float64) / 255.0, np.where(ok, g, 0.0))
+        a = np.where(ok, c[:, 3] * layer.opacity, 0.0)[:, None]
+        colour = colour * (1 - a) + c[:, :3] * a
+    return colour
 
 
 def psnr(image_u8: npt.NDArray[np.uint8], reference: npt.NDArray[np.float64]) -> tuple[float, float]:

@@ -69,7 +69,7 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
 def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[str, Any]:
     """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
     from .camera import OrbitCamera
-    from .render.raycast import MAX_CONTACTS
+    from .raymodel import MAX_CONTACTS
 
     case = cases.case(request["case_id"])
     lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view

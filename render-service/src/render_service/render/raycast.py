@@ -1,80 +1,97 @@
-"""3D views: front-to-back ray casting (composite or MIP) through every layer on its own grid."""
+"""3D views: front-to-back ray casting (composite, MIP or first-hit isosurface) through every layer on its own
+grid, with electrodes and the cursor's planes as opaque surfaces in the same march, mono or stereo."""
 
 from __future__ import annotations
 
-import math
+import time
+from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Literal
+from typing import Any
 
 import moderngl
 import numpy as np
 import numpy.typing as npt
 
-from ..camera import OrbitCamera
-from ..scene import Contact, Layer
+from .. import bricks
+from ..camera import Camera, Eye
+from ..raymodel import (
+    MAX_CONTACTS,
+    REFERENCE_MM,
+    SHAFT_COLOUR,
+    Mode,
+    Planes,
+    Quality,
+    RenderedFrame,
+    finest_voxel_mm,
+    tf3d_table,
+)
+from ..scene import Contact, Layer, Shaft
+from . import shaders
 from .shaders import uniform
-from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, colormap, draw_fullscreen, set_layers
+from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, set_layers
 
-
-@dataclass(frozen=True)
-class Quality:
-    """How a 3D frame trades speed for error."""
-
-    step_fraction: float = 0.5  # sample spacing as a fraction of the finest voxel
-    jitter: bool = True  # per-pixel start offset: removes wood-grain banding
-    termination: float = 0.99  # early ray termination at this accumulated opacity (1.0: off)
-
-
-MAX_CONTACTS = 256
-REFERENCE_MM = 1.0  # transfer-function opacity is per millimetre of ray, so a grid's resolution never changes it
-
-
-def tf3d_table(layer: Layer) -> npt.NDArray[np.float64]:
-    """256 RGBA entries: the layer's colormap, opacity rising linearly with the windowed value.
-
-    The opacity is per REFERENCE_MM of ray; opacity correction keeps the image the same whatever the step
-    and whatever the voxel size."""
-    rgba = colormap(layer.colormap).astype(np.float64) / 255.0
-    rgba[:, 3] = np.linspace(0.0, 1.0, 256) * layer.tf_opacity
-    return rgba
-
-
-def finest_voxel_mm(layers: list[Layer]) -> float:
-    return float(min(np.linalg.norm(layer.affine[:3, :3], axis=0).min() for layer in layers if layer.visible))
+TF_UNIT, OCCUPANCY_UNIT = MAX_LAYERS + 1, MAX_LAYERS + 2  # texture units after the volumes and colormaps
 
 
 class RayCaster(FullscreenPass):
-    """One frame per call, RGB uint8 (row 0 at the top)."""
+    """3D frames, RGB uint8 (row 0 at the top), from any camera (orbit: one view; head pose: two eyes)."""
 
     def __init__(self, ctx: moderngl.Context, textures: TextureCache | None = None) -> None:
         super().__init__(ctx, "raycast.frag.glsl", textures)
+        self._upscale = shaders.program(ctx, "fullscreen.vert.glsl", "upscale.frag.glsl")
+        self._upscale_vao = ctx.vertex_array(self._upscale, [])
+        self._ranges: OrderedDict[Any, tuple[Layer, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]]
+        self._ranges = OrderedDict()
+        self._occupancy: OrderedDict[Any, moderngl.Texture3D] = OrderedDict()
+        self._no_occupancy = ctx.texture3d((1, 1, 1), 1, b"\xff", dtype="f1")  # binds units ESS does not use
 
-    def render(self, layers: list[Layer], camera: OrbitCamera, width: int, height: int,
-               mode: Literal["composite", "mip", "iso"] = "composite", quality: Quality = Quality(),
-               contacts: Sequence[Contact] = (), crop: tuple[Sequence[float], Sequence[float]] | None = None,
-               clip: tuple[Sequence[float], Sequence[float]] | None = None) -> npt.NDArray[np.uint8]:  # fmt: skip
+    def render(self, layers: list[Layer], camera: Camera, width: int, height: int, mode: Mode = "composite",
+               quality: Quality = Quality(), contacts: Sequence[Contact] = (),
+               crop: tuple[Sequence[float], Sequence[float]] | None = None,
+               clip: tuple[Sequence[float], Sequence[float]] | None = None, shafts: Sequence[Shaft] = (),
+               planes: Planes | None = None) -> npt.NDArray[np.uint8]:  # fmt: skip
+        """One frame's pixels (see ``frame``)."""
+        return self.frame(layers, camera, width, height, mode, quality, contacts, crop, clip, shafts, planes).pixels
+
+    def frame(self, layers: list[Layer], camera: Camera, width: int, height: int, mode: Mode = "composite",
+              quality: Quality = Quality(), contacts: Sequence[Contact] = (),
+              crop: tuple[Sequence[float], Sequence[float]] | None = None,
+              clip: tuple[Sequence[float], Sequence[float]] | None = None, shafts: Sequence[Shaft] = (),
+              planes: Planes | None = None) -> RenderedFrame:  # fmt: skip
         """One frame. ``crop`` is a world box (min corner, max corner); ``clip`` a plane (point, normal) whose
-        normal side is kept. Both cut the volumes only: contacts stay visible."""
-        reference = np.asarray(camera.target, dtype=np.float64)  # shader coordinates stay small
+        normal side is kept; both cut the volumes and planes, never the electrodes."""
+        started = time.perf_counter()
+        if len(contacts) > MAX_CONTACTS or len(shafts) > MAX_CONTACTS:
+            raise ValueError(
+                f"{len(contacts)} contacts and {len(shafts)} shaft segments; at most {MAX_CONTACTS} of each are drawn"
+            )
+        if not 0.05 <= quality.resolution_scale <= 1.0:
+            raise ValueError(f"resolution_scale {quality.resolution_scale} is outside 0.05…1")
+        reference = np.asarray(camera.focus, dtype=np.float64)  # shader coordinates stay small
         maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
-        table = np.zeros((MAX_LAYERS, 256, 4), np.float32)
+        table_ = np.zeros((MAX_LAYERS, 256, 4), np.float32)
         for i, layer in enumerate(visible):
-            table[i] = tf3d_table(layer)
-        tf = self.ctx.texture((256, MAX_LAYERS), 4, table.tobytes(), dtype="f4")
+            table_[i] = tf3d_table(layer)
+        tf = self.ctx.texture((256, MAX_LAYERS), 4, table_.tobytes(), dtype="f4")
         tf.filter = (moderngl.LINEAR, moderngl.NEAREST)
         tf.repeat_x = tf.repeat_y = False
-        tf.use(location=MAX_LAYERS + 1)
-        eye, right, up, forward = camera.basis()
-        tan_half = math.tan(math.radians(camera.fov_y_deg) / 2)
+        tf.use(location=TF_UNIT)
+        ess = quality.ess and mode != "mip" and bool(visible)
+        texels = np.ones((MAX_LAYERS, 3), "f4")
+        brick_grid = np.ones((MAX_LAYERS, 3), "i4")
+        for i in range(MAX_LAYERS):  # every sampler needs a texture of its type, even when unused
+            occ = self._occupancy_texture(visible[i], mode, table_[i, :, 3]) if ess and i < len(visible) else None
+            (occ if occ is not None else self._no_occupancy).use(location=OCCUPANCY_UNIT + i)
+            if occ is not None:
+                texels[i], brick_grid[i] = visible[i].data.shape[:3], occ.size
+        uniform(self.prog, "texels").write(texels.tobytes())
+        uniform(self.prog, "bricks").write(brick_grid.tobytes())
         finest = finest_voxel_mm(layers)
         u = lambda name: uniform(self.prog, name)  # noqa: E731 - local shorthand
-        u("tf3d").value = MAX_LAYERS + 1
-        u("eye_local").value = tuple(eye - reference)
-        u("cam_right").value, u("cam_up").value, u("cam_forward").value = tuple(right), tuple(up), tuple(forward)
-        u("tan_half").value = (tan_half * width / height, tan_half)
-        u("viewport").value = (float(width), float(height))
+        u("tf3d").value = TF_UNIT
+        u("occupancy").value = [OCCUPANCY_UNIT + i for i in range(MAX_LAYERS)]
+        u("use_ess").value = 1 if ess else 0
         u("step_mm").value = quality.step_fraction * finest
         u("reference_mm").value = REFERENCE_MM
         u("jitter").value = 1.0 if quality.jitter else 0.0
@@ -88,13 +105,7 @@ class RayCaster(FullscreenPass):
         u("iso_level").write(iso_level.tobytes())
         u("iso_use").write(iso_use.tobytes())
         u("gradient_mm").value = 0.5 * finest
-        if len(contacts) > MAX_CONTACTS:
-            raise ValueError(f"{len(contacts)} contacts; at most {MAX_CONTACTS} are drawn at full speed")
-        spheres = np.zeros((MAX_CONTACTS, 4), "f4")
-        colours = np.zeros((MAX_CONTACTS, 3), "f4")
-        for i, c in enumerate(contacts):
-            spheres[i] = (*(np.asarray(c.position, dtype=np.float64) - reference), c.radius_mm)
-            colours[i] = c.colour
+        self._set_electrodes(contacts, shafts, reference)
         u("use_crop").value = 0 if crop is None else 1
         if crop is not None:
             u("crop_min").value = tuple(np.asarray(crop[0], dtype=np.float64) - reference)
@@ -104,11 +115,111 @@ class RayCaster(FullscreenPass):
             normal = np.asarray(clip[1], dtype=np.float64)
             normal = normal / np.linalg.norm(normal)
             u("clip").value = (*normal, -float(normal @ (np.asarray(clip[0], dtype=np.float64) - reference)))
-        u("n_contacts").value = len(contacts)
-        u("contact").write(spheres.tobytes())
-        u("contact_colour").write(colours.tobytes())
+        u("use_planes").value = 0 if planes is None else planes.mask()
+        u("cursor_local").value = tuple(
+            np.asarray(planes.cursor if planes is not None else reference, dtype=np.float64) - reference
+        )
+        eyes = camera.eyes(width, height)
         try:
-            return draw_fullscreen(self.ctx, self.vao, width, height)
+            pixels = self._draw(eyes, width, height, quality.resolution_scale, reference)
         finally:
             maps.release()
             tf.release()
+        return RenderedFrame(pixels, camera, eyes, quality, (time.perf_counter() - started) * 1e3)
+
+    def _set_electrodes(self, contacts: Sequence[Contact], shafts: Sequence[Shaft], reference: npt.NDArray[np.float64]) -> None:  # fmt: skip
+        """Per-frame uniforms: moving contacts or new value colours cost only this small update."""
+        spheres = np.zeros((MAX_CONTACTS, 4), "f4")
+        colours = np.zeros((MAX_CONTACTS, 3), "f4")
+        for i, c in enumerate(contacts):
+            spheres[i] = (*(np.asarray(c.position, dtype=np.float64) - reference), c.radius_mm)
+            colours[i] = c.colour
+        starts = np.zeros((MAX_CONTACTS, 4), "f4")
+        ends = np.zeros((MAX_CONTACTS, 3), "f4")
+        for i, s in enumerate(shafts):
+            starts[i] = (*(np.asarray(s.start, dtype=np.float64) - reference), s.radius_mm)
+            ends[i] = np.asarray(s.end, dtype=np.float64) - reference
+        uniform(self.prog, "n_contacts").value = len(contacts)
+        uniform(self.prog, "contact").write(spheres.tobytes())
+        uniform(self.prog, "contact_colour").write(colours.tobytes())
+        uniform(self.prog, "n_shafts").value = len(shafts)
+        uniform(self.prog, "shaft_start").write(starts.tobytes())
+        uniform(self.prog, "shaft_end").write(ends.tobytes())
+        uniform(self.prog, "shaft_colour").value = shafts[0].colour if shafts else SHAFT_COLOUR
+
+    def _draw(self, eyes: list[Eye], width: int, height: int, scale: float, reference: npt.NDArray[np.float64]) -> npt.NDArray[np.uint8]:  # fmt: skip
+        """Ray-cast every eye into its viewport (at ``scale``), upscale if needed, read back top row first."""
+        small_h = max(1, round(height * scale))
+        small = [(x0, max(1, round(w * scale))) for x0, w in (e.viewport for e in eyes)]
+        offsets = np.concatenate([[0], np.cumsum([w for _, w in small])]).astype(int)
+        scaled = scale < 1.0
+        target: moderngl.Texture | moderngl.Renderbuffer
+        if scaled:
+            target = self.ctx.texture((int(offsets[-1]), small_h), 4)
+            target.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        else:
+            target = self.ctx.renderbuffer((width, height), 4)
+        fbo = self.ctx.framebuffer(color_attachments=[target])
+        out_rb = out_fbo = None
+        try:
+            fbo.use()
+            fbo.clear(0.0, 0.0, 0.0, 1.0)
+            for eye, x_small in zip(eyes, offsets[:-1], strict=True):
+                x0, w = eye.viewport
+                rect = (int(x_small), 0, max(1, round(w * scale)), small_h) if scaled else (x0, 0, w, height)
+                u = lambda name: uniform(self.prog, name)  # noqa: E731 - local shorthand
+                u("eye_local").value = tuple(eye.position - reference)
+                u("cam_right").value, u("cam_up").value = tuple(eye.right), tuple(eye.up)
+                u("cam_forward").value = tuple(eye.forward)
+                u("frustum").value = (eye.tan_left, eye.tan_right, eye.tan_bottom, eye.tan_top)
+                u("view_rect").value = tuple(float(v) for v in rect)
+                fbo.viewport = rect
+                self.vao.render(moderngl.TRIANGLES, vertices=3)
+            if not scaled:
+                data = fbo.read(viewport=(0, 0, width, height), components=3, alignment=1)
+            else:
+                assert isinstance(target, moderngl.Texture)
+                out_rb = self.ctx.renderbuffer((width, height), 4)
+                out_fbo = self.ctx.framebuffer(color_attachments=[out_rb])
+                out_fbo.use()
+                target.use(location=0)
+                uniform(self._upscale, "src").value = 0
+                for eye, x_small, (_, w_small) in zip(eyes, offsets[:-1], small, strict=True):
+                    x0, w = eye.viewport
+                    uniform(self._upscale, "src_rect").value = (float(x_small), 0.0, float(w_small), float(small_h))
+                    uniform(self._upscale, "dst_rect").value = (float(x0), 0.0, float(w), float(height))
+                    out_fbo.viewport = (x0, 0, w, height)
+                    self._upscale_vao.render(moderngl.TRIANGLES, vertices=3)
+                data = out_fbo.read(viewport=(0, 0, width, height), components=3, alignment=1)
+        finally:
+            for obj in (fbo, target, out_fbo, out_rb):
+                if obj is not None:
+                    obj.release()
+        pixels = np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3)
+        return np.ascontiguousarray(pixels[::-1])  # GL rows run bottom-up
+
+    def _occupancy_texture(self, layer: Layer, mode: Mode, alpha: npt.NDArray[np.float32]) -> moderngl.Texture3D:
+        """The layer's brick occupancy under this transfer function (rebuilt only when the function changes)."""
+        key = layer.key if layer.key is not None else ("layer", id(layer))
+        if key in self._ranges:
+            self._ranges.move_to_end(key)
+            ranges = self._ranges[key][1]
+        else:
+            ranges = bricks.value_ranges(layer.data)
+            self._ranges[key] = (layer, ranges)  # the layer is kept so an id() key stays unique
+            while len(self._ranges) > 16:
+                self._ranges.popitem(last=False)
+        iso = layer.iso_value if mode == "iso" else None
+        tf_key = (key, mode, layer.slope, layer.inter, layer.window, iso, (alpha * layer.opacity > 0).tobytes())
+        if tf_key in self._occupancy:
+            self._occupancy.move_to_end(tf_key)
+            return self._occupancy[tf_key]
+        occ = bricks.occupancy(ranges, layer.slope, layer.inter, layer.window, alpha * layer.opacity,
+                               "iso" if mode == "iso" else "composite", iso)  # fmt: skip
+        tex = self.ctx.texture3d(occ.shape, 1, np.asfortranarray(occ * 255).tobytes(order="F"), dtype="f1")
+        tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._occupancy[tf_key] = tex
+        while len(self._occupancy) > 32:
+            _, old = self._occupancy.popitem(last=False)
+            old.release()
+        return tex

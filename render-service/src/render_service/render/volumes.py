@@ -9,23 +9,12 @@ import moderngl
 import numpy as np
 import numpy.typing as npt
 
+from ..colormaps import colormap
 from ..scene import Layer
 from . import shaders
 from .shaders import uniform
 
 MAX_LAYERS = 4
-
-
-def colormap(name: str) -> npt.NDArray[np.uint8]:
-    """256 RGBA entries; 'grey' is opaque, 'hot' (for bone and metal over MR) fades in with value."""
-    g = np.linspace(0.0, 1.0, 256)
-    if name == "grey":
-        rgba = np.stack([g, g, g, np.ones_like(g)], axis=1)
-    elif name == "hot":
-        rgba = np.stack([np.clip(3 * g, 0, 1), np.clip(3 * g - 1, 0, 1), np.clip(3 * g - 2, 0, 1), g], axis=1)
-    else:
-        raise ValueError(f"unknown colormap {name!r} (grey, hot)")
-    return np.asarray(np.rint(rgba * 255), dtype=np.uint8)
 
 
 def upload(ctx: moderngl.Context, layer: Layer) -> tuple[moderngl.Texture3D, tuple[float, float]]:

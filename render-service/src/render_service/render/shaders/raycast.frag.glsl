@@ -2,12 +2,12 @@
 // Front-to-back ray casting in world space through every layer's own grid.
 #include "layers.glsl"
 
-uniform vec3 eye_local;       // camera position in the local frame
-uniform vec3 cam_right;       // screen right (world, unit), scaled below by tan(fov/2)·aspect
+uniform vec3 eye_local;       // this eye's position in the local frame
+uniform vec3 cam_right;       // screen right, up and forward (world, unit)
 uniform vec3 cam_up;
 uniform vec3 cam_forward;
-uniform vec2 tan_half;        // tan(fov_y/2)·aspect, tan(fov_y/2)
-uniform vec2 viewport;
+uniform vec4 frustum;         // tangents of the half-angles: left (<0), right, bottom (<0), top
+uniform vec4 view_rect;       // this eye's viewport in framebuffer pixels: x, y, width, height
 uniform float step_mm;        // sample spacing along the ray
 uniform float reference_mm;   // the distance the transfer-function opacity is defined for
 uniform float jitter;         // 0 or 1: offset each ray's first sample by a per-pixel fraction of a step
@@ -27,12 +27,24 @@ uniform vec4 clip;
 uniform int n_contacts;
 uniform vec4 contact[MAX_CONTACTS];         // centre (local frame) and radius, mm
 uniform vec3 contact_colour[MAX_CONTACTS];
+uniform int n_shafts;
+uniform vec4 shaft_start[MAX_CONTACTS];     // cylinder axis start (local frame) and radius, mm
+uniform vec3 shaft_end[MAX_CONTACTS];
+uniform vec3 shaft_colour;
+uniform int use_ess;                        // 1: skip bricks whose samples are all transparent
+uniform sampler3D occupancy[MAX_LAYERS];    // per layer: 1 where a brick can contribute, 0 where it cannot
+uniform vec3 texels[MAX_LAYERS];            // each layer's grid size (uniforms: textureSize() in a loop misread on llvmpipe)
+uniform ivec3 bricks[MAX_LAYERS];           // each layer's brick-grid size
+#define BRICK 8.0
+uniform int use_planes;                     // bit k: show the MPR plane through the cursor normal to axis k
+uniform vec3 cursor_local;
 out vec4 frag;
 
-// Nearest ray–sphere hit (t >= 0) among the contacts; -1 when none.
-float hit_contacts(vec3 o, vec3 d, out int which) {
+// Nearest electrode hit (t >= 0) along the ray: contact spheres and shaft cylinders; -1 when none.
+// ``colour`` gets the head-lit colour of the hit (diffuse: the surface facing the eye is brightest).
+float hit_electrodes(vec3 o, vec3 d, out vec3 colour) {
     float best = 1e30;
-    which = -1;
+    vec3 normal = vec3(0.0), base = vec3(0.0);
     for (int i = 0; i < MAX_CONTACTS; ++i) {
         if (i >= n_contacts) break;
         vec3 oc = o - contact[i].xyz;
@@ -42,15 +54,32 @@ float hit_contacts(vec3 o, vec3 d, out int which) {
         if (disc < 0.0) continue;
         float t = -b - sqrt(disc);
         if (t < 0.0) t = -b + sqrt(disc);  // the eye inside a contact sees its far side
-        if (t >= 0.0 && t < best) { best = t; which = i; }
+        if (t >= 0.0 && t < best) {
+            best = t;
+            normal = normalize(o + t * d - contact[i].xyz);
+            base = contact_colour[i];
+        }
     }
-    return which >= 0 ? best : -1.0;
-}
-
-// Diffuse shading with a head light: the surface facing the eye is brightest.
-vec3 shade_contact(int i, vec3 p, vec3 d) {
-    vec3 n = normalize(p - contact[i].xyz);
-    return contact_colour[i] * (0.35 + 0.65 * max(dot(n, -d), 0.0));
+    for (int i = 0; i < MAX_CONTACTS; ++i) {  // open cylinders: their ends lie inside the contacts
+        if (i >= n_shafts) break;
+        vec3 a = shaft_start[i].xyz, ba = shaft_end[i] - a, oc = o - a;
+        float r = shaft_start[i].w;
+        float baba = dot(ba, ba), bard = dot(ba, d), baoc = dot(ba, oc);
+        float k2 = baba - bard * bard;
+        if (k2 < 1e-9 * baba) continue;  // a ray along the axis sees only the end contacts
+        float k1 = baba * dot(oc, d) - baoc * bard;
+        float k0 = baba * dot(oc, oc) - baoc * baoc - r * r * baba;
+        float h = k1 * k1 - k2 * k0;
+        if (h < 0.0) continue;
+        float t = (-k1 - sqrt(h)) / k2;
+        float y = baoc + t * bard;
+        if (t < 0.0 || y < 0.0 || y > baba || t >= best) continue;
+        best = t;
+        normal = (oc + t * d - ba * (y / baba)) / r;
+        base = shaft_colour;
+    }
+    colour = base * (0.35 + 0.65 * max(dot(normal, -d), 0.0));
+    return best < 1e30 ? best : -1.0;
 }
 
 // 1/v with zero components replaced by a tiny value of the same sign: a ray parallel to a face whose
@@ -94,6 +123,49 @@ float world_value(int i, vec3 p, out bool valid) {
     return value_map[i].x * raw + value_map[i].y;
 }
 
+// Empty-space skipping. Brick (i, j, k) of a layer covers texels [8i, 8i+8) × …; its occupancy was computed over
+// the voxels a trilinear sample there can touch (one voxel beyond each side), under the current transfer function.
+vec2 layer_span[MAX_LAYERS];  // each layer's (t_enter, t_exit) along the current ray
+
+bool occupied(int i, vec3 t) {
+    ivec3 b = ivec3(floor(t * texels[i] / BRICK));
+    return texelFetch(occupancy[i], clamp(b, ivec3(0), bricks[i] - 1), 0).r > 0.5;
+}
+
+// The ray parameter where the ray leaves the brick of layer i that holds o + t·d.
+float brick_exit(int i, vec3 o, vec3 d, float t) {
+    vec3 xo = (world_to_tex[i] * vec4(o, 1.0)).xyz * texels[i];
+    vec3 xd = (world_to_tex[i] * vec4(d, 0.0)).xyz * texels[i];
+    vec3 lo = floor((xo + t * xd) / BRICK) * BRICK;
+    vec3 inv = safe_inverse(xd);
+    vec3 e = max((lo - xo) * inv, (lo + BRICK - xo) * inv);
+    return min(min(e.x, e.y), e.z);
+}
+
+// How far the march may jump from t: to the nearest exit of an empty brick (or entry of a layer not yet
+// reached) when no layer can contribute at t; t itself when one can.
+float skip_to(vec3 o, vec3 d, float t) {
+    float to = 1e30;
+    for (int i = 0; i < MAX_LAYERS; ++i) {
+        if (i >= n_layers) break;
+        vec3 tex = (world_to_tex[i] * vec4(o + t * d, 1.0)).xyz;
+        if (inside_unit(tex)) {
+            if (occupied(i, tex)) return t;
+            to = min(to, brick_exit(i, o, d, t));
+        } else if (t < layer_span[i].x) {
+            to = min(to, layer_span[i].x);
+        } else if (t <= layer_span[i].y) {
+            return t;  // on a face but just outside by rounding: sample here, never skip the whole layer
+        }
+    }
+    return to;
+}
+
+// The next sample index on the ray's lattice t = start + n·step at or after the skip target (at least n + 1).
+int next_sample(int n, float start, float target) {
+    return max(n + 1, int(ceil((target - start) / step_mm)));
+}
+
 // First crossing of layer surfaces along [ta, tb]: refined by bisection; returns t or -1, and the layer.
 float first_surface(vec3 o, vec3 d, float ta, float tb, out int layer_hit) {
     layer_hit = -1;
@@ -103,6 +175,10 @@ float first_surface(vec3 o, vec3 d, float ta, float tb, out int layer_hit) {
     for (int n = 0; n < 100000; ++n) {
         float t = ta + float(n) * step_mm;
         if (t > tb) break;
+        if (use_ess == 1) {  // bricks wholly below every surface cannot hold a crossing
+            float s = skip_to(o, d, t);
+            if (s > t) { n = next_sample(n, ta, s) - 1; continue; }
+        }
         for (int i = 0; i < MAX_LAYERS; ++i) {
             if (i >= n_layers) break;
             if (iso_use[i] == 0) continue;
@@ -144,13 +220,38 @@ vec4 transfer(int i, float g) {
     return texture(tf3d, vec2(g * (255.0 / 256.0) + 0.5 / 256.0, (float(i) + 0.5) / float(MAX_LAYERS)));
 }
 
+// The nearest point of the cursor's planes (bits of use_planes: normal x, y, z) in [ta, tb] inside a layer,
+// coloured as the MPR draws it there; -1 when none.
+float hit_planes(vec3 o, vec3 d, float ta, float tb, out vec3 colour) {
+    float best = -1.0;
+    colour = vec3(0.0);
+    for (int k = 0; k < 3; ++k) {
+        if ((use_planes & (1 << k)) == 0 || abs(d[k]) < 1e-12) continue;
+        float t = (cursor_local[k] - o[k]) / d[k];
+        if (t < ta || t > tb || (best >= 0.0 && t >= best)) continue;
+        vec3 p = o + t * d;
+        bool inside = false;
+        for (int i = 0; i < MAX_LAYERS; ++i) {
+            if (i >= n_layers) break;
+            inside = inside || inside_unit((world_to_tex[i] * vec4(p, 1.0)).xyz);
+        }
+        if (!inside) continue;
+        best = t;
+        colour = layers_at(p);
+    }
+    return best;
+}
+
 void main() {
-    vec2 ndc = (gl_FragCoord.xy / viewport) * 2.0 - 1.0;
-    vec3 dir = normalize(cam_forward + ndc.x * tan_half.x * cam_right + ndc.y * tan_half.y * cam_up);
+    vec2 px = (gl_FragCoord.xy - view_rect.xy) / view_rect.zw;  // 0…1 across this eye's viewport
+    vec3 dir = normalize(cam_forward + mix(frustum.x, frustum.y, px.x) * cam_right
+                         + mix(frustum.z, frustum.w, px.y) * cam_up);
     float t0 = 1e30, t1 = -1e30;
     for (int i = 0; i < MAX_LAYERS; ++i) {
+        layer_span[i] = vec2(1e30, -1e30);
         if (i >= n_layers) break;
         vec2 h = hit_layer(i, eye_local, dir);
+        layer_span[i] = h;
         if (h.x <= h.y) { t0 = min(t0, h.x); t1 = max(t1, h.y); }
     }
     t0 = max(t0, 0.0);  // a camera inside a volume starts at the eye
@@ -171,9 +272,16 @@ void main() {
             if (dn > 0.0) t0 = max(t0, tc); else t1 = min(t1, tc);
         }
     }
-    int contact_id;
-    float t_contact = hit_contacts(eye_local, dir, contact_id);
-    if (contact_id >= 0) t1 = min(t1, t_contact);  // the volume in front of the contact only: depth-correct
+    // Opaque surfaces in the same march: electrodes (never cropped) and the cursor's planes (cropped as the
+    // volumes); the volume is composited only in front of the nearest one, so depth is right.
+    vec3 surface_colour;
+    float t_surface = hit_electrodes(eye_local, dir, surface_colour);
+    if (use_planes != 0) {
+        vec3 plane_colour;
+        float t_plane = hit_planes(eye_local, dir, t0, t_surface >= 0.0 ? min(t1, t_surface) : t1, plane_colour);
+        if (t_plane >= 0.0) { t_surface = t_plane; surface_colour = plane_colour; }
+    }
+    if (t_surface >= 0.0) t1 = min(t1, t_surface);
     vec4 acc = vec4(0.0);
     float peak[MAX_LAYERS];
     bool seen[MAX_LAYERS];
@@ -189,17 +297,21 @@ void main() {
             float light = 0.25 + 0.75 * abs(dot(surface_normal(layer_hit, p), dir));  // two-sided head light
             // A surface sits low in its window by construction: colour it from the upper part of the colormap.
             frag = vec4(transfer(layer_hit, max(g, SURFACE_G)).rgb * light, 1.0);
-        } else if (contact_id >= 0) {
-            frag = vec4(shade_contact(contact_id, eye_local + t_contact * dir, dir), 1.0);
         } else {
-            frag = vec4(0.0, 0.0, 0.0, 1.0);
+            frag = vec4(t_surface >= 0.0 ? surface_colour : vec3(0.0), 1.0);
         }
         return;
     }
     if (t0 < t1) {
-        float t = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
+        float start = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
         float exponent = step_mm / reference_mm;
-        for (int n = 0; n < 100000 && t <= t1; ++n, t += step_mm) {
+        for (int n = 0; n < 1000000; ++n) {
+            float t = start + float(n) * step_mm;  // on a lattice: skipping changes no sample position
+            if (t > t1) break;
+            if (use_ess == 1 && mode == 0) {
+                float s = skip_to(eye_local, dir, t);
+                if (s > t) { n = next_sample(n, start, s) - 1; continue; }
+            }
             vec3 p = eye_local + t * dir;
             for (int i = 0; i < MAX_LAYERS; ++i) {
                 if (i >= n_layers) break;
@@ -219,8 +331,8 @@ void main() {
             if (mode == 0 && acc.a >= termination) break;
         }
     }
-    if (mode == 0 && contact_id >= 0 && acc.a < 1.0) {
-        acc.rgb += (1.0 - acc.a) * shade_contact(contact_id, eye_local + t_contact * dir, dir);
+    if (mode == 0 && t_surface >= 0.0 && acc.a < 1.0) {
+        acc.rgb += (1.0 - acc.a) * surface_colour;
         acc.a = 1.0;
     }
     if (mode == 1) {
@@ -231,7 +343,7 @@ void main() {
             acc.rgb = mix(acc.rgb, c.rgb, opacity[i]);  // MIP: the brightest sample, fully shown
             acc.a = 1.0;
         }
-        if (contact_id >= 0) acc.rgb = shade_contact(contact_id, eye_local + t_contact * dir, dir);  // contacts over a MIP
+        if (t_surface >= 0.0) acc.rgb = surface_colour;  // electrodes and planes over a MIP
     }
     frag = vec4(acc.rgb, 1.0);  // over black
 }

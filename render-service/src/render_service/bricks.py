@@ -1,0 +1,67 @@
+"""Empty-space skipping without OpenGL: per-brick value ranges of a volume, and which bricks a transfer
+function can make visible. Bricks are 8³ voxels; a brick's range covers the voxels a trilinear sample
+inside it can touch (one voxel beyond each face), so skipping an empty brick never skips a visible sample."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+BRICK = 8  # voxels per brick edge (raycast.frag.glsl's BRICK)
+
+
+def _reduce_axis(x: npt.NDArray[Any], axis: int, fn: np.ufunc) -> npt.NDArray[Any]:
+    """Reduce one axis in blocks of BRICK, each block widened by one voxel on both sides (NaN ignored)."""
+    n = x.shape[axis]
+    nb = -(-n // BRICK)
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (0, nb * BRICK - n)
+    padded = np.pad(x, pad, mode="edge")
+    blocks: npt.NDArray[Any] = fn.reduce(
+        padded.reshape((*x.shape[:axis], nb, BRICK, *x.shape[axis + 1 :])), axis=axis + 1
+    )
+    index: list[Any] = [slice(None)] * x.ndim
+    if nb > 1:
+        index[axis] = slice(1, None)  # voxel 8b − 1 belongs to brick b's range
+        blocks[tuple(index)] = fn(blocks[tuple(index)], np.take(x, np.arange(1, nb) * BRICK - 1, axis=axis))
+        after = np.arange(nb - 1) * BRICK + BRICK  # voxel 8b + 8 (exists for every brick but the last)
+        index[axis] = slice(0, nb - 1)
+        blocks[tuple(index)] = fn(blocks[tuple(index)], np.take(x, after, axis=axis))
+    return blocks
+
+
+def value_ranges(data: npt.NDArray[Any]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Per-brick (min, max) of the stored values, NaN ignored (a brick of NaN only gives NaN)."""
+    lo: npt.NDArray[Any] = np.asarray(data)
+    hi: npt.NDArray[Any] = lo
+    for axis in range(3):
+        lo = _reduce_axis(lo, axis, np.fmin)
+        hi = _reduce_axis(hi, axis, np.fmax)
+    return lo.astype(np.float64), hi.astype(np.float64)
+
+
+def occupancy(ranges: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]], slope: float, inter: float,
+              window: tuple[float, float], alpha: npt.ArrayLike, mode: Literal["composite", "iso"],
+              iso_value: float | None = None) -> npt.NDArray[np.uint8]:  # fmt: skip
+    """1 for bricks that can contribute, 0 for bricks that cannot.
+
+    ``alpha`` is the transfer function's 256 opacities over the window (zero entries are transparent; the
+    GPU interpolates linearly between entries, so a brick is empty only if every entry its range touches is 0).
+    In ``iso`` mode a brick is occupied when its maximum reaches the surface value."""
+    a, b = slope * ranges[0] + inter, slope * ranges[1] + inter
+    vmin, vmax = np.fmin(a, b), np.fmax(a, b)  # a negative slope swaps the ends
+    valid = ~np.isnan(vmin)
+    if mode == "iso":
+        if iso_value is None:
+            return np.zeros(vmin.shape, np.uint8)
+        return (valid & (np.nan_to_num(vmax, nan=-np.inf) >= iso_value)).astype(np.uint8)
+    centre, width = window
+    lo_g = np.clip((np.nan_to_num(vmin) - (centre - width / 2)) / max(width, 1e-12), 0.0, 1.0)
+    hi_g = np.clip((np.nan_to_num(vmax) - (centre - width / 2)) / max(width, 1e-12), 0.0, 1.0)
+    first = np.floor(lo_g * 255).astype(np.intp)
+    last = np.ceil(hi_g * 255).astype(np.intp)
+    count = np.concatenate([[0], np.cumsum(np.asarray(alpha) > 0)])  # visible entries before each index
+    out: npt.NDArray[np.uint8] = (valid & (count[last + 1] - count[first] > 0)).astype(np.uint8)
+    return out

@@ -1,0 +1,74 @@
+"""What a 3D frame is made of, without OpenGL: render modes, quality settings, the planes shown in 3D,
+transfer-function tables and the frame returned with the camera it was rendered with."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from .camera import Camera, Eye
+from .colormaps import table
+from .scene import Layer
+
+Mode = Literal["composite", "mip", "iso"]
+MAX_CONTACTS = 256  # and as many shaft segments
+REFERENCE_MM = 1.0  # transfer-function opacity is per millimetre of ray, so a grid's resolution never changes it
+SHAFT_COLOUR = (0.75, 0.75, 0.78)
+
+
+@dataclass(frozen=True)
+class Quality:
+    """How a 3D frame trades speed for error."""
+
+    step_fraction: float = 0.5  # sample spacing as a fraction of the finest voxel
+    jitter: bool = True  # per-pixel start offset: removes wood-grain banding
+    termination: float = 0.99  # early ray termination at this accumulated opacity (1.0: off)
+    ess: bool = True  # empty-space skipping over bricks the transfer function leaves transparent
+    resolution_scale: float = 1.0  # render at this fraction of the output size, then upscale (adaptive mode)
+
+
+@dataclass(frozen=True)
+class Planes:
+    """The MPR planes shown inside the 3D view: through ``cursor`` (world mm), normal to the axes named."""
+
+    cursor: tuple[float, float, float]
+    axes: tuple[Literal["sagittal", "coronal", "axial"], ...] = ("sagittal", "coronal", "axial")
+
+    def mask(self) -> int:
+        return sum(1 << ("sagittal", "coronal", "axial").index(a) for a in set(self.axes))
+
+
+@dataclass
+class RenderedFrame:
+    """A frame and what it was rendered with: the camera (the client's pose and its sequence number for
+    head-pose cameras), each eye's view, the quality used and the time the GPU took."""
+
+    pixels: npt.NDArray[np.uint8]  # (height, width, 3), row 0 at the top; stereo: left eye on the left
+    camera: Camera
+    eyes: list[Eye]
+    quality: Quality
+    render_ms: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def tf3d_table(layer: Layer) -> npt.NDArray[np.float64]:
+    """256 RGBA entries: the layer's colormap, opacity from its curve (default: rising linearly over the window).
+
+    The opacity is per REFERENCE_MM of ray; opacity correction keeps the image the same whatever the step
+    and whatever the voxel size."""
+    rgba = table(layer.colormap)
+    g = np.linspace(0.0, 1.0, 256)
+    if layer.opacity_points is None:
+        curve = g
+    else:
+        points = np.asarray(sorted(layer.opacity_points), dtype=np.float64)
+        curve = np.interp(g, points[:, 0], np.clip(points[:, 1], 0.0, 1.0))
+    rgba[:, 3] = curve * layer.tf_opacity
+    return rgba
+
+
+def finest_voxel_mm(layers: list[Layer]) -> float:
+    return float(min(np.linalg.norm(layer.affine[:3, :3], axis=0).min() for layer in layers if layer.visible))
