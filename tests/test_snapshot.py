@@ -130,7 +130,11 @@ def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -
     r = httpx.get(f"{render_url}/api/v1/cases/{case_a}/snapshot.png")
     assert r.status_code == 401
     assert snapshot(render_url, case_a, view="3d", elevation=100).status_code == 422
-    assert snapshot(render_url, case_a, view="oblique").status_code == 422
+    assert snapshot(render_url, case_a, view="oblique").json()["detail"]["code"] == "bad_normal"
+    assert snapshot(render_url, case_a, view="oblique", normal="0,0,0").json()["detail"]["code"] == "bad_normal"
+    assert snapshot(render_url, case_a, view="axial", normal="0,1,0").json()["detail"]["code"] == "bad_normal"
+    assert snapshot(render_url, case_a, ct_preset="ct-lung").status_code == 422
+    assert snapshot(render_url, case_a, t=-1).status_code == 422
     assert snapshot(render_url, case_a, x=1).json()["detail"]["code"] == "bad_cursor"
     assert snapshot(render_url, case_a, view="3d", crop="1,2,3").json()["detail"]["code"] == "bad_crop"
     full = np.asarray(
@@ -150,27 +154,88 @@ def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -
     assert snapshot(render_url, "nope", width=32, height=32).status_code == 404
 
 
-def test_snapshot_3d_draws_placed_contacts(services: tuple[str, str], tmp_path: Path) -> None:
-    """The case's placed sEEG contacts appear as cyan spheres in the 3D view (in front of the dim volume)."""
-    case_url, render_url = services
-    case_id = marker_case(case_url, tmp_path)
-    volume_id = httpx.get(f"{case_url}/api/v1/cases/{case_id}", headers={"Authorization": f"Bearer {ADMIN}"}).json()[
-        "volumes"
-    ][0]["id"]
-    rec = Recording(
-        electrodes=shaft("LA", (-25.0, 25.0, 0.0), (0, -1, 0), 8), signals={f"LA{i}": noise(2, i) for i in range(1, 9)}
-    )
+def add_shaft(case_url: str, case_id: str, tmp: Path, burst: bool = False, size: float = 50.0) -> None:
+    """Eight contacts LA1…LA8 on the patient's left (z = 0, running posterior); with ``burst``, LA1–LA4 carry a
+    200 µV 100 Hz (high-gamma) burst from 7 s to 8.5 s (rare, so its robust z-score is high)."""
+    from ieeggen import SFREQ, sine
+
+    auth = {"Authorization": f"Bearer {ADMIN}"}
+    volume_id = httpx.get(f"{case_url}/api/v1/cases/{case_id}", headers=auth).json()["volumes"][0]["id"]
+    signals = {f"LA{i}": noise(10 if burst else 2, i) for i in range(1, 9)}
+    if burst:
+        for i in range(1, 5):
+            signals[f"LA{i}"][int(7 * SFREQ) : int(8.5 * SFREQ)] += sine(1.5, 100.0, 200.0)
+    rec = Recording(electrodes=shaft("LA", (-25.0, 25.0, 0.0), (0, -1, 0), 8), signals=signals)
     for e in rec.electrodes:
-        e["size"] = 50.0  # mm²: 2 mm radius spheres, easy to see at this size
-    paths = rec.write(tmp_path / "ieeg")
+        e["size"] = size  # mm² (50: 2 mm radius spheres, easy to see)
+    paths = rec.write(tmp / "ieeg")
     files = [("files", (p.name, p.read_bytes())) for p in paths.values()]
     r = httpx.post(f"{case_url}/api/v1/cases/{case_id}/ieeg", files=files, data={"space_volume_id": volume_id},
-                   headers={"Authorization": f"Bearer {ADMIN}"}, timeout=60)  # fmt: skip
+                   headers=auth, timeout=60)  # fmt: skip
     assert r.status_code == 201, r.text
-    img = np.asarray(
-        Image.open(io.BytesIO(snapshot(render_url, case_id, view="3d", azimuth=0, width=128, height=128).content))
-    ).astype(int)
+
+
+def image(r: httpx.Response) -> np.ndarray:
+    assert r.status_code == 200, r.text
+    return np.asarray(Image.open(io.BytesIO(r.content))).astype(int)
+
+
+def test_snapshot_3d_draws_placed_contacts(services: tuple[str, str], tmp_path: Path) -> None:
+    """The case's placed sEEG contacts appear as cyan spheres in the 3D view (in front of the dim volume), joined
+    by a grey shaft."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    add_shaft(case_url, case_id, tmp_path, size=4 * np.pi)  # 1 mm radius: 1.5 mm of shaft between contacts
+    img = image(snapshot(render_url, case_id, view="3d", azimuth=0, width=256, height=256))
     cyan = (img[..., 1] > 120) & (img[..., 2] > 120) & (img[..., 0] < img[..., 2] - 60)
     assert cyan.sum() >= 8, "contacts not drawn"
     cols = np.nonzero(cyan)[1]
-    assert cols.mean() > 64, "the contacts lie on the patient's left: the screen's right seen from the front"
+    assert cols.mean() > 128, "the contacts lie on the patient's left: the screen's right seen from the front"
+    side = image(snapshot(render_url, case_id, view="3d", azimuth=90, width=256, height=256))  # shaft across the view
+    grey = (np.abs(side[..., 0] - side[..., 2]) < 25) & (side[..., 0] > 90)
+    assert grey.sum() >= 6, "no shaft between the contacts"
+
+
+def test_snapshot_contacts_follow_the_feature_at_the_time_cursor(services: tuple[str, str], tmp_path: Path) -> None:
+    """At 7.8 s the four contacts with the high-gamma burst turn yellow (top of viridis); at 2 s none is. The
+    axial plane through the shaft shows the contacts as circles in the same colours."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    add_shaft(case_url, case_id, tmp_path, burst=True)
+
+    def yellow(img: np.ndarray) -> np.ndarray:
+        return (img[..., 0] > 170) & (img[..., 1] > 170) & (img[..., 2] < 110)
+
+    rest = image(snapshot(render_url, case_id, view="3d", azimuth=90, width=128, height=128, t=2.0))
+    ictal = image(snapshot(render_url, case_id, view="3d", azimuth=90, width=128, height=128, t=7.8))
+    assert yellow(rest).sum() == 0
+    assert yellow(ictal).sum() >= 8, "burst contacts not coloured by their feature value"
+    axial = image(snapshot(render_url, case_id, view="axial", x=-25, y=0, z=0, width=96, height=96, t=7.8))
+    assert yellow(axial).sum() >= 8, "contacts within the slab not drawn on the plane"
+    off = image(snapshot(render_url, case_id, view="axial", x=-25, y=0, z=10, width=96, height=96, t=7.8))
+    assert yellow(off).sum() == 0, "contacts 10 mm from the plane drawn"
+    r = snapshot(render_url, case_id, view="3d", width=32, height=32, t=1.0, feature="nope")
+    assert r.status_code == 422
+
+
+def test_snapshot_oblique_planes_presets_and_crosshair(services: tuple[str, str], tmp_path: Path) -> None:
+    """An oblique plane equal to the coronal one gives the coronal image; the 3D view can show the cursor's
+    planes; a crosshair adds yellow lines; presets change the window."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    cursor = {"x": -20, "y": 20, "z": 20, "width": 64, "height": 64}
+    coronal = image(snapshot(render_url, case_id, view="coronal", **cursor))
+    oblique = snapshot(render_url, case_id, view="oblique", normal="0,1,0", **cursor)
+    assert np.array_equal(image(oblique), coronal)
+    assert oblique.headers["x-stereotax-edge-labels"] == "right=L,left=R,top=S,bottom=I"
+    tilted = snapshot(render_url, case_id, view="oblique", normal="0,1,0.5", **cursor)
+    assert tilted.status_code == 200 and "top=S" in tilted.headers["x-stereotax-edge-labels"]
+    cross = image(snapshot(render_url, case_id, view="coronal", crosshair=True, **cursor))
+    changed = np.abs(cross - coronal).max(axis=2) > 10
+    assert 40 <= changed.sum() <= 130, f"{changed.sum()} crosshair pixels"
+    plain = image(snapshot(render_url, case_id, view="3d", mode="composite", width=64, height=64))
+    with_planes = image(snapshot(render_url, case_id, view="3d", mode="composite", planes=True, x=-20, y=20, z=20,
+                                 width=64, height=64))  # fmt: skip
+    assert np.abs(with_planes - plain).max() > 60, "planes not drawn in 3D"
+    auto = image(snapshot(render_url, case_id, view="coronal", mr_preset="mr-auto", **cursor))
+    assert auto.shape == coronal.shape

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any, Literal
@@ -68,7 +69,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def snapshot(
         case_id: str,
         request: Request,
-        view: Literal["axial", "coronal", "sagittal", "3d"] = Query("axial"),
+        view: Literal["axial", "coronal", "sagittal", "oblique", "3d"] = Query("axial"),
         x: float | None = Query(None, description="cursor, RAS mm (default: the centre of the case's volumes)"),
         y: float | None = Query(None),
         z: float | None = Query(None),
@@ -79,6 +80,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         elevation: float = Query(0.0, ge=-90, le=90, description="3d: degrees above the axial plane"),
         mode: Literal["composite", "mip", "iso"] = Query("composite", description="3d render mode"),
         crop: str | None = Query(None, description="3d: world crop box 'x0,y0,z0,x1,y1,z1' in RAS mm"),
+        normal: str | None = Query(None, description="oblique: the plane's normal 'nx,ny,nz' (RAS)"),
+        planes: bool = Query(False, description="3d: show the axial, coronal and sagittal planes through the cursor"),
+        crosshair: bool = Query(False, description="planar views: draw the cursor's crosshair"),
+        slab_mm: float = Query(2.0, ge=0, le=50, description="planar views: contacts within this distance are drawn"),
+        t: float | None = Query(None, ge=0, description="iEEG time (s): contacts coloured by the feature at t"),
+        feature: Literal["hg_power", "line_length"] = Query("hg_power", description="the feature colouring contacts"),
+        ct_preset: Literal["ct-brain", "ct-subdural", "ct-bone"] | None = Query(None, description="CT window"),
+        mr_preset: Literal["mr-auto"] | None = Query(None, description="MR window from its percentiles"),
         who: Principal = Depends(principal),
     ) -> Response:
         """One image rendered by the render worker: planar views frame the whole slice of the case's volumes."""
@@ -108,9 +117,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     "bad_crop", "crop must be six numbers x0,y0,z0,x1,y1,z1 (RAS mm) with x0<x1, y0<y1, z0<z1"
                 )
             box = (values[:3], values[3:])
+        plane_normal = _vector("normal", normal) if normal is not None else None
+        if (view == "oblique") != (plane_normal is not None):
+            raise InvalidRequest("bad_normal", "give normal=nx,ny,nz with view=oblique, and only then")
         worker: WorkerClient = request.app.state.worker
         answer = await worker.call({"case_id": case_id, "view": view, "cursor": cursor, "width": width, "height": height,
-                                    "convention": convention, "azimuth": azimuth, "elevation": elevation, "mode": mode, "crop": box})  # fmt: skip
+                                    "convention": convention, "azimuth": azimuth, "elevation": elevation, "mode": mode,
+                                    "crop": box, "normal": plane_normal, "planes": planes, "crosshair": crosshair,
+                                    "slab_mm": slab_mm, "time_s": t, "feature": feature, "ct_preset": ct_preset,
+                                    "mr_preset": mr_preset})  # fmt: skip
         if "error" in answer:
             return Response(content=_json(answer["error"]), status_code=answer["status"], media_type="application/json")
         if view == "3d":
@@ -121,6 +136,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return Response(content=answer["png"], media_type="image/png", headers=headers)
 
     return app
+
+
+def _vector(name: str, text: str) -> list[float]:
+    """Three finite numbers 'x,y,z', not all zero."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values) or not any(values):
+        raise InvalidRequest(f"bad_{name}", f"{name} must be three finite numbers x,y,z, not all zero; got {text!r}")
+    return values
 
 
 def _json(body: dict[str, Any]) -> bytes:

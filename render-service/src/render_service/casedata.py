@@ -10,13 +10,14 @@ from typing import Any
 import httpx
 import numpy as np
 
-from stereotax_proto.errors import NotFound, StereotaxError
+from stereotax_proto.errors import InvalidRequest, NotFound, StereotaxError
 
-from .scene import Contact, Layer, grid_corners
+from .scene import Contact, Layer, grid_corners, preset_window, with_values
 
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)
 CT_BONE_OVERLAY = (1750.0, 2500.0)  # 500–3000 HU: soft tissue stays transparent over the MR; bone and metal show
+VALUE_COLORMAP, VALUE_RANGE = "viridis", (0.0, 4.0)  # contact features are robust z-scores: 0 rest, ≥ 4 ictal
 
 
 class UpstreamError(StereotaxError, RuntimeError):
@@ -69,8 +70,11 @@ class CaseData:
         allc = np.vstack([grid_corners(rec["affine"], rec["shape"]) for rec in case["volumes"]])
         return allc.min(axis=0), allc.max(axis=0)
 
-    def layers(self, case: dict[str, Any], mm_per_pixel: float | None = None) -> list[Layer]:
-        """The case's volumes as layers, MR first (grey), then CT (bone, 'hot'), then PET; each at a fitting level."""
+    def layers(self, case: dict[str, Any], mm_per_pixel: float | None = None, ct_preset: str | None = None,
+               mr_preset: str | None = None) -> list[Layer]:  # fmt: skip
+        """The case's volumes as layers, MR first (grey), then CT (bone, 'hot'), then PET; each at a fitting level.
+
+        ``ct_preset`` (ct-brain, ct-subdural, ct-bone) sets every CT's window; ``mr_preset`` (mr-auto) every MR's."""
         order = {"MR": 0, "OTHER": 1, "CT": 2, "PET": 3}
         records = sorted(case["volumes"], key=lambda r: (order.get(r["modality"], 9), r["created_at"]))
         layers, budget = [], self.max_bytes
@@ -82,6 +86,9 @@ class CaseData:
             info = cached.manifest["levels"][level]
             base = i == 0
             window = self._window(rec, base)
+            preset = ct_preset if rec["modality"] == "CT" else mr_preset if rec["modality"] == "MR" else None
+            if preset is not None:
+                window = preset_window(preset, rec["stats"].get("percentiles"))
             layers.append(Layer(
                 data=data, affine=np.asarray(info["affine"], dtype=np.float64),
                 slope=float(rec["scale"]["slope"]), inter=float(rec["scale"]["inter"]), window=window,
@@ -89,18 +96,46 @@ class CaseData:
             ))  # fmt: skip
         return layers
 
-    @staticmethod
-    def contacts(case: dict[str, Any], limit: int) -> list[Contact]:
-        """Placed electrode contacts of the case's iEEG recordings (world mm), as spheres sized from BIDS ``size``."""
-        out = []
+    def contacts(self, case: dict[str, Any], limit: int, time_s: float | None = None,
+                 feature: str = "hg_power") -> list[Contact]:  # fmt: skip
+        """Placed electrode contacts of the case's iEEG recordings (world mm), as spheres sized from BIDS ``size``.
+
+        With ``time_s``, each contact is coloured by ``feature`` at that time (the mean over the channels
+        recorded on it: one for monopolar, two for bipolar), through VALUE_COLORMAP over VALUE_RANGE."""
+        out: list[Contact] = []
+        values: list[float | None] = []
         for rec in case.get("ieeg", []):
+            frame = self._feature_frame(case["id"], rec, time_s, feature) if time_s is not None else None
+            types = {c["name"]: str(c.get("type", "")).upper() for c in rec.get("channels", [])}
             for e in rec["electrodes"]:
                 if e.get("position_mm") is None:
                     continue
                 size = e.get("size")  # BIDS: contact surface area in mm²
                 radius = float(np.clip(np.sqrt(size / (4 * np.pi)), 0.5, 3.0)) if size else 1.0
-                out.append(Contact(tuple(e["position_mm"]), radius))
-        return out[:limit]
+                linked = e.get("channels", [])
+                kind = str(e.get("type") or ("ecog" if any(types.get(c) == "ECOG" for c in linked) else "seeg"))
+                out.append(Contact(tuple(e["position_mm"]), radius, name=e["name"], group=e.get("group") or "",
+                                   kind=kind.lower()))  # fmt: skip
+                picked = [frame[c] for c in linked if frame is not None and c in frame]
+                values.append(float(np.mean(picked)) if picked else None)
+        return with_values(out, values, VALUE_COLORMAP, VALUE_RANGE)[:limit]
+
+    def _feature_frame(self, case_id: str, rec: dict[str, Any], time_s: float, feature: str) -> dict[str, float] | None:
+        """Every channel's feature value at ``time_s`` (None outside the recording or without that feature)."""
+        features = rec.get("features") or {}
+        if feature not in features.get("names", []):
+            raise InvalidRequest(
+                "unknown_feature",
+                f"feature {feature!r} is not available; this recording has {', '.join(features.get('names', []))}",
+            )
+        if not 0 <= time_s < float(rec.get("duration_s", np.inf)):
+            return None
+        rate = float(features["rate_hz"])
+        r = self._get(f"/api/v1/cases/{case_id}/ieeg/{rec['id']}/features?feature={feature}&format=npy"
+                      f"&t0={time_s:.6f}&t1={time_s + 1.0 / rate:.6f}")  # fmt: skip
+        frame = np.load(io.BytesIO(r.content))  # channels × 1, float16
+        names = [c["name"] for c in rec["channels"]]
+        return {n: float(v) for n, v in zip(names, frame[:, 0], strict=True) if np.isfinite(v)}
 
     def _volume(self, rec: dict[str, Any]) -> CachedVolume:
         if rec["id"] not in self.volumes:

@@ -69,17 +69,21 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
 def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[str, Any]:
     """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
     from .camera import OrbitCamera
-    from .raymodel import MAX_CONTACTS
+    from .raymodel import MAX_CONTACTS, Planes
+    from .scene import shafts
 
     case = cases.case(request["case_id"])
     lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view
     centre = (lo + hi) / 2
-    mm_per_pixel = max(float((hi - lo).max()), 1e-3) / max(request["width"], request["height"])
-    layers = cases.layers(case, mm_per_pixel)
     width, height = request["width"], request["height"]
+    mm_per_pixel = max(float((hi - lo).max()), 1e-3) / max(width, height)
+    layers = cases.layers(case, mm_per_pixel, request.get("ct_preset"), request.get("mr_preset"))
+    contacts = cases.contacts(case, MAX_CONTACTS, request.get("time_s"), request.get("feature") or "hg_power")
+    cursor = request["cursor"] if request["cursor"] is not None else centre
     if request["view"] != "3d":
-        cursor = request["cursor"] if request["cursor"] is not None else centre
-        img, plane = mpr.render(layers, request["view"], cursor, width, height, request["convention"])
+        img, plane = mpr.render(layers, request["view"], cursor, width, height, request["convention"],
+                                normal=request.get("normal"), contacts=contacts, slab_mm=request.get("slab_mm", 2.0),
+                                crosshair=request.get("crosshair", False))  # fmt: skip
         return {"png": _png(img), "frame": plane.public() | {"cursor_mm": [float(c) for c in cursor]}}
     for layer in layers:
         layer.tf_opacity = 0.02 if layer.colormap == "grey" else 0.5  # MR: its skin surface; CT: bone and metal
@@ -91,11 +95,11 @@ def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[s
     camera = OrbitCamera(
         target, request["azimuth"], request["elevation"], 1.05 * radius / np.sin(np.radians(fov / 2)), fov
     )
-    contacts = cases.contacts(case, MAX_CONTACTS)
-    img = caster.render(layers, camera, width, height, request["mode"], contacts=contacts, crop=request.get("crop"))
-    eye, right, up, _ = camera.basis()
-    return {"png": _png(img), "frame": {"view": "3d", "eye_mm": eye.tolist(), "target_mm": list(target),
-                                        "right": right.tolist(), "up": up.tolist()}}  # fmt: skip
+    planes = Planes(tuple(float(c) for c in cursor)) if request.get("planes") else None  # type: ignore[arg-type]
+    frame = caster.frame(layers, camera, width, height, request["mode"], contacts=contacts, shafts=shafts(contacts),
+                         crop=request.get("crop"), planes=planes)  # fmt: skip
+    return {"png": _png(frame.pixels), "frame": {"view": "3d", "target_mm": list(target), "eyes": [e.public() for e in frame.eyes],
+                                                 "render_ms": frame.render_ms}}  # fmt: skip
 
 
 class WorkerClient:
