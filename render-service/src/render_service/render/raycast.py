@@ -27,9 +27,10 @@ from ..raymodel import (
 )
 from ..scene import Contact, Layer, Shaft
 from . import shaders
-from .shaders import uniform
+from .shaders import uniform, write_array
 from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, set_layers
 
+MODES: tuple[Mode, ...] = ("composite", "mip", "iso")  # raycast.frag.glsl's MODE values
 TF_UNIT, OCCUPANCY_UNIT = MAX_LAYERS + 1, MAX_LAYERS + 2  # texture units after the volumes and colormaps
 
 
@@ -43,6 +44,7 @@ class RayCaster(FullscreenPass):
         self._ranges: OrderedDict[Any, tuple[Layer, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]]
         self._ranges = OrderedDict()
         self._occupancy: OrderedDict[Any, moderngl.Texture3D] = OrderedDict()
+        self._variants: dict[tuple[int, Mode, bool], tuple[moderngl.Program, moderngl.VertexArray]] = {}
         self._no_occupancy = ctx.texture3d((1, 1, 1), 1, b"\xff", dtype="f1")  # binds units ESS does not use
 
     def render(self, layers: list[Layer], camera: Camera, width: int, height: int, mode: Mode = "composite",
@@ -68,42 +70,48 @@ class RayCaster(FullscreenPass):
         if not 0.05 <= quality.resolution_scale <= 1.0:
             raise ValueError(f"resolution_scale {quality.resolution_scale} is outside 0.05…1")
         reference = np.asarray(camera.focus, dtype=np.float64)  # shader coordinates stay small
-        maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
+        ess = quality.ess and mode != "mip" and bool(visible)
+        self.prog, self.vao = self._variant(max(1, len(visible)), mode, ess)
+        maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         table_ = np.zeros((MAX_LAYERS, 256, 4), np.float32)
+        step_mm = quality.step_fraction * finest_voxel_mm(layers)
         for i, layer in enumerate(visible):
             table_[i] = tf3d_table(layer)
+        support = table_[:, :, 3].copy()  # where the function is not transparent (for empty-space skipping)
+        for i, layer in enumerate(visible):
+            # Opacity correction per entry, once per frame, instead of a pow() per sample: the table gives the
+            # opacity of one step of step_mm (a linear blend of corrected entries; the reference corrects after
+            # blending, a difference far below 8 bits for smooth functions).
+            a = np.clip(table_[i, :, 3] * layer.opacity, 0.0, 0.999999)
+            table_[i, :, 3] = 1.0 - (1.0 - a) ** (step_mm / REFERENCE_MM)
         tf = self.ctx.texture((256, MAX_LAYERS), 4, table_.tobytes(), dtype="f4")
         tf.filter = (moderngl.LINEAR, moderngl.NEAREST)
         tf.repeat_x = tf.repeat_y = False
         tf.use(location=TF_UNIT)
-        ess = quality.ess and mode != "mip" and bool(visible)
         texels = np.ones((MAX_LAYERS, 3), "f4")
         brick_grid = np.ones((MAX_LAYERS, 3), "i4")
         for i in range(MAX_LAYERS):  # every sampler needs a texture of its type, even when unused
-            occ = self._occupancy_texture(visible[i], mode, table_[i, :, 3]) if ess and i < len(visible) else None
+            occ = self._occupancy_texture(visible[i], mode, support[i]) if ess and i < len(visible) else None
             (occ if occ is not None else self._no_occupancy).use(location=OCCUPANCY_UNIT + i)
             if occ is not None:
                 texels[i], brick_grid[i] = visible[i].data.shape[:3], occ.size
-        uniform(self.prog, "texels").write(texels.tobytes())
-        uniform(self.prog, "bricks").write(brick_grid.tobytes())
+        write_array(self.prog, "texels", texels)
+        write_array(self.prog, "bricks", brick_grid)
         finest = finest_voxel_mm(layers)
-        u = lambda name: uniform(self.prog, name)  # noqa: E731 - local shorthand
+        u = lambda name: uniform(self.prog, name, optional=True)  # noqa: E731 - local shorthand
         u("tf3d").value = TF_UNIT
-        u("occupancy").value = [OCCUPANCY_UNIT + i for i in range(MAX_LAYERS)]
-        u("use_ess").value = 1 if ess else 0
-        u("step_mm").value = quality.step_fraction * finest
-        u("reference_mm").value = REFERENCE_MM
+        write_array(self.prog, "occupancy", OCCUPANCY_UNIT + np.arange(MAX_LAYERS, dtype="i4"))
+        u("step_mm").value = step_mm
         u("jitter").value = 1.0 if quality.jitter else 0.0
         u("termination").value = quality.termination
-        u("mode").value = {"composite": 0, "mip": 1, "iso": 2}[mode]
         iso_level = np.zeros(MAX_LAYERS, "f4")
         iso_use = np.zeros(MAX_LAYERS, "i4")
         for i, layer in enumerate(visible):
             if layer.iso_value is not None:
                 iso_level[i], iso_use[i] = layer.iso_value, 1
-        u("iso_level").write(iso_level.tobytes())
-        u("iso_use").write(iso_use.tobytes())
+        write_array(self.prog, "iso_level", iso_level)
+        write_array(self.prog, "iso_use", iso_use)
         u("gradient_mm").value = 0.5 * finest
         self._set_electrodes(contacts, shafts, reference)
         u("use_crop").value = 0 if crop is None else 1
@@ -127,6 +135,17 @@ class RayCaster(FullscreenPass):
             tf.release()
         return RenderedFrame(pixels, camera, eyes, quality, (time.perf_counter() - started) * 1e3)
 
+    def _variant(self, n_layers: int, mode: Mode, ess: bool) -> tuple[moderngl.Program, moderngl.VertexArray]:
+        """The ray-casting program compiled for this layer count, mode and skipping: its layer loops unroll (every
+        sampler indexed by a constant: llvmpipe samples a dynamically indexed sampler array much slower) and no
+        sample pays a branch on the mode. At most 4 × 3 × 2 small programs, compiled when first used."""
+        key = (n_layers, mode, ess)
+        if key not in self._variants:
+            defines = {"N_LAYERS": n_layers, "MODE": MODES.index(mode), "ESS": int(ess)}
+            prog = shaders.program(self.ctx, "fullscreen.vert.glsl", "raycast.frag.glsl", defines)
+            self._variants[key] = (prog, self.ctx.vertex_array(prog, []))
+        return self._variants[key]
+
     def _set_electrodes(self, contacts: Sequence[Contact], shafts: Sequence[Shaft], reference: npt.NDArray[np.float64]) -> None:  # fmt: skip
         """Per-frame uniforms: moving contacts or new value colours cost only this small update."""
         spheres = np.zeros((MAX_CONTACTS, 4), "f4")
@@ -139,13 +158,13 @@ class RayCaster(FullscreenPass):
         for i, s in enumerate(shafts):
             starts[i] = (*(np.asarray(s.start, dtype=np.float64) - reference), s.radius_mm)
             ends[i] = np.asarray(s.end, dtype=np.float64) - reference
-        uniform(self.prog, "n_contacts").value = len(contacts)
-        uniform(self.prog, "contact").write(spheres.tobytes())
-        uniform(self.prog, "contact_colour").write(colours.tobytes())
-        uniform(self.prog, "n_shafts").value = len(shafts)
-        uniform(self.prog, "shaft_start").write(starts.tobytes())
-        uniform(self.prog, "shaft_end").write(ends.tobytes())
-        uniform(self.prog, "shaft_colour").value = shafts[0].colour if shafts else SHAFT_COLOUR
+        uniform(self.prog, "n_contacts", optional=True).value = len(contacts)
+        write_array(self.prog, "contact", spheres)
+        write_array(self.prog, "contact_colour", colours)
+        uniform(self.prog, "n_shafts", optional=True).value = len(shafts)
+        write_array(self.prog, "shaft_start", starts)
+        write_array(self.prog, "shaft_end", ends)
+        uniform(self.prog, "shaft_colour", optional=True).value = shafts[0].colour if shafts else SHAFT_COLOUR
 
     def _draw(self, eyes: list[Eye], width: int, height: int, scale: float, reference: npt.NDArray[np.float64]) -> npt.NDArray[np.uint8]:  # fmt: skip
         """Ray-cast every eye into its viewport (at ``scale``), upscale if needed, read back top row first."""
@@ -167,7 +186,7 @@ class RayCaster(FullscreenPass):
             for eye, x_small in zip(eyes, offsets[:-1], strict=True):
                 x0, w = eye.viewport
                 rect = (int(x_small), 0, max(1, round(w * scale)), small_h) if scaled else (x0, 0, w, height)
-                u = lambda name: uniform(self.prog, name)  # noqa: E731 - local shorthand
+                u = lambda name: uniform(self.prog, name, optional=True)  # noqa: E731 - local shorthand
                 u("eye_local").value = tuple(eye.position - reference)
                 u("cam_right").value, u("cam_up").value = tuple(eye.right), tuple(eye.up)
                 u("cam_forward").value = tuple(eye.forward)

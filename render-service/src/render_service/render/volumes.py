@@ -12,7 +12,7 @@ import numpy.typing as npt
 from ..colormaps import colormap
 from ..scene import Layer
 from . import shaders
-from .shaders import uniform
+from .shaders import uniform, write_array
 
 MAX_LAYERS = 4
 
@@ -100,18 +100,17 @@ def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer
         windows[i] = (centre - width / 2, max(width, 1e-12))
         opacity[i] = layer.opacity
         lut[i] = colormap(layer.colormap)
-    uniform(prog, "volume").value = list(range(MAX_LAYERS))
-    uniform(prog, "world_to_tex").write(matrices.tobytes())
-    uniform(prog, "value_map").write(value_map.tobytes())
-    uniform(prog, "window_lo_width").write(windows.tobytes())
-    uniform(prog, "opacity").write(opacity.tobytes())
+    write_array(prog, "volume", np.arange(MAX_LAYERS, dtype="i4"))
+    write_array(prog, "world_to_tex", matrices)
+    write_array(prog, "value_map", value_map)
+    write_array(prog, "window_lo_width", windows)
+    write_array(prog, "opacity", opacity)
     maps = ctx.texture((256, MAX_LAYERS), 4, lut.tobytes())
     maps.filter = (moderngl.LINEAR, moderngl.NEAREST)
     maps.repeat_x = maps.repeat_y = False
     maps.use(location=MAX_LAYERS)
-    if prog.get("colormaps", None) is not None:  # the ray caster uses its own transfer-function table
-        uniform(prog, "colormaps").value = MAX_LAYERS
-    uniform(prog, "n_layers").value = len(visible)
+    uniform(prog, "colormaps", optional=True).value = MAX_LAYERS  # the ray caster may use only its own table
+    uniform(prog, "n_layers", optional=True).value = len(visible)
     return maps
 
 

@@ -1,6 +1,9 @@
 // Volume layers: each sampled through its own world→texture matrix, values mapped to world units,
 // windowed and coloured through its row of the colormap texture.
 #define MAX_LAYERS 4
+#ifndef N_LAYERS  // programs compiled for a known layer count unroll their layer loops (constant sampler indices)
+#define N_LAYERS MAX_LAYERS
+#endif
 
 uniform int n_layers;
 uniform sampler3D volume[MAX_LAYERS];
@@ -17,7 +20,7 @@ bool inside_unit(vec3 t) {
 // Composite every layer at one world point (local frame); layer 0 first, later layers over it.
 vec3 layers_at(vec3 local_world) {
     vec3 colour = vec3(0.0);
-    for (int i = 0; i < MAX_LAYERS; ++i) {
+    for (int i = 0; i < N_LAYERS; ++i) {
         if (i >= n_layers) break;
         vec3 t = (world_to_tex[i] * vec4(local_world, 1.0)).xyz;
         if (!inside_unit(t)) continue;

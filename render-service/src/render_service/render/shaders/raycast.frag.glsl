@@ -9,15 +9,21 @@ uniform vec3 cam_forward;
 uniform vec4 frustum;         // tangents of the half-angles: left (<0), right, bottom (<0), top
 uniform vec4 view_rect;       // this eye's viewport in framebuffer pixels: x, y, width, height
 uniform float step_mm;        // sample spacing along the ray
-uniform float reference_mm;   // the distance the transfer-function opacity is defined for
 uniform float jitter;         // 0 or 1: offset each ray's first sample by a per-pixel fraction of a step
 uniform float termination;    // stop when accumulated opacity reaches this (early ray termination)
-uniform int mode;             // 0 composite, 1 maximum intensity projection, 2 first-hit isosurface
+// Compiled per variant (no per-sample branch on them): MODE 0 composite, 1 maximum intensity projection,
+// 2 first-hit isosurface; ESS 1 skips bricks whose samples are all transparent.
+#ifndef MODE
+#define MODE 0
+#endif
+#ifndef ESS
+#define ESS 1
+#endif
 uniform float iso_level[MAX_LAYERS];  // isosurface: the world value of each layer's surface
 uniform int iso_use[MAX_LAYERS];      // isosurface: 1 when the layer has a surface
 uniform float gradient_mm;            // isosurface: central-difference distance for normals
 #define SURFACE_G 0.75
-uniform sampler2D tf3d;       // 256 × MAX_LAYERS RGBA: colour and opacity per unit reference distance
+uniform sampler2D tf3d;       // 256 × MAX_LAYERS RGBA: colour, and opacity per step (corrected from per reference_mm)
 uniform int use_crop;         // 1: keep only the world box [crop_min, crop_max] (local frame)
 uniform vec3 crop_min;
 uniform vec3 crop_max;
@@ -31,7 +37,6 @@ uniform int n_shafts;
 uniform vec4 shaft_start[MAX_CONTACTS];     // cylinder axis start (local frame) and radius, mm
 uniform vec3 shaft_end[MAX_CONTACTS];
 uniform vec3 shaft_colour;
-uniform int use_ess;                        // 1: skip bricks whose samples are all transparent
 uniform sampler3D occupancy[MAX_LAYERS];    // per layer: 1 where a brick can contribute, 0 where it cannot
 uniform vec3 texels[MAX_LAYERS];            // each layer's grid size (uniforms: textureSize() in a loop misread on llvmpipe)
 uniform ivec3 bricks[MAX_LAYERS];           // each layer's brick-grid size
@@ -103,14 +108,17 @@ float hash(vec2 p) {  // a stable per-pixel fraction in [0, 1)
     return fract(sin(dot(p, vec2(12.9898, 78.233))) * 43758.5453);
 }
 
-// The windowed value g in [0, 1] of layer i at p, or valid = false outside its grid or on NaN.
-float sample_g(int i, vec3 p, out bool valid) {
-    vec3 t = (world_to_tex[i] * vec4(p, 1.0)).xyz;
+// The windowed value g in [0, 1] of layer i at texture point t, or valid = false outside its grid or on NaN.
+float sample_g_tex(int i, vec3 t, out bool valid) {
     valid = inside_unit(t);
     if (!valid) return 0.0;
     float raw = texture(volume[i], t).r;
     if (isnan(raw)) { valid = false; return 0.0; }
     return clamp((value_map[i].x * raw + value_map[i].y - window_lo_width[i].x) / window_lo_width[i].y, 0.0, 1.0);
+}
+
+float sample_g(int i, vec3 p, out bool valid) {
+    return sample_g_tex(i, (world_to_tex[i] * vec4(p, 1.0)).xyz, valid);
 }
 
 // The layer's value in world units (HU for CT) at p; valid = false outside its grid or on NaN.
@@ -127,7 +135,7 @@ float world_value(int i, vec3 p, out bool valid) {
 // the voxels a trilinear sample there can touch (one voxel beyond each side), under the current transfer function.
 vec2 layer_span[MAX_LAYERS];  // each layer's (t_enter, t_exit) along the current ray
 
-bool occupied(int i, vec3 t) {
+bool occupied_brick(int i, vec3 t) {
     ivec3 b = ivec3(floor(t * texels[i] / BRICK));
     return texelFetch(occupancy[i], clamp(b, ivec3(0), bricks[i] - 1), 0).r > 0.5;
 }
@@ -142,23 +150,26 @@ float brick_exit(int i, vec3 o, vec3 d, float t) {
     return min(min(e.x, e.y), e.z);
 }
 
-// How far the march may jump from t: to the nearest exit of an empty brick (or entry of a layer not yet
-// reached) when no layer can contribute at t; t itself when one can.
-float skip_to(vec3 o, vec3 d, float t) {
-    float to = 1e30;
-    for (int i = 0; i < MAX_LAYERS; ++i) {
+// From t, the ray parameter up to which occupancy stays the same: the nearest exit of the current brick of any
+// layer holding the point, or the entry of a layer not yet reached. ``occupied``: some layer can contribute at t
+// (then nothing needs checking before the returned t; otherwise the march jumps there).
+float brick_region(vec3 o, vec3 d, float t, out bool occupied) {
+    float until = 1e30;
+    occupied = false;
+    for (int i = 0; i < N_LAYERS; ++i) {
         if (i >= n_layers) break;
         vec3 tex = (world_to_tex[i] * vec4(o + t * d, 1.0)).xyz;
         if (inside_unit(tex)) {
-            if (occupied(i, tex)) return t;
-            to = min(to, brick_exit(i, o, d, t));
+            occupied = occupied || occupied_brick(i, tex);
+            until = min(until, brick_exit(i, o, d, t));
         } else if (t < layer_span[i].x) {
-            to = min(to, layer_span[i].x);
+            until = min(until, layer_span[i].x);
         } else if (t <= layer_span[i].y) {
-            return t;  // on a face but just outside by rounding: sample here, never skip the whole layer
+            occupied = true;  // on a face but just outside by rounding: sample here, look again next step
+            until = t;
         }
     }
-    return to;
+    return until;
 }
 
 // The next sample index on the ray's lattice t = start + n·step at or after the skip target (at least n + 1).
@@ -172,14 +183,17 @@ float first_surface(vec3 o, vec3 d, float ta, float tb, out int layer_hit) {
     bool below[MAX_LAYERS];
     for (int i = 0; i < MAX_LAYERS; ++i) below[i] = true;
     float t_prev = ta;
+    float check_at = -1e30;  // occupancy is looked up again only from here (the end of the current bricks)
     for (int n = 0; n < 100000; ++n) {
         float t = ta + float(n) * step_mm;
         if (t > tb) break;
-        if (use_ess == 1) {  // bricks wholly below every surface cannot hold a crossing
-            float s = skip_to(o, d, t);
-            if (s > t) { n = next_sample(n, ta, s) - 1; continue; }
+        if (ESS == 1 && t >= check_at) {  // bricks wholly below every surface cannot hold a crossing
+            bool occupied;
+            float until = brick_region(o, d, t, occupied);
+            if (!occupied) { n = next_sample(n, ta, until) - 1; continue; }
+            check_at = until;
         }
-        for (int i = 0; i < MAX_LAYERS; ++i) {
+        for (int i = 0; i < N_LAYERS; ++i) {
             if (i >= n_layers) break;
             if (iso_use[i] == 0) continue;
             bool valid;
@@ -231,7 +245,7 @@ float hit_planes(vec3 o, vec3 d, float ta, float tb, out vec3 colour) {
         if (t < ta || t > tb || (best >= 0.0 && t >= best)) continue;
         vec3 p = o + t * d;
         bool inside = false;
-        for (int i = 0; i < MAX_LAYERS; ++i) {
+        for (int i = 0; i < N_LAYERS; ++i) {
             if (i >= n_layers) break;
             inside = inside || inside_unit((world_to_tex[i] * vec4(p, 1.0)).xyz);
         }
@@ -286,7 +300,7 @@ void main() {
     float peak[MAX_LAYERS];
     bool seen[MAX_LAYERS];
     for (int i = 0; i < MAX_LAYERS; ++i) { peak[i] = 0.0; seen[i] = false; }
-    if (mode == 2) {
+    if (MODE == 2) {
         int layer_hit = -1;  // stays -1 when the ray misses every volume (first_surface is not called)
         float t_iso = t0 < t1 ? first_surface(eye_local, dir, t0, t1, layer_hit) : -1.0;
         if (layer_hit >= 0) {
@@ -304,39 +318,45 @@ void main() {
     }
     if (t0 < t1) {
         float start = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
-        float exponent = step_mm / reference_mm;
+        float check_at = -1e30;  // occupancy is looked up again only from here (the end of the current bricks)
+        vec3 tex_o[MAX_LAYERS], tex_d[MAX_LAYERS];  // the ray in each layer's texture space: 3 FMAs per sample
+        for (int i = 0; i < N_LAYERS; ++i) {
+            tex_o[i] = (world_to_tex[i] * vec4(eye_local, 1.0)).xyz;
+            tex_d[i] = (world_to_tex[i] * vec4(dir, 0.0)).xyz;
+        }
         for (int n = 0; n < 1000000; ++n) {
             float t = start + float(n) * step_mm;  // on a lattice: skipping changes no sample position
             if (t > t1) break;
-            if (use_ess == 1 && mode == 0) {
-                float s = skip_to(eye_local, dir, t);
-                if (s > t) { n = next_sample(n, start, s) - 1; continue; }
+            if (ESS == 1 && MODE == 0 && t >= check_at) {
+                bool occupied;
+                float until = brick_region(eye_local, dir, t, occupied);
+                if (!occupied) { n = next_sample(n, start, until) - 1; continue; }
+                check_at = until;
             }
-            vec3 p = eye_local + t * dir;
-            for (int i = 0; i < MAX_LAYERS; ++i) {
+            for (int i = 0; i < N_LAYERS; ++i) {
                 if (i >= n_layers) break;
                 bool valid;
-                float g = sample_g(i, p, valid);
+                float g = sample_g_tex(i, tex_o[i] + t * tex_d[i], valid);
                 if (!valid) continue;
-                if (mode == 1) {
+                if (MODE == 1) {
                     peak[i] = max(peak[i], g);
                     seen[i] = true;
                 } else {
                     vec4 s = transfer(i, g);
-                    float alpha = 1.0 - pow(1.0 - clamp(s.a * opacity[i], 0.0, 0.999999), exponent);  // opacity correction
+                    float alpha = s.a;  // opacity-corrected for this step in the table (no pow per sample)
                     acc.rgb += (1.0 - acc.a) * alpha * s.rgb;
                     acc.a += (1.0 - acc.a) * alpha;
                 }
             }
-            if (mode == 0 && acc.a >= termination) break;
+            if (MODE == 0 && acc.a >= termination) break;
         }
     }
-    if (mode == 0 && t_surface >= 0.0 && acc.a < 1.0) {
+    if (MODE == 0 && t_surface >= 0.0 && acc.a < 1.0) {
         acc.rgb += (1.0 - acc.a) * surface_colour;
         acc.a = 1.0;
     }
-    if (mode == 1) {
-        for (int i = 0; i < MAX_LAYERS; ++i) {
+    if (MODE == 1) {
+        for (int i = 0; i < N_LAYERS; ++i) {
             if (i >= n_layers) break;
             if (!seen[i]) continue;
             vec4 c = transfer(i, peak[i]);
