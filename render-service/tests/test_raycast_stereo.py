@@ -15,7 +15,7 @@ from render_service.camera import HeadPoseCamera, OrbitCamera
 from render_service.raymodel import Planes, Quality
 from render_service.render.context import Renderer
 from render_service.render.raycast import RayCaster
-from render_service.scene import Contact, Layer, shafts, with_values
+from render_service.scene import Contact, Layer, Shaft, shafts, with_values
 
 
 @pytest.fixture(scope="module")
@@ -159,3 +159,26 @@ def test_resolution_scale_renders_smaller_and_upscales_each_eye(rc: RayCaster) -
     check("half-res", half.pixels, full.astype(np.float64) / 255, min_psnr=30.0)
     with pytest.raises(ValueError, match="resolution_scale"):
         rc.render([layer], cam, 128, 64, quality=Quality(resolution_scale=0.0))
+
+
+def test_many_ungrouped_and_tiny_groups_of_electrodes(rc: RayCaster) -> None:
+    """256 contacts in 256 one-contact groups plus 255 cylinders: all drawn (chunks fall back to plain runs), as the
+    reference draws them. 511 thin hard-edged objects alias at their silhouettes (float32 against float64 rays), so
+    the comparison counts disagreeing pixels instead of PSNR: at most 1.5 % may differ by more than 10/255."""
+    from render_service.render.raycast import MAX_CHUNKS, electrode_chunks
+
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-14, 14, (256, 3))
+    contacts = [Contact(tuple(p), 0.8, tuple(rng.uniform(0.3, 1, 3)), f"C{i}", f"G{i}") for i, p in enumerate(points)]
+    cylinders = [Shaft(tuple(points[i]), tuple(points[i + 1]), 0.2) for i in range(255)]
+    chunks = electrode_chunks(contacts, cylinders)
+    assert len(chunks) <= MAX_CHUNKS
+    assert sum(len(c) for c, _ in chunks) == 256 and sum(len(s) for _, s in chunks) == 255
+    empty = Layer(np.zeros((8, 8, 8), np.int16, order="F"), grid((1, 1, 1), (8, 8, 8)), window=(500, 1000))
+    img = rc.render([empty], CAMERA, 96, 96, quality=EXACT, contacts=contacts, shafts=cylinders)
+    ref = reference.render([empty], CAMERA, 96, 96, contacts=contacts, shafts=cylinders)
+    differ = np.abs(img.astype(float) - ref * 255).max(axis=2) > 10
+    assert differ.mean() < 0.015, f"{differ.sum()} of {differ.size} pixels differ by more than 10/255"
+    assert (img.max(axis=2) > 40).sum() > 1500, "the electrodes are not drawn"
+    with pytest.raises(ValueError, match="257 contacts"):
+        rc.render([empty], CAMERA, 16, 16, contacts=[*contacts, contacts[0]])

@@ -25,7 +25,7 @@ class Quality:
 
     step_fraction: float = 0.5  # sample spacing as a fraction of the finest voxel
     jitter: bool = True  # per-pixel start offset: removes wood-grain banding
-    termination: float = 0.99  # early ray termination at this accumulated opacity (1.0: off)
+    termination: float = 0.998  # early ray termination at this accumulated opacity (1.0: off)
     ess: bool = True  # empty-space skipping over bricks the transfer function leaves transparent
     resolution_scale: float = 1.0  # render at this fraction of the output size, then upscale (adaptive mode)
 

@@ -28,16 +28,16 @@ def render(layers: list[Layer], camera: Camera, width: int, height: int, mode: M
            step_fraction: float = 0.05, contacts: Sequence[Contact] = (),
            crop: tuple[Sequence[float], Sequence[float]] | None = None,
            clip: tuple[Sequence[float], Sequence[float]] | None = None, shafts: Sequence[Shaft] = (),
-           planes: Planes | None = None) -> npt.NDArray[np.float64]:  # fmt: skip
-    """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter,
-    early termination or empty-space skipping, sampled every ``step_fraction`` of the finest voxel; every eye
-    of the camera into its own viewport."""
+           planes: Planes | None = None, termination: float = 1.0) -> npt.NDArray[np.float64]:  # fmt: skip
+    """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter or
+    empty-space skipping, sampled every ``step_fraction`` of the finest voxel; every eye of the camera into its own
+    viewport. ``termination`` < 1 stops a ray at that opacity (1 − termination bounds the change, for benchmarks)."""
     out = np.zeros((height, width, 3))
     for eye in camera.eyes(width, height):
         x0, w = eye.viewport
         origin, dirs = eye.rays(height)
         out[:, x0 : x0 + w] = _render_rays(layers, origin, dirs.reshape(-1, 3), mode, step_fraction, contacts, crop,
-                                           clip, shafts, planes).reshape(height, w, 3)  # fmt: skip
+                                           clip, shafts, planes, termination).reshape(height, w, 3)  # fmt: skip
     return out
 
 
@@ -45,7 +45,7 @@ def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArr
                  step_fraction: float, contacts: Sequence[Contact],
                  crop: tuple[Sequence[float], Sequence[float]] | None,
                  clip: tuple[Sequence[float], Sequence[float]] | None, shafts: Sequence[Shaft],
-                 planes: Planes | None) -> npt.NDArray[np.float64]:  # fmt: skip
+                 planes: Planes | None, termination: float = 1.0) -> npt.NDArray[np.float64]:  # fmt: skip
     """Colours (n, 3) of rays from ``eye`` along the unit directions ``d`` (n, 3)."""
     layers = [layer for layer in layers if layer.visible]
     finest = finest_voxel_mm(layers)
@@ -96,7 +96,7 @@ def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArr
     n_steps = int(np.ceil(np.max(np.where(active, t1 - t0, 0.0)) / step)) + 1 if active.any() else 0
     for n in range(n_steps):
         t = t0 + n * step
-        live = active & (t <= t1)
+        live = active & (t <= t1) & (alpha < termination)
         if not live.any():
             break
         p = eye + t[live, None] * d[live]
@@ -104,7 +104,7 @@ def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArr
             vox = p @ inv[:3, :3].T + inv[:3, 3]
             shape = np.array(layer.data.shape[:3])
             inside = np.all((vox >= -0.5) & (vox <= shape - 0.5), axis=1)
-            raw = ndimage.map_coordinates(layer.data.astype(np.float64), vox.T, order=1, mode="nearest")
+            raw = ndimage.map_coordinates(layer.data, vox.T, order=1, mode="nearest", output=np.float64)
             value = layer.slope * raw + layer.inter
             centre, width_w = layer.window
             g = np.clip((value - (centre - width_w / 2)) / width_w, 0.0, 1.0)
@@ -137,7 +137,7 @@ def _value(layer: Layer, p: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.flo
     vox = p @ inv[:3, :3].T + inv[:3, 3]
     shape = np.array(layer.data.shape[:3])
     inside = np.all((vox >= -0.5) & (vox <= shape - 0.5), axis=1)
-    raw = ndimage.map_coordinates(layer.data.astype(np.float64), vox.T, order=1, mode="nearest")
+    raw = ndimage.map_coordinates(layer.data, vox.T, order=1, mode="nearest", output=np.float64)
     return layer.slope * raw + layer.inter, inside & ~np.isnan(raw)
 
 

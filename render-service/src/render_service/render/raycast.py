@@ -31,7 +31,34 @@ from .shaders import uniform, write_array
 from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, set_layers
 
 MODES: tuple[Mode, ...] = ("composite", "mip", "iso")  # raycast.frag.glsl's MODE values
+MAX_CHUNKS, CHUNK = 64, 16  # raycast.frag.glsl's electrode chunks
 TF_UNIT, OCCUPANCY_UNIT = MAX_LAYERS + 1, MAX_LAYERS + 2  # texture units after the volumes and colormaps
+
+
+def electrode_chunks(contacts: Sequence[Contact], shafts: Sequence[Shaft]) -> list[tuple[list[Contact], list[Shaft]]]:
+    """Electrodes in chunks of at most CHUNK contacts and CHUNK cylinders that lie close together: each group (shaft)
+    in the order given, with the cylinders starting on its contacts; ungrouped contacts and leftover cylinders in
+    runs. Beyond MAX_CHUNKS chunks (many tiny groups), plain runs of CHUNK in the order given."""
+    groups: dict[str, list[Contact]] = {}
+    for i, c in enumerate(contacts):
+        groups.setdefault(c.group or f"\0{i // CHUNK}", []).append(c)
+    starting: dict[tuple[float, ...], list[Shaft]] = {}
+    for s in shafts:
+        starting.setdefault(tuple(s.start), []).append(s)
+    placed: set[int] = set()
+    chunks: list[tuple[list[Contact], list[Shaft]]] = []
+    for members in groups.values():
+        for i in range(0, len(members), CHUNK):
+            part = members[i : i + CHUNK]
+            cylinders = [s for c in part for s in starting.get(tuple(c.position), []) if id(s) not in placed][:CHUNK]
+            placed.update(id(s) for s in cylinders)
+            chunks.append((part, cylinders))
+    rest = [s for s in shafts if id(s) not in placed]
+    chunks += [([], rest[i : i + CHUNK]) for i in range(0, len(rest), CHUNK)]
+    if len(chunks) > MAX_CHUNKS:
+        chunks = [(list(contacts[i : i + CHUNK]), []) for i in range(0, len(contacts), CHUNK)]
+        chunks += [([], list(shafts[i : i + CHUNK])) for i in range(0, len(shafts), CHUNK)]
+    return chunks
 
 
 class RayCaster(FullscreenPass):
@@ -147,21 +174,37 @@ class RayCaster(FullscreenPass):
         return self._variants[key]
 
     def _set_electrodes(self, contacts: Sequence[Contact], shafts: Sequence[Shaft], reference: npt.NDArray[np.float64]) -> None:  # fmt: skip
-        """Per-frame uniforms: moving contacts or new value colours cost only this small update."""
+        """Per-frame uniforms (moving contacts or new value colours cost only this small update), in chunks of
+        nearby electrodes with a bounding sphere each."""
         spheres = np.zeros((MAX_CONTACTS, 4), "f4")
         colours = np.zeros((MAX_CONTACTS, 3), "f4")
-        for i, c in enumerate(contacts):
-            spheres[i] = (*(np.asarray(c.position, dtype=np.float64) - reference), c.radius_mm)
-            colours[i] = c.colour
         starts = np.zeros((MAX_CONTACTS, 4), "f4")
         ends = np.zeros((MAX_CONTACTS, 3), "f4")
-        for i, s in enumerate(shafts):
-            starts[i] = (*(np.asarray(s.start, dtype=np.float64) - reference), s.radius_mm)
-            ends[i] = np.asarray(s.end, dtype=np.float64) - reference
-        uniform(self.prog, "n_contacts", optional=True).value = len(contacts)
+        bounds = np.zeros((MAX_CHUNKS, 4), "f4")
+        ranges = np.zeros((MAX_CHUNKS, 4), "i4")
+        chunks = electrode_chunks(contacts, shafts)
+        nc = ns = 0
+        for k, (members, cylinders) in enumerate(chunks):
+            points = []
+            for c in members:
+                spheres[nc] = (*(np.asarray(c.position, dtype=np.float64) - reference), c.radius_mm)
+                colours[nc] = c.colour
+                points.append((spheres[nc, :3].astype(np.float64), float(c.radius_mm)))
+                nc += 1
+            for cyl in cylinders:
+                a, b = (np.asarray(p, dtype=np.float64) - reference for p in (cyl.start, cyl.end))
+                starts[ns], ends[ns] = (*a, cyl.radius_mm), b
+                points += [(a, float(cyl.radius_mm)), (b, float(cyl.radius_mm))]
+                ns += 1
+            centre = np.mean([p for p, _ in points], axis=0)
+            radius = max(float(np.linalg.norm(p - centre)) + r for p, r in points)
+            bounds[k] = (*centre, radius * (1 + 1e-4) + 1e-3)  # a hair larger: float32 rounding never culls a hit
+            ranges[k] = (nc - len(members), len(members), ns - len(cylinders), len(cylinders))
+        uniform(self.prog, "n_chunks", optional=True).value = len(chunks)
+        write_array(self.prog, "chunk_bound", bounds)
+        write_array(self.prog, "chunk_range", ranges)
         write_array(self.prog, "contact", spheres)
         write_array(self.prog, "contact_colour", colours)
-        uniform(self.prog, "n_shafts", optional=True).value = len(shafts)
         write_array(self.prog, "shaft_start", starts)
         write_array(self.prog, "shaft_end", ends)
         uniform(self.prog, "shaft_colour", optional=True).value = shafts[0].colour if shafts else SHAFT_COLOUR

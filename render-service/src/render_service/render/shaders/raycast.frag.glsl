@@ -30,13 +30,17 @@ uniform vec3 crop_max;
 uniform int use_clip;         // 1: keep only the half-space dot(clip.xyz, p) + clip.w >= 0 (local frame)
 uniform vec4 clip;
 #define MAX_CONTACTS 256
-uniform int n_contacts;
 uniform vec4 contact[MAX_CONTACTS];         // centre (local frame) and radius, mm
 uniform vec3 contact_colour[MAX_CONTACTS];
-uniform int n_shafts;
 uniform vec4 shaft_start[MAX_CONTACTS];     // cylinder axis start (local frame) and radius, mm
 uniform vec3 shaft_end[MAX_CONTACTS];
 uniform vec3 shaft_colour;
+// Electrodes come in chunks of up to CHUNK (contacts of one shaft, then its cylinders): a ray tests a chunk's
+// bounding sphere first, so it pays for the few electrodes near it, not for all of them.
+#define MAX_CHUNKS 64
+uniform int n_chunks;
+uniform vec4 chunk_bound[MAX_CHUNKS];       // centre (local frame) and radius, mm
+uniform ivec4 chunk_range[MAX_CHUNKS];      // first contact, contact count, first cylinder, cylinder count
 uniform sampler3D occupancy[MAX_LAYERS];    // per layer: 1 where a brick can contribute, 0 where it cannot
 uniform vec3 texels[MAX_LAYERS];            // each layer's grid size (uniforms: textureSize() in a loop misread on llvmpipe)
 uniform ivec3 bricks[MAX_LAYERS];           // each layer's brick-grid size
@@ -50,38 +54,44 @@ out vec4 frag;
 float hit_electrodes(vec3 o, vec3 d, out vec3 colour) {
     float best = 1e30;
     vec3 normal = vec3(0.0), base = vec3(0.0);
-    for (int i = 0; i < MAX_CONTACTS; ++i) {
-        if (i >= n_contacts) break;
-        vec3 oc = o - contact[i].xyz;
-        float b = dot(oc, d);
-        float c = dot(oc, oc) - contact[i].w * contact[i].w;
-        float disc = b * b - c;
-        if (disc < 0.0) continue;
-        float t = -b - sqrt(disc);
-        if (t < 0.0) t = -b + sqrt(disc);  // the eye inside a contact sees its far side
-        if (t >= 0.0 && t < best) {
-            best = t;
-            normal = normalize(o + t * d - contact[i].xyz);
-            base = contact_colour[i];
+    for (int k = 0; k < MAX_CHUNKS; ++k) {
+        if (k >= n_chunks) break;
+        vec3 oc0 = o - chunk_bound[k].xyz;
+        float b0 = dot(oc0, d);
+        float c0 = dot(oc0, oc0) - chunk_bound[k].w * chunk_bound[k].w;
+        if (b0 * b0 - c0 < 0.0 || (b0 > 0.0 && c0 > 0.0)) continue;  // misses the chunk, or it lies behind
+        ivec4 r = chunk_range[k];
+        for (int i = r.x; i < r.x + r.y; ++i) {
+            vec3 oc = o - contact[i].xyz;
+            float b = dot(oc, d);
+            float c = dot(oc, oc) - contact[i].w * contact[i].w;
+            float disc = b * b - c;
+            if (disc < 0.0) continue;
+            float t = -b - sqrt(disc);
+            if (t < 0.0) t = -b + sqrt(disc);  // the eye inside a contact sees its far side
+            if (t >= 0.0 && t < best) {
+                best = t;
+                normal = normalize(o + t * d - contact[i].xyz);
+                base = contact_colour[i];
+            }
         }
-    }
-    for (int i = 0; i < MAX_CONTACTS; ++i) {  // open cylinders: their ends lie inside the contacts
-        if (i >= n_shafts) break;
-        vec3 a = shaft_start[i].xyz, ba = shaft_end[i] - a, oc = o - a;
-        float r = shaft_start[i].w;
-        float baba = dot(ba, ba), bard = dot(ba, d), baoc = dot(ba, oc);
-        float k2 = baba - bard * bard;
-        if (k2 < 1e-9 * baba) continue;  // a ray along the axis sees only the end contacts
-        float k1 = baba * dot(oc, d) - baoc * bard;
-        float k0 = baba * dot(oc, oc) - baoc * baoc - r * r * baba;
-        float h = k1 * k1 - k2 * k0;
-        if (h < 0.0) continue;
-        float t = (-k1 - sqrt(h)) / k2;
-        float y = baoc + t * bard;
-        if (t < 0.0 || y < 0.0 || y > baba || t >= best) continue;
-        best = t;
-        normal = (oc + t * d - ba * (y / baba)) / r;
-        base = shaft_colour;
+        for (int i = r.z; i < r.z + r.w; ++i) {  // open cylinders: their ends lie inside the contacts
+            vec3 a = shaft_start[i].xyz, ba = shaft_end[i] - a, oc = o - a;
+            float rad = shaft_start[i].w;
+            float baba = dot(ba, ba), bard = dot(ba, d), baoc = dot(ba, oc);
+            float k2 = baba - bard * bard;
+            if (k2 < 1e-9 * baba) continue;  // a ray along the axis sees only the end contacts
+            float k1 = baba * dot(oc, d) - baoc * bard;
+            float k0 = baba * dot(oc, oc) - baoc * baoc - rad * rad * baba;
+            float h = k1 * k1 - k2 * k0;
+            if (h < 0.0) continue;
+            float t = (-k1 - sqrt(h)) / k2;
+            float y = baoc + t * bard;
+            if (t < 0.0 || y < 0.0 || y > baba || t >= best) continue;
+            best = t;
+            normal = (oc + t * d - ba * (y / baba)) / rad;
+            base = shaft_colour;
+        }
     }
     colour = base * (0.35 + 0.65 * max(dot(normal, -d), 0.0));
     return best < 1e30 ? best : -1.0;
