@@ -72,3 +72,16 @@ def tf3d_table(layer: Layer) -> npt.NDArray[np.float64]:
 
 def finest_voxel_mm(layers: list[Layer]) -> float:
     return float(min(np.linalg.norm(layer.affine[:3, :3], axis=0).min() for layer in layers if layer.visible))
+
+
+MR_3D_OPACITY = ((0.0, 0.0), (0.2, 0.0), (1.0, 1.0))  # air and CSF (the bottom fifth of the window) transparent
+
+
+def style_3d(layer: Layer) -> None:
+    """The 3D look of a layer styled for planar views: a grey base (MR) becomes a faint haze above its background
+    with its skin as isosurface; an overlay (CT in 'hot') becomes ivory bone and metal, with 400 HU as isosurface."""
+    if layer.colormap == "grey":
+        layer.tf_opacity, layer.opacity_points = 0.02, MR_3D_OPACITY
+        layer.iso_value = layer.window[0] - layer.window[1] / 4
+    else:
+        layer.colormap, layer.tf_opacity, layer.iso_value = "bone", 0.5, 400.0

@@ -69,7 +69,7 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
 def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[str, Any]:
     """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
     from .camera import OrbitCamera
-    from .raymodel import MAX_CONTACTS, Planes
+    from .raymodel import MAX_CONTACTS, Planes, style_3d
     from .scene import shafts
 
     case = cases.case(request["case_id"])
@@ -86,9 +86,7 @@ def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[s
                                 crosshair=request.get("crosshair", False))  # fmt: skip
         return {"png": _png(img), "frame": plane.public() | {"cursor_mm": [float(c) for c in cursor]}}
     for layer in layers:
-        layer.tf_opacity = 0.02 if layer.colormap == "grey" else 0.5  # MR: its skin surface; CT: bone and metal
-        # isosurfaces: the MR's skin (a quarter into its window) and CT bone (400 HU)
-        layer.iso_value = layer.window[0] - layer.window[1] / 4 if layer.colormap == "grey" else 400.0
+        style_3d(layer)
     radius = float(np.linalg.norm(hi - lo)) / 2
     fov = 30.0
     target = (float(centre[0]), float(centre[1]), float(centre[2]))
