@@ -123,20 +123,28 @@ def big_empty_scene() -> Layer:
 
 @pytest.mark.parametrize("mode", ["composite", "iso"])
 def test_empty_space_skipping_changes_no_pixel(rc: RayCaster, mode: str) -> None:
-    """ESS on and off give the same image (samples stay on the same lattice; only empty ones are skipped), also
-    right after the transfer function changes so that the air becomes visible."""
+    """ESS on and off give the same image (samples stay on the same lattice; only empty ones are skipped). First only
+    the ball's core is visible; then the transfer function widens so the faint shell appears too: a stale occupancy
+    would skip the shell."""
     layer = big_empty_scene()
-    layer.iso_value = 250.0
     cam = OrbitCamera((0.0, 0.0, 0.0), 35, 20, 160)
     on, off = Quality(ess=True), Quality(ess=False)
-    a = rc.render([layer], cam, 64, 64, mode, quality=on)  # type: ignore[arg-type]
-    b = rc.render([layer], cam, 64, 64, mode, quality=off)  # type: ignore[arg-type]
-    assert np.abs(a.astype(int) - b).max() <= 1, f"{mode}: ESS changed pixels by {np.abs(a.astype(int) - b).max()}"
-    layer.window, layer.iso_value = (-100.0, 400.0), -50.0  # air now sits inside the window
-    a = rc.render([layer], cam, 64, 64, mode, quality=on)  # type: ignore[arg-type]
-    b = rc.render([layer], cam, 64, 64, mode, quality=off)  # type: ignore[arg-type]
-    assert np.abs(a.astype(int) - b).max() <= 1, "occupancy was not rebuilt for the new transfer function"
-    assert a.mean() > 20
+    for window, iso in (((800.0, 400.0), 700.0), ((500.0, 1000.0), 250.0)):
+        layer.window, layer.iso_value = window, iso
+        a = rc.frame([layer], cam, 64, 64, mode, quality=on)  # type: ignore[arg-type]
+        b = rc.render([layer], cam, 64, 64, mode, quality=off)  # type: ignore[arg-type]
+        assert a.extra["ess"], "skipping was not used"
+        diff = np.abs(a.pixels.astype(int) - b).max()
+        assert diff <= 1, f"{mode}, window {window}: ESS changed pixels by {diff}"
+    assert b.mean() > 5
+
+
+def test_ess_is_left_off_when_most_bricks_are_visible(rc: RayCaster) -> None:
+    """A volume visible in most of its bricks gains nothing from skipping: the frame says ESS was not used."""
+    layer = big_empty_scene()
+    layer.window = (-100.0, 400.0)  # the air is inside the window: every brick visible
+    frame = rc.frame([layer], OrbitCamera((0.0, 0.0, 0.0), 35, 20, 160), 32, 32, quality=Quality(ess=True))
+    assert not frame.extra["ess"]
 
 
 def test_ess_with_two_grids(rc: RayCaster) -> None:

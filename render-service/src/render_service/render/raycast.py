@@ -31,6 +31,7 @@ from .shaders import uniform, write_array
 from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, set_layers
 
 MODES: tuple[Mode, ...] = ("composite", "mip", "iso")  # raycast.frag.glsl's MODE values
+ESS_MAX_OCCUPIED = 0.5  # empty-space skipping only while every layer has at most this fraction of bricks visible
 MAX_CHUNKS, CHUNK = 64, 16  # raycast.frag.glsl's electrode chunks
 TF_UNIT, OCCUPANCY_UNIT = MAX_LAYERS + 1, MAX_LAYERS + 2  # texture units after the volumes and colormaps
 
@@ -70,7 +71,7 @@ class RayCaster(FullscreenPass):
         self._upscale_vao = ctx.vertex_array(self._upscale, [])
         self._ranges: OrderedDict[Any, tuple[Layer, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]]
         self._ranges = OrderedDict()
-        self._occupancy: OrderedDict[Any, moderngl.Texture3D] = OrderedDict()
+        self._occupancy: OrderedDict[Any, tuple[moderngl.Texture3D, float]] = OrderedDict()
         self._variants: dict[tuple[int, Mode, bool], tuple[moderngl.Program, moderngl.VertexArray]] = {}
         self._no_occupancy = ctx.texture3d((1, 1, 1), 1, b"\xff", dtype="f1")  # binds units ESS does not use
 
@@ -98,9 +99,6 @@ class RayCaster(FullscreenPass):
             raise ValueError(f"resolution_scale {quality.resolution_scale} is outside 0.05…1")
         reference = np.asarray(camera.focus, dtype=np.float64)  # shader coordinates stay small
         visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
-        ess = quality.ess and mode != "mip" and bool(visible)
-        self.prog, self.vao = self._variant(max(1, len(visible)), mode, ess)
-        maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         table_ = np.zeros((MAX_LAYERS, 256, 4), np.float32)
         step_mm = quality.step_fraction * finest_voxel_mm(layers)
         for i, layer in enumerate(visible):
@@ -112,6 +110,12 @@ class RayCaster(FullscreenPass):
             # blending, a difference far below 8 bits for smooth functions).
             a = np.clip(table_[i, :, 3] * layer.opacity, 0.0, 0.999999)
             table_[i, :, 3] = 1.0 - (1.0 - a) ** (step_mm / REFERENCE_MM)
+        occupancy = [self._occupancy_texture(layer, mode, support[i]) for i, layer in enumerate(visible)]
+        # Skipping pays only where every layer is empty: with one layer visible in most of its bricks it walks
+        # bricks for little gain (the demo's MR haze, 63 % of bricks: 0.8–1.0× on llvmpipe), so it is left off.
+        ess = quality.ess and mode != "mip" and bool(visible) and max(f for _, f in occupancy) <= ESS_MAX_OCCUPIED
+        self.prog, self.vao = self._variant(max(1, len(visible)), mode, ess)
+        maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         tf = self.ctx.texture((256, MAX_LAYERS), 4, table_.tobytes(), dtype="f4")
         tf.filter = (moderngl.LINEAR, moderngl.NEAREST)
         tf.repeat_x = tf.repeat_y = False
@@ -119,9 +123,9 @@ class RayCaster(FullscreenPass):
         texels = np.ones((MAX_LAYERS, 3), "f4")
         brick_grid = np.ones((MAX_LAYERS, 3), "i4")
         for i in range(MAX_LAYERS):  # every sampler needs a texture of its type, even when unused
-            occ = self._occupancy_texture(visible[i], mode, support[i]) if ess and i < len(visible) else None
-            (occ if occ is not None else self._no_occupancy).use(location=OCCUPANCY_UNIT + i)
-            if occ is not None:
+            occ = occupancy[i][0] if ess and i < len(visible) else self._no_occupancy
+            occ.use(location=OCCUPANCY_UNIT + i)
+            if ess and i < len(visible):
                 texels[i], brick_grid[i] = visible[i].data.shape[:3], occ.size
         write_array(self.prog, "texels", texels)
         write_array(self.prog, "bricks", brick_grid)
@@ -160,7 +164,7 @@ class RayCaster(FullscreenPass):
         finally:
             maps.release()
             tf.release()
-        return RenderedFrame(pixels, camera, eyes, quality, (time.perf_counter() - started) * 1e3)
+        return RenderedFrame(pixels, camera, eyes, quality, (time.perf_counter() - started) * 1e3, {"ess": ess})
 
     def _variant(self, n_layers: int, mode: Mode, ess: bool) -> tuple[moderngl.Program, moderngl.VertexArray]:
         """The ray-casting program compiled for this layer count, mode and skipping: its layer loops unroll (every
@@ -260,8 +264,11 @@ class RayCaster(FullscreenPass):
         pixels = np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3)
         return np.ascontiguousarray(pixels[::-1])  # GL rows run bottom-up
 
-    def _occupancy_texture(self, layer: Layer, mode: Mode, alpha: npt.NDArray[np.float32]) -> moderngl.Texture3D:
-        """The layer's brick occupancy under this transfer function (rebuilt only when the function changes)."""
+    def _occupancy_texture(
+        self, layer: Layer, mode: Mode, alpha: npt.NDArray[np.float32]
+    ) -> tuple[moderngl.Texture3D, float]:
+        """The layer's brick occupancy under this transfer function (rebuilt only when the function changes), and
+        the fraction of its bricks that are occupied."""
         key = layer.key if layer.key is not None else ("layer", id(layer))
         if key in self._ranges:
             self._ranges.move_to_end(key)
@@ -280,8 +287,8 @@ class RayCaster(FullscreenPass):
                                "iso" if mode == "iso" else "composite", iso)  # fmt: skip
         tex = self.ctx.texture3d(occ.shape, 1, np.asfortranarray(occ * 255).tobytes(order="F"), dtype="f1")
         tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self._occupancy[tf_key] = tex
+        self._occupancy[tf_key] = (tex, float(occ.mean()))
         while len(self._occupancy) > 32:
-            _, old = self._occupancy.popitem(last=False)
+            _, (old, _) = self._occupancy.popitem(last=False)
             old.release()
-        return tex
+        return self._occupancy[tf_key]

@@ -150,10 +150,19 @@ bool occupied_brick(int i, vec3 t) {
     return texelFetch(occupancy[i], clamp(b, ivec3(0), bricks[i] - 1), 0).r > 0.5;
 }
 
-// The ray parameter where the ray leaves the brick of layer i that holds o + t·d.
-float brick_exit(int i, vec3 o, vec3 d, float t) {
-    vec3 xo = (world_to_tex[i] * vec4(o, 1.0)).xyz * texels[i];
-    vec3 xd = (world_to_tex[i] * vec4(d, 0.0)).xyz * texels[i];
+// The ray in each layer's texture space (set once per ray): samples and brick walks need no matrix products.
+vec3 tex_o[MAX_LAYERS], tex_d[MAX_LAYERS];
+
+void set_texture_rays(vec3 o, vec3 d) {
+    for (int i = 0; i < N_LAYERS; ++i) {
+        tex_o[i] = (world_to_tex[i] * vec4(o, 1.0)).xyz;
+        tex_d[i] = (world_to_tex[i] * vec4(d, 0.0)).xyz;
+    }
+}
+
+// The ray parameter where the ray leaves the brick of layer i that holds the point at t.
+float brick_exit(int i, float t) {
+    vec3 xo = tex_o[i] * texels[i], xd = tex_d[i] * texels[i];
     vec3 lo = floor((xo + t * xd) / BRICK) * BRICK;
     vec3 inv = safe_inverse(xd);
     vec3 e = max((lo - xo) * inv, (lo + BRICK - xo) * inv);
@@ -163,15 +172,15 @@ float brick_exit(int i, vec3 o, vec3 d, float t) {
 // From t, the ray parameter up to which occupancy stays the same: the nearest exit of the current brick of any
 // layer holding the point, or the entry of a layer not yet reached. ``occupied``: some layer can contribute at t
 // (then nothing needs checking before the returned t; otherwise the march jumps there).
-float brick_region(vec3 o, vec3 d, float t, out bool occupied) {
+float brick_region(float t, out bool occupied) {
     float until = 1e30;
     occupied = false;
     for (int i = 0; i < N_LAYERS; ++i) {
         if (i >= n_layers) break;
-        vec3 tex = (world_to_tex[i] * vec4(o + t * d, 1.0)).xyz;
+        vec3 tex = tex_o[i] + t * tex_d[i];
         if (inside_unit(tex)) {
             occupied = occupied || occupied_brick(i, tex);
-            until = min(until, brick_exit(i, o, d, t));
+            until = min(until, brick_exit(i, t));
         } else if (t < layer_span[i].x) {
             until = min(until, layer_span[i].x);
         } else if (t <= layer_span[i].y) {
@@ -199,7 +208,7 @@ float first_surface(vec3 o, vec3 d, float ta, float tb, out int layer_hit) {
         if (t > tb) break;
         if (ESS == 1 && t >= check_at) {  // bricks wholly below every surface cannot hold a crossing
             bool occupied;
-            float until = brick_region(o, d, t, occupied);
+            float until = brick_region(t, occupied);
             if (!occupied) { n = next_sample(n, ta, until) - 1; continue; }
             check_at = until;
         }
@@ -296,6 +305,7 @@ void main() {
             if (dn > 0.0) t0 = max(t0, tc); else t1 = min(t1, tc);
         }
     }
+    set_texture_rays(eye_local, dir);
     // Opaque surfaces in the same march: electrodes (never cropped) and the cursor's planes (cropped as the
     // volumes); the volume is composited only in front of the nearest one, so depth is right.
     vec3 surface_colour;
@@ -329,17 +339,12 @@ void main() {
     if (t0 < t1) {
         float start = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
         float check_at = -1e30;  // occupancy is looked up again only from here (the end of the current bricks)
-        vec3 tex_o[MAX_LAYERS], tex_d[MAX_LAYERS];  // the ray in each layer's texture space: 3 FMAs per sample
-        for (int i = 0; i < N_LAYERS; ++i) {
-            tex_o[i] = (world_to_tex[i] * vec4(eye_local, 1.0)).xyz;
-            tex_d[i] = (world_to_tex[i] * vec4(dir, 0.0)).xyz;
-        }
         for (int n = 0; n < 1000000; ++n) {
             float t = start + float(n) * step_mm;  // on a lattice: skipping changes no sample position
             if (t > t1) break;
             if (ESS == 1 && MODE == 0 && t >= check_at) {
                 bool occupied;
-                float until = brick_region(eye_local, dir, t, occupied);
+                float until = brick_region(t, occupied);
                 if (!occupied) { n = next_sample(n, start, until) - 1; continue; }
                 check_at = until;
             }
