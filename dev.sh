@@ -3,6 +3,7 @@
 #   ./dev.sh setup   OS packages where missing, .venv/ with pinned Python packages
 #   ./dev.sh demo    setup, then Redis + the case service locally with a real head MRI imported
 #   ./dev.sh test    setup, then lint (ruff), format check, types (mypy) and the whole test suite
+#   ./dev.sh bench   setup plus the benchmark-only packages (VTK), then the render benchmark (bench/render.py)
 set -euo pipefail
 cd "$(dirname "$0")"
 ROOT=$(pwd)
@@ -66,5 +67,9 @@ case "$cmd" in
   setup) setup ;;
   demo) setup; exec "$VENV/bin/stereotax" demo "$@" ;;
   test) setup; run_tests "$@" ;;
-  *) sed -n '2,6p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+  bench)
+    setup
+    "$PY" -m pip install -q --disable-pip-version-check -c constraints.txt -r bench/requirements.txt
+    exec "$PY" bench/render.py "$@" ;;
+  *) sed -n '2,7p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
 esac
