@@ -22,7 +22,9 @@ ADMIN = "snapshot-test-admin-token-0123"
 
 def start(module: str, port: int, env: dict[str, str]) -> subprocess.Popen[bytes]:
     cmd = [sys.executable, "-m", "uvicorn", module, "--host", "127.0.0.1", "--port", str(port)]
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    logs = os.environ.get("STEREOTAX_TEST_LOGS")  # a folder: keep each service's output there for debugging
+    out = open(Path(logs) / f"{module.split('.')[0]}-{port}.log", "wb") if logs else subprocess.DEVNULL  # noqa: SIM115
+    return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,11 @@ from contextlib import asynccontextmanager
 from typing import Any, Literal
 
 import anyio
+import httpx
 from fastapi import Depends, FastAPI, Header, Query, Request
 from fastapi.responses import Response
+from fastapi.staticfiles import StaticFiles
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from redis.asyncio import Redis
 
 from stereotax_proto import http as errors
@@ -19,6 +22,9 @@ from stereotax_proto.auth import Principal, TokenStore
 from stereotax_proto.errors import InvalidRequest
 
 from . import __version__
+from .metrics import Metrics
+from .routers import sessions as sessions_router
+from .sessions import SessionStore
 from .settings import Settings
 from .worker import WorkerClient
 
@@ -44,9 +50,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await anyio.to_thread.run_sync(worker.start)
         app.state.cfg, app.state.redis, app.state.worker = cfg, redis, worker
         app.state.tokens = TokenStore(redis, cfg.admin_secret(), cfg.key_prefix)
+        app.state.sessions = SessionStore(redis, cfg.key_prefix, cfg.session_ttl_s)
+        app.state.streams = {}
+        app.state.metrics = Metrics()
+        app.state.case_http = httpx.AsyncClient(
+            base_url=cfg.case_service_url, headers={"Authorization": f"Bearer {cfg.admin_secret()}"}, timeout=10
+        )
+        if cfg.clients_dir.is_dir():
+            app.mount("/clients", StaticFiles(directory=cfg.clients_dir, html=True), name="clients")
         try:
             yield
         finally:
+            for stream in list(app.state.streams.values()):
+                await stream.close()
+            await app.state.case_http.aclose()
             await anyio.to_thread.run_sync(worker.stop)
             await redis.aclose()
 
@@ -64,6 +81,27 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         worker: WorkerClient = request.app.state.worker
         return {"status": "ok", "service": "render-service", "version": __version__, "renderer": worker.renderer,
                 "worker_restarts": worker.restarts}  # fmt: skip
+
+    @app.get("/readyz", tags=["ops"])
+    async def readyz(request: Request) -> Response:
+        """Ready to take sessions: Redis answers and the render worker process is alive."""
+        problems = []
+        try:
+            await request.app.state.redis.ping()
+        except Exception as exc:  # any failure means not ready; say which
+            problems.append(f"redis: {exc}")
+        if not request.app.state.worker.alive():
+            problems.append("render worker: not running")
+        body = {"ready": not problems, "problems": problems}
+        return Response(_json(body), status_code=200 if not problems else 503, media_type="application/json")
+
+    @app.get("/metrics", tags=["ops"], response_class=Response)
+    async def metrics(request: Request) -> Response:
+        m: Metrics = request.app.state.metrics
+        m.restarts.set(request.app.state.worker.restarts)
+        return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)
+
+    app.include_router(sessions_router.router)
 
     @app.get("/api/v1/cases/{case_id}/snapshot.png", tags=["snapshot"], response_class=Response)
     async def snapshot(

@@ -121,6 +121,23 @@ def quaternion_matrix(q: Sequence[float]) -> Vec:
     ])  # fmt: skip
 
 
+def quaternion_multiply(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    """The rotation b followed by a (Hamilton product a·b), both (w, x, y, z)."""
+    aw, ax, ay, az = (float(v) for v in a)
+    bw, bx, by, bz = (float(v) for v in b)
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)  # fmt: skip
+
+
+def relative_to(pose: Sequence[float], straight_ahead: Sequence[float]) -> tuple[float, float, float, float]:
+    """The head orientation relative to a recentred straight-ahead orientation: conj(straight_ahead)·pose."""
+    w, x, y, z = (float(v) for v in straight_ahead)
+    n = w * w + x * x + y * y + z * z
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"straight-ahead orientation must be a non-zero quaternion, got {tuple(straight_ahead)}")
+    return quaternion_multiply((w / n, -x / n, -y / n, -z / n), pose)
+
+
 @dataclass(frozen=True)
 class HeadPoseCamera:
     """Cardboard stereo: a head at ``anchor`` + ``position`` (world mm; the anchor sits ``distance_mm`` in front

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any, Literal
+
 from pydantic import Field
 
 from stereotax_proto.settings import ServiceSettings
@@ -22,4 +25,20 @@ class Settings(ServiceSettings):
     worker_timeout_s: float = Field(120.0, gt=0, description="A render request taking longer restarts the worker.")
     fetch_timeout_s: float = Field(
         60.0, gt=0, description="Reading a volume from the case service (below the worker timeout)."
+    )
+    ice_servers: list[dict[str, Any]] = Field(
+        default_factory=list,
+        description='WebRTC ICE servers as JSON, e.g. [{"urls": "turn:turn.example:3478", "username": "u", '
+        '"credential": "p"}]. Empty: host candidates only (no public STUN server is ever contacted by default).',
+    )
+    video_codec: Literal["h264", "vp8"] = Field("h264", description="Preferred codec; the other is the fallback.")
+    bitrate_kbps: int = Field(6000, ge=100, le=100_000, description="Video bitrate per session.")
+    keyframe_interval_s: float = Field(2.0, gt=0, le=60, description="Keyframe period, also while the view is idle.")
+    session_ttl_s: int = Field(
+        3600, ge=60, description="A session's state stays in Redis this long after its last change."
+    )
+    max_session_pixels: int = Field(2560 * 1440, gt=0, description="Largest streamed frame (width × height).")
+    max_sessions_per_token: int = Field(8, ge=1, description="Live sessions one token may hold.")
+    clients_dir: Path = Field(
+        Path(__file__).resolve().parents[3] / "clients", description="Static client pages served under /clients/."
     )

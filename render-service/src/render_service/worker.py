@@ -42,12 +42,14 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
     from .render.mpr import MprRenderer
     from .render.raycast import RayCaster
     from .render.volumes import TextureCache
+    from .streamframes import SessionFrames
 
     ctx, renderer = create_context(device_index)
     conn.send({"ready": renderer.public()})
     textures = TextureCache(ctx, max_texture_bytes)  # shared: a volume level is uploaded once for both views
     mpr, caster = MprRenderer(ctx, textures), RayCaster(ctx, textures)
     cases = CaseData(case_url, token, max_texture_bytes, fetch_timeout_s)
+    frames = SessionFrames(cases, caster)
     while True:
         try:
             request = conn.recv()
@@ -56,7 +58,11 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
         if request is None:
             return
         try:
-            conn.send(_serve(request, cases, mpr, caster))
+            conn.send(
+                frames.render(request)
+                if request.get("kind") == "session_frame"
+                else _serve(request, cases, mpr, caster)
+            )
         except StereotaxError as exc:
             conn.send({"error": exc.body(), "status": exc.status})
         except Exception as exc:  # the request fails, the worker stays up
@@ -134,6 +140,9 @@ class WorkerClient:
             ) from exc
         self.renderer = hello["ready"]
         log.info("render worker %d ready on %s", self._proc.pid, self.renderer["renderer"])
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
 
     def stop(self) -> None:
         if self._conn is not None:

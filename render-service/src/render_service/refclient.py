@@ -1,0 +1,195 @@
+"""A reference streaming client (aiortc), as tests, load tests and ops use it: it creates a session, connects over
+WebRTC, sends a scripted head motion at 60 Hz, decodes the video and reports received fps and the latency from each
+pose being sampled to the frame rendered with it being decoded, using the frame metadata.
+
+    python -m render_service.refclient --url http://127.0.0.1:8100 --token … --case c_… [--seconds 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import statistics
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import httpx
+from aiortc import RTCConfiguration, RTCPeerConnection, RTCSessionDescription
+from aiortc.mediastreams import MediaStreamError
+
+from stereotax_proto import messages
+
+
+def clock_ms() -> float:
+    return time.perf_counter() * 1000.0
+
+
+@dataclass
+class Report:
+    """What one client saw."""
+
+    session_id: str
+    seconds: float
+    frames_decoded: int
+    frames_announced: int
+    poses_sent: int
+    latency_ms: list[float] = field(default_factory=list)  # pose sampled → frame rendered with it decoded
+    states: list[dict[str, Any]] = field(default_factory=list)
+    errors: list[dict[str, Any]] = field(default_factory=list)
+    frame_size: tuple[int, int] | None = None
+    last_meta: dict[str, Any] | None = None
+
+    @property
+    def fps(self) -> float:
+        return self.frames_decoded / self.seconds if self.seconds > 0 else 0.0
+
+    def percentile(self, q: float) -> float | None:
+        if not self.latency_ms:
+            return None
+        values = sorted(self.latency_ms)
+        return values[min(len(values) - 1, max(0, math.ceil(q / 100 * len(values)) - 1))]
+
+    def summary(self) -> dict[str, Any]:
+        return {"session_id": self.session_id, "seconds": round(self.seconds, 2), "frames_decoded": self.frames_decoded,
+                "fps": round(self.fps, 2), "poses_sent": self.poses_sent,
+                "latency_ms": {f"p{q}": self.percentile(q) for q in (50, 95, 99)},
+                "frame_size": self.frame_size, "errors": self.errors}  # fmt: skip
+
+
+def yaw_sweep(t: float, degrees: float = 30.0, period_s: float = 4.0) -> list[float]:
+    """A head turning left and right: ±degrees about the head's up axis."""
+    half = math.radians(degrees * math.sin(2 * math.pi * t / period_s)) / 2
+    return [math.cos(half), 0.0, math.sin(half), 0.0]
+
+
+async def run(url: str, token: str, case_id: str, client: str = "cardboard", width: int = 320, height: int = 180,
+              seconds: float = 5.0, pose_hz: float = 60.0, controls: list[dict[str, Any]] | None = None,
+              session: dict[str, Any] | None = None, keep: bool = False) -> Report:  # fmt: skip
+    """One session (created here unless ``session`` gives one to reconnect to) streamed for ``seconds``."""
+    auth = {"Authorization": f"Bearer {token}"}
+    async with httpx.AsyncClient(base_url=url, headers=auth, timeout=30) as http:
+        if session is None:
+            r = await http.post("/api/v1/sessions", json={"case_id": case_id, "client": client, "width": width, "height": height})  # fmt: skip
+            r.raise_for_status()
+            session = r.json()
+        pc = RTCPeerConnection(RTCConfiguration(iceServers=[]))
+        pc.addTransceiver("video", direction="recvonly")
+        pose_channel = pc.createDataChannel("pose", ordered=False, maxRetransmits=0)
+        control_channel = pc.createDataChannel("control")
+        metas: dict[int, dict[str, Any]] = {}
+        report = Report(session["session_id"], seconds, 0, 0, 0)
+        track_ready: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+
+        @pose_channel.on("message")
+        def on_frame(data: str | bytes) -> None:
+            meta = messages.parse(data, ("frame",))
+            metas[meta["frame"]] = meta
+            report.frames_announced += 1
+            report.last_meta = meta
+
+        control_open = asyncio.Event()
+        control_channel.on("open", control_open.set)
+
+        @control_channel.on("message")
+        def on_control(data: str | bytes) -> None:
+            message = messages.parse(data, ("state", "error"))
+            (report.states if message["type"] == "state" else report.errors).append(message)
+
+        @pc.on("track")
+        def on_track(track: Any) -> None:
+            if not track_ready.done():
+                track_ready.set_result(track)
+
+        await pc.setLocalDescription(await pc.createOffer())
+        r = await http.post(f"/api/v1/sessions/{session['session_id']}/offer",
+                            json={"sdp": pc.localDescription.sdp, "type": "offer"},
+                            headers={"X-Session-Secret": session["secret"]})  # fmt: skip
+        r.raise_for_status()
+        await pc.setRemoteDescription(RTCSessionDescription(**r.json()))
+        track = await asyncio.wait_for(track_ready, 20)
+        started = time.perf_counter()
+        stop = asyncio.Event()
+        sent_t: dict[int, float] = {}
+
+        async def decode() -> None:
+            k = 0
+            while not stop.is_set():
+                try:
+                    frame = await asyncio.wait_for(track.recv(), 5)
+                except (TimeoutError, MediaStreamError):
+                    return
+                arrived = clock_ms()
+                report.frame_size = (frame.width, frame.height)
+                meta = metas.get(k)
+                if meta is not None and meta["pose_seq"] in sent_t:  # the k-th decoded frame is the k-th sent
+                    report.latency_ms.append(arrived - meta["pose_t_ms"])
+                report.frames_decoded += 1
+                k += 1
+
+        async def poses() -> None:
+            seq = 0
+            while not stop.is_set():
+                t = time.perf_counter() - started
+                if pose_channel.readyState == "open":
+                    now = clock_ms()
+                    pose_channel.send(
+                        json.dumps({"type": "pose", "seq": seq, "t_ms": now, "orientation": yaw_sweep(t)})
+                    )
+                    sent_t[seq] = now
+                    seq += 1
+                    report.poses_sent += 1
+                await asyncio.sleep(1.0 / pose_hz)
+
+        async def send_controls() -> None:
+            await control_open.wait()
+            for i, message in enumerate(controls or []):
+                control_channel.send(json.dumps({"type": "control", "seq": i} | message))
+                await asyncio.sleep(0.2)
+
+        tasks = [asyncio.ensure_future(job()) for job in (decode, poses, send_controls)]
+        await asyncio.sleep(seconds)
+        stop.set()
+        report.seconds = time.perf_counter() - started
+        for task in tasks:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        await pc.close()
+        if not keep:
+            await http.delete(f"/api/v1/sessions/{session['session_id']}")
+        return report
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--url", default="http://127.0.0.1:8100")
+    parser.add_argument("--token", default=os.environ.get("STEREOTAX_TOKEN"))
+    parser.add_argument("--case", required=True)
+    parser.add_argument("--client", choices=["cardboard", "workstation"], default="cardboard")
+    parser.add_argument("--width", type=int, default=320)
+    parser.add_argument("--height", type=int, default=180)
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--sessions", type=int, default=1, help="concurrent sessions")
+    args = parser.parse_args()
+    if not args.token:
+        parser.error("give --token or STEREOTAX_TOKEN")
+
+    async def all_sessions() -> list[Report]:
+        jobs = [run(args.url, args.token, args.case, args.client, args.width, args.height, args.seconds)
+                for _ in range(args.sessions)]  # fmt: skip
+        return list(await asyncio.gather(*jobs))
+
+    reports = asyncio.run(all_sessions())
+    for report in reports:
+        print(json.dumps(report.summary()))
+    fps = [r.fps for r in reports]
+    print(json.dumps({"sessions": len(reports), "mean_fps": statistics.mean(fps), "min_fps": min(fps)}))
+
+
+if __name__ == "__main__":
+    main()

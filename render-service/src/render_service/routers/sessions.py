@@ -1,0 +1,99 @@
+"""Streaming sessions: create, offer (WebRTC signaling), read and close."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from fastapi import APIRouter, Depends, Header, Request, Response
+from pydantic import BaseModel, Field
+
+from stereotax_proto.auth import Principal
+from stereotax_proto.errors import Conflict, InvalidRequest, NotFound
+
+from ..sessions import SessionStore, check_size
+from ..streaming import StreamSession
+
+router = APIRouter(prefix="/api/v1/sessions", tags=["sessions"])
+
+
+class NewSession(BaseModel):
+    case_id: str = Field(min_length=1, max_length=64)
+    client: Literal["workstation", "cardboard"]
+    width: int = Field(ge=32, le=8192)
+    height: int = Field(ge=32, le=8192)
+
+
+class Offer(BaseModel):
+    sdp: str = Field(min_length=1, max_length=100_000)
+    type: Literal["offer"]
+
+
+async def principal(request: Request, authorization: str | None = Header(None, include_in_schema=False)) -> Principal:
+    result: Principal = await request.app.state.tokens.authenticate(authorization)
+    return result
+
+
+def _store(request: Request) -> SessionStore:
+    store: SessionStore = request.app.state.sessions
+    return store
+
+
+@router.post("", status_code=201)
+async def create(body: NewSession, request: Request, who: Principal = Depends(principal)) -> dict[str, Any]:
+    """A session on a case; the returned ``secret`` must accompany its offer (header ``X-Session-Secret``)."""
+    who.require_read(body.case_id)
+    cfg = request.app.state.cfg
+    check_size(body.client, body.width, body.height, cfg.max_session_pixels)
+    r = await request.app.state.case_http.get(f"/api/v1/cases/{body.case_id}")
+    if r.status_code == 404:
+        raise NotFound("case_not_found", f"no case {body.case_id!r}")
+    if r.status_code != 200 or not r.json().get("volumes"):
+        raise InvalidRequest("case_not_renderable", f"case {body.case_id!r} has no volumes to stream")
+    store = _store(request)
+    if await store.count_for(who) >= cfg.max_sessions_per_token:
+        raise Conflict(
+            "too_many_sessions", f"this token already holds {cfg.max_sessions_per_token} sessions; close one"
+        )
+    session, secret = await store.create(who, body.case_id, body.client, body.width, body.height)
+    return session.public() | {"session_id": session.id, "secret": secret, "ice_servers": cfg.ice_servers,
+                               "expires_in_s": cfg.session_ttl_s}  # fmt: skip
+
+
+@router.post("/{session_id}/offer")
+async def offer(session_id: str, body: Offer, request: Request, who: Principal = Depends(principal),
+                x_session_secret: str | None = Header(None)) -> dict[str, str]:  # fmt: skip
+    """WebRTC signaling: the client's offer in, our answer out. A second offer replaces the first connection and
+    resumes the session's state (reconnect)."""
+    store = _store(request)
+    session = await store.get(session_id, who)
+    store.check_secret(session, x_session_secret)
+    streams: dict[str, StreamSession] = request.app.state.streams
+    if (old := streams.pop(session_id, None)) is not None:
+        await old.close()
+    stream = StreamSession(session, store, request.app.state.worker, request.app.state.metrics, request.app.state.cfg)
+    streams[session_id] = stream
+    try:
+        answer = await stream.answer(body.sdp, body.type)
+    except ValueError as exc:
+        await stream.close()
+        streams.pop(session_id, None)
+        raise InvalidRequest("bad_offer", f"the offer could not be answered: {exc}") from exc
+    return {"sdp": answer.sdp, "type": answer.type}
+
+
+@router.get("/{session_id}")
+async def get(session_id: str, request: Request, who: Principal = Depends(principal)) -> dict[str, Any]:
+    session = await _store(request).get(session_id, who)
+    stream = request.app.state.streams.get(session_id)
+    return session.public() | {"streaming": stream is not None and not stream.closed,
+                               "frames_sent": stream.frame_no if stream else 0}  # fmt: skip
+
+
+@router.delete("/{session_id}", status_code=204)
+async def delete(session_id: str, request: Request, who: Principal = Depends(principal)) -> Response:
+    store = _store(request)
+    await store.get(session_id, who)
+    if (stream := request.app.state.streams.pop(session_id, None)) is not None:
+        await stream.close()
+    await store.delete(session_id)
+    return Response(status_code=204)

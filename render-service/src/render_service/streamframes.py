@@ -1,0 +1,101 @@
+"""The render worker's side of streaming: one frame of a session, written into the session's shared memory."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from multiprocessing import resource_tracker, shared_memory
+from typing import Any
+
+import numpy as np
+
+from .camera import HeadPoseCamera, OrbitCamera, relative_to
+from .casedata import CaseData
+from .raymodel import MAX_CONTACTS, Planes, Quality, style_3d
+from .scene import preset_window, shafts
+
+CASE_MAX_AGE_S = 5.0  # a session's case record is re-read at most this often (new recordings show up)
+CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)
+
+
+class SessionFrames:
+    """Renders session frames for the main process: pixels into shared memory, metadata back over the pipe."""
+
+    def __init__(self, cases: CaseData, caster: Any) -> None:
+        self.cases, self.caster = cases, caster
+        self._case: dict[str, tuple[float, dict[str, Any]]] = {}
+        self._shm: OrderedDict[str, shared_memory.SharedMemory] = OrderedDict()
+
+    def _case_record(self, case_id: str) -> dict[str, Any]:
+        cached = self._case.get(case_id)
+        if cached is None or time.monotonic() - cached[0] > CASE_MAX_AGE_S:
+            cached = (time.monotonic(), self.cases.case(case_id))
+            self._case[case_id] = cached
+        return cached[1]
+
+    def _buffer(self, name: str, size: int) -> memoryview:
+        if name not in self._shm:
+            shm = shared_memory.SharedMemory(name=name)
+            # The main process owns the segment: this process only maps it, and must not unlink it at exit.
+            resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+            self._shm[name] = shm
+            while len(self._shm) > 64:
+                self._shm.popitem(last=False)[1].close()
+        self._shm.move_to_end(name)
+        buf = self._shm[name].buf
+        if buf is None or len(buf) < size:
+            raise ValueError(
+                f"shared memory {name} holds {0 if buf is None else len(buf)} bytes, the frame needs {size}"
+            )
+        return buf
+
+    def render(self, request: dict[str, Any]) -> dict[str, Any]:
+        """One frame: the session's controls and latest pose in; RGB into shared memory, metadata out."""
+        case = self._case_record(request["case_id"])
+        controls = request["controls"]
+        width, height = request["width"], request["height"]
+        lo, hi = self.cases.extent(case)
+        centre = (lo + hi) / 2
+        radius = float(np.linalg.norm(hi - lo)) / 2
+        layers = self.cases.layers(case, max(float((hi - lo).max()), 1e-3) / max(width, height))
+        for index, layer in enumerate(layers):
+            style = controls["layers"].get(str(index), {})
+            if "preset" in style:
+                rec = sorted(case["volumes"], key=lambda r: r["created_at"])[0]
+                layer.window = preset_window(style["preset"], rec["stats"].get("percentiles"))
+            if "window" in style:
+                layer.window = (float(style["window"][0]), float(style["window"][1]))
+            layer.visible = bool(style.get("visible", True))
+            layer.opacity = float(style.get("opacity", layer.opacity))
+            style_3d(layer)
+        if not any(layer.visible for layer in layers):
+            layers[0].visible, layers[0].opacity = True, 0.0  # everything hidden: draw the electrodes alone
+        pan = np.asarray(controls["pan_mm"] + [0.0])[:3]
+        target = tuple(float(v) for v in centre + pan)
+        pose = request.get("pose") or {"seq": -1, "t_ms": 0.0, "orientation": [1.0, 0.0, 0.0, 0.0]}
+        camera: Any
+        if request["client"] == "cardboard":
+            q = relative_to(pose["orientation"], controls["recenter"])
+            distance = controls["distance_scale"] * radius / math.sin(math.radians(min(CARDBOARD_FOV)))
+            camera = HeadPoseCamera(target, q, tuple(pose.get("position_mm") or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+                                    distance, fov_deg=CARDBOARD_FOV, seq=int(pose["seq"]))  # fmt: skip
+        else:
+            distance = controls["distance_scale"] * 1.05 * radius / math.sin(math.radians(15.0))
+            camera = OrbitCamera(target, controls["azimuth_deg"], controls["elevation_deg"], distance, 30.0)  # type: ignore[arg-type]
+        contacts = self.cases.contacts(case, MAX_CONTACTS, controls["time_s"], controls["feature"])
+        cursor = controls["cursor_mm"] or list(centre)
+        crop = controls["crop_mm"]
+        frame = self.caster.frame(
+            layers, camera, width, height, controls["mode"],
+            quality=Quality(resolution_scale=float(request.get("scale", 1.0))), contacts=contacts,
+            shafts=shafts(contacts), crop=(crop[:3], crop[3:]) if crop else None,
+            planes=Planes(tuple(cursor)) if controls["planes"] else None,
+        )  # fmt: skip
+        buf = self._buffer(request["shm"], width * height * 3)
+        np.ndarray((height, width, 3), np.uint8, buffer=buf)[:] = frame.pixels
+        names = ["left-eye", "right-eye"] if len(frame.eyes) == 2 else ["3d"]
+        views = [{"view": n, "x": e.viewport[0], "y": 0, "width": e.viewport[1], "height": height,
+                  "tan_left_right_bottom_top": [e.tan_left, e.tan_right, e.tan_bottom, e.tan_top]}
+                 for n, e in zip(names, frame.eyes, strict=True)]  # fmt: skip
+        return {"render_ms": frame.render_ms, "views": views, "pose": pose, "ess": frame.extra.get("ess", False)}

@@ -1,0 +1,268 @@
+"""WebRTC streaming of a session: one peer connection, its video track fed by the render worker through shared
+memory and encoded with a real-time configuration, and the 'pose' and 'control' data channels.
+
+Latest pose wins everywhere: a pose arriving while a frame renders replaces the previous one, the track asks for
+at most one frame at a time, and nothing queues between pose in and packet out."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+from fractions import Fraction
+from multiprocessing import shared_memory
+from typing import Any, cast
+
+import av
+import numpy as np
+from aiortc import RTCConfiguration, RTCIceServer, RTCPeerConnection, RTCSessionDescription
+from aiortc.mediastreams import MediaStreamError, MediaStreamTrack
+from aiortc.rtcdatachannel import RTCDataChannel
+
+from stereotax_proto import messages
+
+from .adaptive import AdaptiveResolution
+from .metrics import Metrics
+from .sessions import Session, SessionStore, apply_control
+from .worker import WorkerClient
+
+log = logging.getLogger(__name__)
+VIDEO_CLOCK = 90_000  # RTP video timestamps
+
+
+def now_ms() -> float:
+    return time.time() * 1000.0
+
+
+class Encoder:
+    """H.264 (libx264: ultrafast, zerolatency, no B-frames) or VP8 (libvpx: realtime), with the service's bitrate
+    and frame rate — not aiortc's built-in encoders and their 30 fps / 3 Mbps caps. One packet per frame."""
+
+    def __init__(self, codec: str, width: int, height: int, fps: int, bitrate_kbps: int, keyframe_s: float) -> None:
+        name = {"h264": "libx264", "vp8": "libvpx"}[codec]
+        self.ctx: Any = cast(Any, av.CodecContext.create(name, "w"))  # a video encoder (typed as the base class)
+        self.ctx.width, self.ctx.height, self.ctx.pix_fmt = width, height, "yuv420p"
+        self.ctx.time_base = Fraction(1, VIDEO_CLOCK)
+        self.ctx.framerate = Fraction(fps, 1)
+        self.ctx.bit_rate = bitrate_kbps * 1000
+        gop = str(max(1, round(fps * keyframe_s)))
+        if codec == "h264":
+            self.ctx.options = {"preset": "ultrafast", "tune": "zerolatency", "profile": "baseline", "bf": "0", "g": gop,
+                                "repeat-headers": "1"}  # fmt: skip
+        else:
+            self.ctx.options = {"deadline": "realtime", "cpu-used": "8", "lag-in-frames": "0", "g": gop,
+                                "error-resilient": "1"}  # fmt: skip
+
+    def encode(self, rgb: np.ndarray, pts: int, keyframe: bool) -> list[Any]:
+        frame = av.VideoFrame.from_ndarray(rgb, format="rgb24").reformat(format="yuv420p")
+        frame.pts, frame.time_base = pts, Fraction(1, VIDEO_CLOCK)
+        if keyframe:
+            frame.pict_type = av.video.frame.PictureType.I
+        return list(self.ctx.encode(frame))
+
+
+class FrameTrack(MediaStreamTrack):
+    """The session's video: each recv() is the next frame, rendered when something changed (or a keyframe is due)."""
+
+    kind = "video"
+
+    def __init__(self, stream: StreamSession) -> None:
+        super().__init__()
+        self.stream = stream
+
+    async def recv(self) -> Any:  # an av.Packet: aiortc packetises it without re-encoding
+        if self.readyState != "live":
+            raise MediaStreamError
+        return await self.stream.next_packet()
+
+
+class StreamSession:
+    """One live peer connection of a session."""
+
+    def __init__(self, session: Session, store: SessionStore, worker: WorkerClient, metrics: Metrics,
+                 cfg: Any) -> None:  # fmt: skip
+        self.session, self.store, self.worker, self.metrics, self.cfg = session, store, worker, metrics, cfg
+        servers = [RTCIceServer(**s) for s in cfg.ice_servers]
+        self.pc = RTCPeerConnection(RTCConfiguration(iceServers=servers))  # no public STUN unless configured
+        self.shm = shared_memory.SharedMemory(create=True, size=session.width * session.height * 3)
+        self.codec = cfg.video_codec
+        self.encoder: Encoder | None = None  # made for the codec the answer settles on
+        self.adaptive = AdaptiveResolution(target_ms=0.8 * 1000.0 / session.fps)
+        self.pose: dict[str, Any] | None = None
+        self.pose_received_ms = 0.0
+        self.rendered_pose_seq = -2
+        self.changed = asyncio.Event()
+        self.changed.set()
+        self.force_keyframe = True
+        self.frame_no = 0
+        self.started = time.monotonic()
+        self.last_frame = 0.0
+        self.play_anchor: tuple[float, float] | None = None  # (wall time, t_s) while the iEEG time plays
+        self.pose_channel: RTCDataChannel | None = None
+        self.control_channel: RTCDataChannel | None = None
+        self.closed = False
+        self._tasks: set[asyncio.Future[Any]] = set()
+        self.pc.on("datachannel", self._on_channel)
+        self.pc.on("connectionstatechange", self._on_state)
+        metrics.sessions.inc()
+
+    async def answer(self, sdp: str, kind: str) -> RTCSessionDescription:
+        """Answer the client's offer (a receive-only video transceiver, the two data channels) with our track."""
+        await self.pc.setRemoteDescription(RTCSessionDescription(sdp=sdp, type=kind))
+        self.pc.addTrack(FrameTrack(self))
+        preferred = f"video/{self.cfg.video_codec}"
+        for t in self.pc.getTransceivers():
+            if t.kind == "video":
+                # The answer lists our preferred codec first when the client offered it, and the sender uses the
+                # first (aiortc applies setCodecPreferences to offers only, hence its negotiated list directly).
+                t._codecs.sort(key=lambda c: c.mimeType.lower() != preferred)
+        await self.pc.setLocalDescription(await self.pc.createAnswer())
+        video = [t for t in self.pc.getTransceivers() if t.kind == "video"]
+        chosen = [c.mimeType.lower() for c in (video[0]._codecs if video else []) if "rtx" not in c.mimeType.lower()]
+        if not chosen or chosen[0] not in ("video/h264", "video/vp8"):
+            raise ValueError(f"the offer has no H.264 or VP8 video to receive (offered: {', '.join(chosen) or 'none'})")
+        self.codec = chosen[0].split("/")[1]
+        s = self.session
+        self.encoder = Encoder(
+            self.codec, s.width, s.height, s.fps, self.cfg.bitrate_kbps, self.cfg.keyframe_interval_s
+        )
+        return self.pc.localDescription
+
+    def _on_state(self) -> None:
+        if self.pc.connectionState in ("failed", "closed"):
+            self._spawn(self.close())
+
+    def _spawn(self, job: Any) -> None:
+        task = asyncio.ensure_future(job)
+        self._tasks.add(task)  # held until done: the loop keeps only weak references to tasks
+        task.add_done_callback(self._tasks.discard)
+
+    def _on_channel(self, channel: RTCDataChannel) -> None:
+        if channel.label == "pose":
+            self.pose_channel = channel
+            channel.on("message", self._on_pose)
+        elif channel.label == "control":
+            self.control_channel = channel
+            channel.on("message", lambda m: self._spawn(self._on_control(m)))
+            self._send(channel, self.session.state_message())
+
+    def _on_pose(self, data: str | bytes) -> None:
+        try:
+            pose = messages.parse(data, ("pose",))
+        except messages.BadMessage:
+            self.metrics.bad_messages.labels("pose").inc()
+            return  # unreliable channel: a bad pose is dropped, the next one counts
+        if self.pose is None or pose["seq"] > self.pose["seq"]:  # unordered channel: never go back in time
+            self.pose, self.pose_received_ms = pose, now_ms()
+            self.changed.set()
+
+    async def _on_control(self, data: str | bytes) -> None:
+        channel = self.control_channel
+        try:
+            message = messages.parse(data, ("control",))
+        except messages.BadMessage as exc:
+            self.metrics.bad_messages.labels("control").inc()
+            if channel is not None:
+                self._send(channel, {"type": "error", "code": exc.code, "message": exc.message})
+            return
+        controls = self._controls_now()
+        self.session.controls = apply_control(controls, message, self.pose["orientation"] if self.pose else None)
+        self.session.ack = message["seq"]
+        self.play_anchor = None
+        if message["op"] == "keyframe":
+            self.force_keyframe = True
+        await self.store.save(self.session)
+        self.changed.set()
+        if channel is not None:
+            self._send(channel, self.session.state_message())
+
+    def _controls_now(self) -> dict[str, Any]:
+        """The controls with the iEEG time advanced to now while playing."""
+        controls = self.session.controls
+        if controls.get("playing") and controls.get("time_s") is not None:
+            if self.play_anchor is None:
+                self.play_anchor = (time.monotonic(), float(controls["time_s"]))
+            t0, base = self.play_anchor
+            controls = controls | {"time_s": base + (time.monotonic() - t0) * float(controls["speed"])}
+        return controls
+
+    def _send(self, channel: RTCDataChannel, message: dict[str, Any]) -> None:
+        if channel.readyState == "open":
+            channel.send(json.dumps(messages.check(message)))
+
+    async def next_packet(self) -> Any:
+        """Wait until a frame is needed and due, render the latest state, encode, announce, return the packet."""
+        interval = 1.0 / self.session.fps
+        while True:
+            if self.closed:
+                raise MediaStreamError
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), timeout=self.cfg.keyframe_interval_s)
+            if not self.changed.is_set():
+                self.force_keyframe = True  # idle: a periodic keyframe lets late joiners and lossy links recover
+            playing = bool(self.session.controls.get("playing"))
+            wait = self.last_frame + interval - time.monotonic()
+            if wait > 0:
+                await asyncio.sleep(wait)  # paced to the session's rate; newer poses keep replacing the older
+            self.changed.clear()
+            if playing:
+                self.changed.set()  # the time cursor moves: the next frame is needed too
+            try:
+                return await self._frame()
+            except Exception:  # a failed frame is counted; the stream goes on with the next one
+                log.exception("frame of session %s failed", self.session.id)
+                self.metrics.dropped.labels("render_failed").inc()
+                await asyncio.sleep(interval)
+
+    async def _frame(self) -> Any:
+        self.last_frame = time.monotonic()
+        pose, received = self.pose, self.pose_received_ms
+        moving = pose is not None and pose["seq"] != self.rendered_pose_seq
+        quality = self.session.controls.get("quality", "auto")
+        scale = self.adaptive.next_scale(moving) if quality == "auto" else 1.0
+        s = self.session
+        answer = await self.worker.call({"kind": "session_frame", "case_id": s.case_id, "client": s.client,
+                                         "width": s.width, "height": s.height, "controls": self._controls_now(),
+                                         "pose": pose, "shm": self.shm.name, "scale": scale})  # fmt: skip
+        if "error" in answer:
+            raise RuntimeError(answer["error"]["detail"]["message"])
+        rendered = now_ms()
+        self.adaptive.record(scale, answer["render_ms"])
+        self.metrics.render.observe(answer["render_ms"] / 1000.0)
+        self.rendered_pose_seq = pose["seq"] if pose is not None else -1
+        rgb = np.ndarray((s.height, s.width, 3), np.uint8, buffer=self.shm.buf)
+        keyframe, self.force_keyframe = self.force_keyframe, False
+        pts = int((time.monotonic() - self.started) * VIDEO_CLOCK)
+        t = time.perf_counter()
+        assert self.encoder is not None  # set when the offer was answered, before the track is asked for frames
+        packets = await asyncio.get_running_loop().run_in_executor(None, self.encoder.encode, rgb, pts, keyframe)
+        encode_ms = (time.perf_counter() - t) * 1000.0
+        self.metrics.encode.observe(encode_ms / 1000.0)
+        if not packets:
+            self.metrics.dropped.labels("encoder_buffering").inc()
+            raise RuntimeError("the encoder returned no packet")
+        sent = now_ms()
+        if pose is not None:
+            self.metrics.pose_to_send.observe(max(sent - received, 0.0) / 1000.0)
+        self.metrics.frames.inc()
+        meta = {"type": "frame", "frame": self.frame_no, "pose_seq": pose["seq"] if pose else -1,
+                "pose_t_ms": pose["t_ms"] if pose else 0.0, "orientation": (pose or {}).get("orientation", [1, 0, 0, 0]),
+                "received_ms": received, "rendered_ms": rendered, "sent_ms": sent, "render_ms": answer["render_ms"],
+                "encode_ms": encode_ms, "width": s.width, "height": s.height, "scale": scale, "keyframe": keyframe,
+                "views": answer["views"]}  # fmt: skip
+        self.frame_no += 1
+        if self.pose_channel is not None:
+            self._send(self.pose_channel, meta)
+        return packets[0]
+
+    async def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.metrics.sessions.dec()
+        await self.pc.close()
+        self.shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.shm.unlink()

@@ -1,0 +1,106 @@
+"""Sessions and WebRTC streaming against real case and render services, Redis and aiortc on loopback."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import httpx
+from test_snapshot import ADMIN, marker_case, services  # noqa: F401 - services is a fixture
+
+from render_service import refclient
+
+
+def auth(token: str = ADMIN) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def test_session_lifecycle_and_refusals(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+    """Create, read, refuse a bad size / unknown case / missing secret / another viewer, delete."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    other = marker_case(case_url, tmp_path)
+    api = f"{render_url}/api/v1/sessions"
+    r = httpx.post(api, json={"case_id": case_id, "client": "cardboard", "width": 320, "height": 180}, headers=auth())
+    assert r.status_code == 201, r.text
+    body = r.json()
+    assert body["session_id"].startswith("s_") and body["secret"].startswith("sts_")
+    assert body["fps"] == 60 and body["ice_servers"] == []
+    sid = body["session_id"]
+    got = httpx.get(f"{api}/{sid}", headers=auth()).json()
+    assert got["case_id"] == case_id and got["streaming"] is False and "secret" not in got and "secret_hash" not in got
+    bad = [
+        ({"case_id": case_id, "client": "cardboard", "width": 321, "height": 180}, 400, "bad_size"),
+        ({"case_id": case_id, "client": "cardboard", "width": 180, "height": 320}, 400, "bad_size"),
+        ({"case_id": case_id, "client": "cardboard", "width": 8000, "height": 4000}, 400, "size_too_large"),
+        ({"case_id": "c_nope", "client": "cardboard", "width": 320, "height": 180}, 404, "case_not_found"),
+    ]
+    for payload, status, code in bad:
+        r = httpx.post(api, json=payload, headers=auth())
+        assert (r.status_code, r.json()["detail"]["code"]) == (status, code), payload
+    r = httpx.post(f"{api}/{sid}/offer", json={"sdp": "v=0", "type": "offer"}, headers=auth())
+    assert (r.status_code, r.json()["detail"]["code"]) == (403, "bad_session_secret")
+    viewer = httpx.post(f"{case_url}/api/v1/tokens", json={"name": "v", "role": "viewer", "cases": [other]},
+                        headers=auth()).json()["token"]  # fmt: skip
+    assert httpx.get(f"{api}/{sid}", headers=auth(viewer)).status_code == 404
+    r = httpx.post(
+        api, json={"case_id": case_id, "client": "workstation", "width": 320, "height": 180}, headers=auth(viewer)
+    )
+    assert r.status_code == 404
+    assert httpx.get(f"{api}/{sid}").status_code == 401
+    assert httpx.delete(f"{api}/{sid}", headers=auth()).status_code == 204
+    assert httpx.get(f"{api}/{sid}", headers=auth()).status_code == 404
+
+
+def test_cardboard_stream_follows_the_head_and_reports_latency(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+    """A Cardboard session at 2×160×180 streamed for 4 s over loopback WebRTC: frames decode at the session size,
+    every frame announces the pose it was rendered with, poses only move forward, a control message is
+    acknowledged, and the metrics count what was sent."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    controls = [
+        {"op": "orbit", "azimuth_deg": 10, "elevation_deg": 5},
+        {"op": "render", "mode": "mip"},
+        {"op": "orbit", "azimuth_deg": 0, "elevation_deg": 95},
+    ]  # fmt: skip  (the last is invalid)
+    report = asyncio.run(
+        refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=4.0, controls=controls)
+    )
+    assert report.frames_decoded >= 8, report.summary()
+    assert report.frame_size == (320, 180)
+    assert report.frames_announced >= report.frames_decoded - 2
+    assert report.latency_ms and report.percentile(50) is not None and 0 < report.percentile(50) < 2000
+    assert report.last_meta is not None and report.last_meta["pose_seq"] > 0
+    assert [v["view"] for v in report.last_meta["views"]] == ["left-eye", "right-eye"]
+    acks = [s["ack"] for s in report.states]
+    assert acks[0] == -1 and 1 in acks, acks  # the initial state, then the orbit and render changes
+    assert report.states[-1]["controls"]["mode"] == "mip"
+    assert (
+        report.errors and report.errors[0]["code"] == "bad_message" and "elevation_deg" in report.errors[0]["message"]
+    )
+    text = httpx.get(f"{render_url}/metrics").text
+    sent = [line for line in text.splitlines() if line.startswith("stereotax_frames_sent_total")]
+    assert sent and float(sent[0].split()[-1]) >= report.frames_decoded
+    for name in ("stereotax_frame_render_seconds_bucket", "stereotax_frame_encode_seconds_bucket",
+                 "stereotax_pose_to_send_seconds_bucket", "stereotax_sessions_active", "stereotax_worker_restarts"):  # fmt: skip
+        assert name in text, name
+
+
+def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+    """Controls set in one connection are there when the client connects again with a new offer."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    r = httpx.post(f"{render_url}/api/v1/sessions", json={"case_id": case_id, "client": "workstation", "width": 256,
+                   "height": 192}, headers=auth())  # fmt: skip
+    session = r.json()
+    first = asyncio.run(refclient.run(render_url, ADMIN, case_id, seconds=1.5, session=session, keep=True,
+                                      controls=[{"op": "convention", "value": "neurological"}]))  # fmt: skip
+    assert first.states[-1]["controls"]["convention"] == "neurological"
+    second = asyncio.run(refclient.run(render_url, ADMIN, case_id, seconds=1.0, session=session))
+    assert second.states[0]["controls"]["convention"] == "neurological" and second.states[0]["ack"] == 0
+    assert second.frames_decoded >= 1 and second.frame_size == (256, 192)
+
+
+def test_readyz(services: tuple[str, str]) -> None:  # noqa: F811
+    body = httpx.get(f"{services[1]}/readyz").json()
+    assert body == {"ready": True, "problems": []}
