@@ -1,0 +1,107 @@
+"""CPU load test (loopback, bounded): N ∈ {1, 4, 8} concurrent Cardboard sessions at 2×160×180 for a fixed time.
+
+Reports per-session fps, pose→decoded latency percentiles, dropped frames, and the render service's CPU and RSS
+(its process and the render worker); asserts no errors, no unbounded memory growth and fair sharing
+(min session fps ≥ 0.5 × mean). Results also go to bench/out/load.json. Duration: STEREOTAX_LOAD_SECONDS (5)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import statistics
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from test_cli_demo import free_port, wait_healthy
+from test_snapshot import ADMIN, marker_case, start
+
+from render_service import refclient
+
+SECONDS = float(os.environ.get("STEREOTAX_LOAD_SECONDS", "5"))
+OUT = Path(__file__).resolve().parents[1] / "bench" / "out"
+
+
+def tree(pid: int) -> list[int]:
+    """The process and its descendants (the render worker is a child)."""
+    out = [pid]
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        children = (task / "children").read_text().split()
+        for child in children:
+            out += tree(int(child))
+    return out
+
+
+def usage(pid: int) -> tuple[float, int]:
+    """CPU seconds and resident bytes of a process tree."""
+    cpu, rss = 0.0, 0
+    tick = os.sysconf("SC_CLK_TCK")
+    for p in tree(pid):
+        fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        cpu += (int(fields[11]) + int(fields[12])) / tick
+        rss += int(Path(f"/proc/{p}/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    return cpu, rss
+
+
+def percentile(values: list[float], p: float) -> float | None:
+    return round(values[min(len(values) - 1, int(p / 100 * len(values)))], 1) if values else None
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[tuple[str, str, int]]:
+    tmp = tmp_path_factory.mktemp("load")
+    case_port, render_port = free_port(), free_port()
+    env = os.environ | {"STEREOTAX_REDIS_URL": redis_url, "STEREOTAX_DATA_DIR": str(tmp / "data"), "STEREOTAX_ADMIN_TOKEN": ADMIN,
+                        "STEREOTAX_KEY_PREFIX": f"load{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}",
+                        "STEREOTAX_MAX_SESSIONS_PER_TOKEN": "16"}  # fmt: skip
+    procs = [start("case_service.app:app", case_port, env), start("render_service.app:app", render_port, env)]
+    try:
+        for port, proc in ((case_port, procs[0]), (render_port, procs[1])):
+            wait_healthy(f"http://127.0.0.1:{port}", proc)
+        yield f"http://127.0.0.1:{case_port}", f"http://127.0.0.1:{render_port}", procs[1].pid
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=20)
+
+
+def test_concurrent_sessions_share_the_renderer_fairly(stack: tuple[str, str, int], tmp_path: Path) -> None:
+    case_url, render_url, pid = stack
+    case_id = marker_case(case_url, tmp_path)
+    results = []
+    asyncio.run(refclient.run(render_url, ADMIN, case_id, seconds=1.0))  # warm: volumes fetched, shaders compiled
+    rss_after_warmup = usage(pid)[1]
+    for n in (1, 4, 8):
+        cpu0, _ = usage(pid)
+
+        async def sessions(count: int = n) -> list[refclient.Report]:
+            jobs = [
+                refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=SECONDS) for _ in range(count)
+            ]
+            return list(await asyncio.gather(*jobs))
+
+        reports = asyncio.run(sessions())
+        cpu1, rss = usage(pid)
+        fps = [r.fps for r in reports]
+        latency = sorted(v for r in reports for v in r.latency_ms)
+        row = {"sessions": n, "seconds": SECONDS, "fps_per_session": [round(f, 2) for f in fps],
+               "mean_fps": round(statistics.mean(fps), 2), "min_fps": round(min(fps), 2),
+               "latency_ms": {f"p{p}": percentile(latency, p) for p in (50, 95, 99)},
+               "errors": sum(len(r.errors) for r in reports), "service_cpu_s": round(cpu1 - cpu0, 2),
+               "service_rss_mib": round(rss / 2**20, 1)}  # fmt: skip
+        results.append(row)
+        print(json.dumps(row))
+        assert row["errors"] == 0, row
+        assert min(fps) > 0 and min(fps) >= 0.5 * statistics.mean(fps), f"unfair sharing: {fps}"
+    metrics = httpx.get(f"{render_url}/metrics").text
+    dropped = sum(
+        float(line.split()[-1]) for line in metrics.splitlines() if line.startswith("stereotax_frames_dropped_total{")
+    )
+    active = [line for line in metrics.splitlines() if line.startswith("stereotax_sessions_active ")]
+    OUT.mkdir(exist_ok=True)
+    (OUT / "load.json").write_text(json.dumps({"rows": results, "frames_dropped": dropped}, indent=1))
+    assert active and float(active[0].split()[-1]) == 0, "closed sessions still counted as active"
+    growth = results[-1]["service_rss_mib"] - rss_after_warmup / 2**20
+    assert growth < 200, f"service RSS grew by {growth:.0f} MiB over the load steps"
