@@ -87,7 +87,8 @@ def test_cardboard_stream_follows_the_head_and_reports_latency(services: tuple[s
 
 
 def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
-    """Controls set in one connection are there when the client connects again with a new offer."""
+    """Controls set in one connection are there when the client connects again with a new offer. A workstation
+    frame is 2×2 (3D, axial, coronal, sagittal) with each view's place and edge labels in the frame metadata."""
     case_url, render_url = services
     case_id = marker_case(case_url, tmp_path)
     r = httpx.post(f"{render_url}/api/v1/sessions", json={"case_id": case_id, "client": "workstation", "width": 256,
@@ -99,6 +100,12 @@ def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path
     second = asyncio.run(refclient.run(render_url, ADMIN, case_id, seconds=1.0, session=session))
     assert second.states[0]["controls"]["convention"] == "neurological" and second.states[0]["ack"] == 0
     assert second.frames_decoded >= 1 and second.frame_size == (256, 192)
+    views = second.last_meta["views"] if second.last_meta else []
+    assert [v["view"] for v in views] == ["3d", "axial", "coronal", "sagittal"], views
+    assert [(v["x"], v["y"], v["width"], v["height"]) for v in views] == [(0, 0, 128, 96), (128, 0, 128, 96),
+                                                                           (0, 96, 128, 96), (128, 96, 128, 96)]  # fmt: skip
+    axial = views[1]["edge_labels"]
+    assert (axial["left"], axial["right"]) == ("L", "R"), "neurological: the patient's left on the screen's left"
 
 
 def test_readyz(services: tuple[str, str]) -> None:  # noqa: F811

@@ -22,8 +22,8 @@ CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)
 class SessionFrames:
     """Renders session frames for the main process: pixels into shared memory, metadata back over the pipe."""
 
-    def __init__(self, cases: CaseData, caster: Any) -> None:
-        self.cases, self.caster = cases, caster
+    def __init__(self, cases: CaseData, caster: Any, mpr: Any = None) -> None:
+        self.cases, self.caster, self.mpr = cases, caster, mpr
         self._case: dict[str, tuple[float, dict[str, Any]]] = {}
         self._shm: OrderedDict[str, shared_memory.SharedMemory] = OrderedDict()
 
@@ -86,16 +86,33 @@ class SessionFrames:
         contacts = self.cases.contacts(case, MAX_CONTACTS, controls["time_s"], controls["feature"])
         cursor = controls["cursor_mm"] or list(centre)
         crop = controls["crop_mm"]
+        workstation = request["client"] != "cardboard"
+        # The workstation frame is 2×2: 3D top left, axial top right, coronal bottom left, sagittal bottom right.
+        w3, h3 = (width // 2, height // 2) if workstation else (width, height)
         frame = self.caster.frame(
-            layers, camera, width, height, controls["mode"],
+            layers, camera, w3, h3, controls["mode"],
             quality=Quality(resolution_scale=float(request.get("scale", 1.0))), contacts=contacts,
             shafts=shafts(contacts), crop=(crop[:3], crop[3:]) if crop else None,
             planes=Planes(tuple(cursor)) if controls["planes"] else None,
         )  # fmt: skip
-        buf = self._buffer(request["shm"], width * height * 3)
-        np.ndarray((height, width, 3), np.uint8, buffer=buf)[:] = frame.pixels
+        out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request["shm"], width * height * 3))
         names = ["left-eye", "right-eye"] if len(frame.eyes) == 2 else ["3d"]
-        views = [{"view": n, "x": e.viewport[0], "y": 0, "width": e.viewport[1], "height": height,
+        views: list[dict[str, Any]] = [{"view": n, "x": e.viewport[0], "y": 0, "width": e.viewport[1], "height": h3,
                   "tan_left_right_bottom_top": [e.tan_left, e.tan_right, e.tan_bottom, e.tan_top]}
                  for n, e in zip(names, frame.eyes, strict=True)]  # fmt: skip
-        return {"render_ms": frame.render_ms, "views": views, "pose": pose, "ess": frame.extra.get("ess", False)}
+        render_ms = frame.render_ms
+        if not workstation:
+            out[:] = frame.pixels
+        else:
+            out[:] = 0
+            out[:h3, :w3] = frame.pixels
+            started = time.perf_counter()
+            for view, (x, y) in (("axial", (w3, 0)), ("coronal", (0, h3)), ("sagittal", (w3, h3))):
+                pw, ph = width - x if x else w3, height - y if y else h3
+                img, plane = self.mpr.render(layers, view, cursor, pw, ph, controls["convention"], contacts=contacts,
+                                             crosshair=True)  # fmt: skip
+                out[y : y + ph, x : x + pw] = img
+                views.append({"view": view, "x": x, "y": y, "width": pw, "height": ph, "edge_labels": plane.labels,
+                              "mm_per_pixel": plane.mm_per_pixel})  # fmt: skip
+            render_ms += (time.perf_counter() - started) * 1000.0
+        return {"render_ms": render_ms, "views": views, "pose": pose, "ess": frame.extra.get("ess", False)}
