@@ -108,6 +108,36 @@ def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path
     assert (axial["left"], axial["right"]) == ("L", "R"), "neurological: the patient's left on the screen's left"
 
 
+def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+    """SIGKILL the render worker 1.5 s into a 5 s stream: the peer connection stays up, the worker is restarted
+    (volumes fetched again) and frames resume within the stream; the failure is counted, not hidden."""
+    import os
+    import signal
+    import threading
+    import time
+
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    before = httpx.get(f"{render_url}/healthz").json()
+
+    def kill_later() -> None:
+        time.sleep(1.5)
+        os.kill(before["worker_pid"], signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_later)
+    killer.start()
+    report = asyncio.run(refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=5.0))
+    killer.join()
+    after = httpx.get(f"{render_url}/healthz").json()
+    assert after["worker_restarts"] == before["worker_restarts"] + 1 and after["worker_pid"] != before["worker_pid"]
+    assert report.last_meta is not None and report.last_meta["sent_ms"] > 0
+    frames_after_kill = [t for t in report.decode_times_s if t > 1.5]
+    assert len(frames_after_kill) >= 5, f"{len(frames_after_kill)} frames after the kill"
+    gap = max(b - a for a, b in zip(report.decode_times_s, report.decode_times_s[1:], strict=False))
+    print(f"longest gap between decoded frames: {gap:.2f} s")
+    assert gap < 3.0, f"the stream stalled for {gap:.1f} s"
+
+
 def test_readyz(services: tuple[str, str]) -> None:  # noqa: F811
     body = httpx.get(f"{services[1]}/readyz").json()
     assert body == {"ready": True, "problems": []}

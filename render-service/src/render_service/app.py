@@ -80,7 +80,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def healthz(request: Request) -> dict[str, Any]:
         worker: WorkerClient = request.app.state.worker
         return {"status": "ok", "service": "render-service", "version": __version__, "renderer": worker.renderer,
-                "worker_restarts": worker.restarts}  # fmt: skip
+                "worker_restarts": worker.restarts, "worker_pid": worker.pid}  # fmt: skip
 
     @app.get("/readyz", tags=["ops"])
     async def readyz(request: Request) -> Response:

@@ -42,6 +42,7 @@ class Report:
     states: list[dict[str, Any]] = field(default_factory=list)
     errors: list[dict[str, Any]] = field(default_factory=list)
     frame_size: tuple[int, int] | None = None
+    decode_times_s: list[float] = field(default_factory=list)  # since the stream started
     last_meta: dict[str, Any] | None = None
 
     @property
@@ -124,6 +125,7 @@ async def run(url: str, token: str, case_id: str, client: str = "cardboard", wid
                 except (TimeoutError, MediaStreamError):
                     return
                 arrived = clock_ms()
+                report.decode_times_s.append(time.perf_counter() - started)
                 report.frame_size = (frame.width, frame.height)
                 meta = metas.get(k)
                 if meta is not None and meta["pose_seq"] in sent_t:  # the k-th decoded frame is the k-th sent

@@ -141,6 +141,10 @@ class WorkerClient:
         self.renderer = hello["ready"]
         log.info("render worker %d ready on %s", self._proc.pid, self.renderer["renderer"])
 
+    @property
+    def pid(self) -> int | None:
+        return int(self._proc.pid) if self._proc is not None else None
+
     def alive(self) -> bool:
         return self._proc is not None and self._proc.is_alive()
 
