@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
-from test_snapshot import ADMIN, marker_case, services  # noqa: F401 - services is a fixture
+import pytest
+from test_cli_demo import free_port, wait_healthy
+from test_snapshot import ADMIN, marker_case, services, start  # noqa: F401 - services is a fixture
 
 from render_service import refclient
 
@@ -111,7 +115,6 @@ def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path
 def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
     """SIGKILL the render worker 1.5 s into a 5 s stream: the peer connection stays up, the worker is restarted
     (volumes fetched again) and frames resume within the stream; the failure is counted, not hidden."""
-    import os
     import signal
     import threading
     import time
@@ -141,3 +144,54 @@ def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, 
 def test_readyz(services: tuple[str, str]) -> None:  # noqa: F811
     body = httpx.get(f"{services[1]}/readyz").json()
     assert body == {"ready": True, "problems": []}
+
+
+@pytest.fixture(scope="module")
+def two_workers(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[tuple[str, str]]:
+    """Case and render services, the render service with two worker processes."""
+    tmp = tmp_path_factory.mktemp("pool")
+    case_port, render_port = free_port(), free_port()
+    env = os.environ | {"STEREOTAX_REDIS_URL": redis_url, "STEREOTAX_DATA_DIR": str(tmp / "data"), "STEREOTAX_ADMIN_TOKEN": ADMIN,
+                        "STEREOTAX_KEY_PREFIX": f"pool{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}",
+                        "STEREOTAX_WORKERS": "2"}  # fmt: skip
+    procs = [start("case_service.app:app", case_port, env), start("render_service.app:app", render_port, env)]
+    try:
+        for port, proc in ((case_port, procs[0]), (render_port, procs[1])):
+            wait_healthy(f"http://127.0.0.1:{port}", proc)
+        yield f"http://127.0.0.1:{case_port}", f"http://127.0.0.1:{render_port}"
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=20)
+
+
+def test_sessions_spread_over_workers_and_move_when_one_dies(two_workers: tuple[str, str], tmp_path: Path) -> None:
+    """Two sessions on two workers, one each; SIGKILL the first worker 2 s in: both streams keep decoding (the
+    session on the dead worker moves to the live one), with no gap over 3 s."""
+    import signal
+    import threading
+    import time
+
+    case_url, render_url = two_workers
+    case_id = marker_case(case_url, tmp_path)
+    seen: list[list[int]] = []
+
+    def kill_later() -> None:
+        time.sleep(1.0)
+        seen.append([w["sessions"] for w in httpx.get(f"{render_url}/healthz").json()["workers"]])
+        time.sleep(1.0)
+        os.kill(httpx.get(f"{render_url}/healthz").json()["workers"][0]["pid"], signal.SIGKILL)
+
+    async def both() -> list[refclient.Report]:
+        jobs = [refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=6.0) for _ in range(2)]
+        return list(await asyncio.gather(*jobs))
+
+    killer = threading.Thread(target=kill_later)
+    killer.start()
+    reports = asyncio.run(both())
+    killer.join()
+    assert seen == [[1, 1]], f"sessions per worker: {seen}"
+    for report in reports:
+        after = [t for t in report.decode_times_s if t > 2.5]
+        gap = max(b - a for a, b in zip(report.decode_times_s, report.decode_times_s[1:], strict=False))
+        assert len(after) >= 5 and gap < 3.0, f"{len(after)} frames after the kill, longest gap {gap:.2f} s"

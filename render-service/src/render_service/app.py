@@ -26,7 +26,7 @@ from .metrics import Metrics
 from .routers import sessions as sessions_router
 from .sessions import SessionStore
 from .settings import Settings
-from .worker import WorkerClient
+from .worker import WorkerPool
 
 log = logging.getLogger("render_service")
 
@@ -39,7 +39,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         cfg = settings if settings is not None else Settings()
         redis = Redis.from_url(cfg.redis_url)
         await redis.ping()
-        worker = WorkerClient(
+        worker = WorkerPool(
+            cfg.workers,
             cfg.case_service_url,
             cfg.admin_secret(),
             cfg.gl_device_index,
@@ -78,9 +79,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.get("/healthz", tags=["ops"])
     async def healthz(request: Request) -> dict[str, Any]:
-        worker: WorkerClient = request.app.state.worker
+        worker: WorkerPool = request.app.state.worker
         return {"status": "ok", "service": "render-service", "version": __version__, "renderer": worker.renderer,
-                "worker_restarts": worker.restarts, "worker_pid": worker.pid}  # fmt: skip
+                "worker_restarts": worker.restarts, "worker_pid": worker.pid, "workers": worker.public()}  # fmt: skip
 
     @app.get("/readyz", tags=["ops"])
     async def readyz(request: Request) -> Response:
@@ -158,7 +159,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         plane_normal = _vector("normal", normal) if normal is not None else None
         if (view == "oblique") != (plane_normal is not None):
             raise InvalidRequest("bad_normal", "give normal=nx,ny,nz with view=oblique, and only then")
-        worker: WorkerClient = request.app.state.worker
+        worker: WorkerPool = request.app.state.worker
         answer = await worker.call({"case_id": case_id, "view": view, "cursor": cursor, "width": width, "height": height,
                                     "convention": convention, "azimuth": azimuth, "elevation": elevation, "mode": mode,
                                     "crop": box, "normal": plane_normal, "planes": planes, "crosshair": crosshair,

@@ -22,6 +22,7 @@ class Settings(ServiceSettings):
         gt=0,
         description="Largest 3D snapshot: ray casting costs far more per pixel (minutes on llvmpipe at 4096²).",
     )
+    workers: int = Field(1, ge=1, le=16, description="Render worker processes, each with its own GL context.")
     worker_timeout_s: float = Field(120.0, gt=0, description="A render request taking longer restarts the worker.")
     fetch_timeout_s: float = Field(
         60.0, gt=0, description="Reading a volume from the case service (below the worker timeout)."

@@ -26,7 +26,7 @@ from stereotax_proto import messages
 from .adaptive import AdaptiveResolution
 from .metrics import Metrics
 from .sessions import Session, SessionStore, apply_control
-from .worker import WorkerClient
+from .worker import WorkerPool
 
 log = logging.getLogger(__name__)
 VIDEO_CLOCK = 90_000  # RTP video timestamps
@@ -81,7 +81,7 @@ class FrameTrack(MediaStreamTrack):
 class StreamSession:
     """One live peer connection of a session."""
 
-    def __init__(self, session: Session, store: SessionStore, worker: WorkerClient, metrics: Metrics,
+    def __init__(self, session: Session, store: SessionStore, worker: WorkerPool, metrics: Metrics,
                  cfg: Any) -> None:  # fmt: skip
         self.session, self.store, self.worker, self.metrics, self.cfg = session, store, worker, metrics, cfg
         servers = [RTCIceServer(**s) for s in cfg.ice_servers]
@@ -225,7 +225,7 @@ class StreamSession:
         s = self.session
         answer = await self.worker.call({"kind": "session_frame", "case_id": s.case_id, "client": s.client,
                                          "width": s.width, "height": s.height, "controls": self._controls_now(),
-                                         "pose": pose, "shm": self.shm.name, "scale": scale})  # fmt: skip
+                                         "pose": pose, "shm": self.shm.name, "scale": scale}, s.id)  # fmt: skip
         if "error" in answer:
             raise RuntimeError(answer["error"]["detail"]["message"])
         rendered = now_ms()
@@ -262,6 +262,7 @@ class StreamSession:
             return
         self.closed = True
         self.metrics.sessions.dec()
+        self.worker.release(self.session.id)
         await self.pc.close()
         self.shm.close()
         with contextlib.suppress(FileNotFoundError):

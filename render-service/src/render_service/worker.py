@@ -183,3 +183,73 @@ class WorkerClient:
     async def call(self, request: dict[str, Any]) -> dict[str, Any]:
         async with self._lock:
             return await anyio.to_thread.run_sync(self._call_blocking, request)
+
+
+class WorkerPool:
+    """Several render worker processes (``STEREOTAX_WORKERS``), each with its own GL context. A session is pinned
+    to the least loaded worker; when its worker dies the session moves to another one at once (the dead worker
+    is restarted when it is next asked for a frame), so its client sees a short gap and keeps its connection."""
+
+    def __init__(self, count: int, *args: Any) -> None:
+        self.workers = [WorkerClient(*args) for _ in range(count)]
+        self.assigned: dict[str, int] = {}
+        self._next = 0
+
+    def start(self) -> None:
+        for worker in self.workers:
+            worker.start()
+
+    def stop(self) -> None:
+        for worker in self.workers:
+            worker.stop()
+
+    @property
+    def renderer(self) -> dict[str, Any] | None:
+        return self.workers[0].renderer
+
+    @property
+    def restarts(self) -> int:
+        return sum(w.restarts for w in self.workers)
+
+    @property
+    def pid(self) -> int | None:
+        return self.workers[0].pid
+
+    def alive(self) -> bool:
+        return any(w.alive() for w in self.workers)
+
+    def public(self) -> list[dict[str, Any]]:
+        loads = self._loads()
+        return [{"pid": w.pid, "alive": w.alive(), "restarts": w.restarts, "sessions": loads[i]}
+                for i, w in enumerate(self.workers)]  # fmt: skip
+
+    def _loads(self) -> list[int]:
+        loads = [0] * len(self.workers)
+        for index in self.assigned.values():
+            loads[index] += 1
+        return loads
+
+    def _least_loaded(self, exclude: int | None = None) -> int:
+        loads = self._loads()
+        candidates = [i for i in range(len(self.workers)) if i != exclude] or [0]
+        alive = [i for i in candidates if self.workers[i].alive()] or candidates
+        return min(alive, key=lambda i: loads[i])
+
+    async def call(self, request: dict[str, Any], session_id: str | None = None) -> dict[str, Any]:
+        """Run a request on the session's worker (snapshots: the workers take turns)."""
+        if session_id is None:
+            index = self._next % len(self.workers)
+            self._next += 1
+        else:
+            if session_id not in self.assigned:
+                self.assigned[session_id] = self._least_loaded()
+            index = self.assigned[session_id]
+        try:
+            return await self.workers[index].call(request)
+        except WorkerUnavailable:
+            if session_id is not None and len(self.workers) > 1:
+                self.assigned[session_id] = self._least_loaded(exclude=index)
+            raise
+
+    def release(self, session_id: str) -> None:
+        self.assigned.pop(session_id, None)
