@@ -141,9 +141,19 @@ def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, 
     assert gap < 3.0, f"the stream stalled for {gap:.1f} s"
 
 
-def test_readyz(services: tuple[str, str]) -> None:  # noqa: F811
+def test_vp8_only_client_gets_vp8(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+    """A client that offers only VP8 (the H.264 preference cannot apply) decodes a VP8 stream."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    report = asyncio.run(refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=2.0, codec="VP8"))
+    assert report.frames_decoded >= 3 and report.frame_size == (320, 180), report.summary()
+
+
+def test_readyz_and_static_clients(services: tuple[str, str]) -> None:  # noqa: F811
     body = httpx.get(f"{services[1]}/readyz").json()
     assert body == {"ready": True, "problems": []}
+    page = httpx.get(f"{services[1]}/clients/README.md")
+    assert page.status_code == 200 and "clients" in page.text.lower()
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import httpx
-from aiortc import RTCConfiguration, RTCPeerConnection, RTCSessionDescription
+from aiortc import RTCConfiguration, RTCPeerConnection, RTCRtpReceiver, RTCSessionDescription
 from aiortc.mediastreams import MediaStreamError
 
 from stereotax_proto import messages
@@ -70,8 +70,9 @@ def yaw_sweep(t: float, degrees: float = 30.0, period_s: float = 4.0) -> list[fl
 
 async def run(url: str, token: str, case_id: str, client: str = "cardboard", width: int = 320, height: int = 180,
               seconds: float = 5.0, pose_hz: float = 60.0, controls: list[dict[str, Any]] | None = None,
-              session: dict[str, Any] | None = None, keep: bool = False) -> Report:  # fmt: skip
-    """One session (created here unless ``session`` gives one to reconnect to) streamed for ``seconds``."""
+              session: dict[str, Any] | None = None, keep: bool = False, codec: str | None = None) -> Report:  # fmt: skip
+    """One session (created here unless ``session`` gives one to reconnect to) streamed for ``seconds``;
+    ``codec`` ('VP8', 'H264') offers only that codec, as a browser without the other would."""
     auth = {"Authorization": f"Bearer {token}"}
     async with httpx.AsyncClient(base_url=url, headers=auth, timeout=30) as http:
         if session is None:
@@ -79,7 +80,14 @@ async def run(url: str, token: str, case_id: str, client: str = "cardboard", wid
             r.raise_for_status()
             session = r.json()
         pc = RTCPeerConnection(RTCConfiguration(iceServers=[]))
-        pc.addTransceiver("video", direction="recvonly")
+        transceiver = pc.addTransceiver("video", direction="recvonly")
+        if codec is not None:
+            offered = [
+                c
+                for c in RTCRtpReceiver.getCapabilities("video").codecs
+                if c.mimeType.lower() == f"video/{codec.lower()}"
+            ]
+            transceiver.setCodecPreferences(offered)
         pose_channel = pc.createDataChannel("pose", ordered=False, maxRetransmits=0)
         control_channel = pc.createDataChannel("control")
         metas: dict[int, dict[str, Any]] = {}

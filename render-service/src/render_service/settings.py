@@ -33,6 +33,7 @@ class Settings(ServiceSettings):
         '"credential": "p"}]. Empty: host candidates only (no public STUN server is ever contacted by default).',
     )
     video_codec: Literal["h264", "vp8"] = Field("h264", description="Preferred codec; the other is the fallback.")
+    hardware_encoder: bool = Field(True, description="Use NVENC for H.264 when the GPU has it (H100/H200 do not).")
     bitrate_kbps: int = Field(6000, ge=100, le=100_000, description="Video bitrate per session.")
     keyframe_interval_s: float = Field(2.0, gt=0, le=60, description="Keyframe period, also while the view is idle.")
     session_ttl_s: int = Field(

@@ -37,23 +37,39 @@ def now_ms() -> float:
 
 
 class Encoder:
-    """H.264 (libx264: ultrafast, zerolatency, no B-frames) or VP8 (libvpx: realtime), with the service's bitrate
-    and frame rate — not aiortc's built-in encoders and their 30 fps / 3 Mbps caps. One packet per frame."""
+    """H.264 (NVENC when the GPU has it, else libx264 ultrafast/zerolatency; no B-frames) or VP8 (libvpx realtime),
+    with the service's bitrate and frame rate — not aiortc's built-in encoders and their 30 fps / 3 Mbps caps.
+    One packet per frame. ``name`` says which encoder runs (H100/H200 have no NVENC: libx264 there)."""
 
-    def __init__(self, codec: str, width: int, height: int, fps: int, bitrate_kbps: int, keyframe_s: float) -> None:
-        name = {"h264": "libx264", "vp8": "libvpx"}[codec]
-        self.ctx: Any = cast(Any, av.CodecContext.create(name, "w"))  # a video encoder (typed as the base class)
-        self.ctx.width, self.ctx.height, self.ctx.pix_fmt = width, height, "yuv420p"
-        self.ctx.time_base = Fraction(1, VIDEO_CLOCK)
-        self.ctx.framerate = Fraction(fps, 1)
-        self.ctx.bit_rate = bitrate_kbps * 1000
+    def __init__(self, codec: str, width: int, height: int, fps: int, bitrate_kbps: int, keyframe_s: float,
+                 hardware: bool = True) -> None:  # fmt: skip
         gop = str(max(1, round(fps * keyframe_s)))
+        candidates: list[tuple[str, dict[str, str]]] = []
         if codec == "h264":
-            self.ctx.options = {"preset": "ultrafast", "tune": "zerolatency", "profile": "baseline", "bf": "0", "g": gop,
-                                "repeat-headers": "1"}  # fmt: skip
+            if hardware and "h264_nvenc" in av.codecs_available:
+                candidates.append(("h264_nvenc", {"preset": "p1", "tune": "ull", "zerolatency": "1", "bf": "0",
+                                                  "g": gop, "profile": "baseline"}))  # fmt: skip
+            candidates.append(("libx264", {"preset": "ultrafast", "tune": "zerolatency", "profile": "baseline",
+                                           "bf": "0", "g": gop, "repeat-headers": "1"}))  # fmt: skip
         else:
-            self.ctx.options = {"deadline": "realtime", "cpu-used": "8", "lag-in-frames": "0", "g": gop,
-                                "error-resilient": "1"}  # fmt: skip
+            candidates.append(("libvpx", {"deadline": "realtime", "cpu-used": "8", "lag-in-frames": "0", "g": gop,
+                                          "error-resilient": "1"}))  # fmt: skip
+        last: Exception | None = None
+        for name, options in candidates:
+            ctx: Any = cast(Any, av.CodecContext.create(name, "w"))  # a video encoder (typed as the base class)
+            ctx.width, ctx.height, ctx.pix_fmt = width, height, "yuv420p"
+            ctx.time_base, ctx.framerate = Fraction(1, VIDEO_CLOCK), Fraction(fps, 1)
+            ctx.bit_rate = bitrate_kbps * 1000
+            ctx.options = options
+            try:
+                ctx.open()  # a listed hardware encoder may still lack its device or driver: then the next one
+            except (av.FFmpegError, OSError) as exc:
+                log.info("encoder %s unavailable (%s); trying the next", name, exc)
+                last = exc
+                continue
+            self.ctx, self.name = ctx, name
+            return
+        raise RuntimeError(f"no {codec} encoder could be opened: {last}")
 
     def encode(self, rgb: np.ndarray, pts: int, keyframe: bool) -> list[Any]:
         frame = av.VideoFrame.from_ndarray(rgb, format="rgb24").reformat(format="yuv420p")
