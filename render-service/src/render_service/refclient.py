@@ -82,11 +82,9 @@ async def run(url: str, token: str, case_id: str, client: str = "cardboard", wid
         pc = RTCPeerConnection(RTCConfiguration(iceServers=[]))
         transceiver = pc.addTransceiver("video", direction="recvonly")
         if codec is not None:
-            offered = [
-                c
-                for c in RTCRtpReceiver.getCapabilities("video").codecs
-                if c.mimeType.lower() == f"video/{codec.lower()}"
-            ]
+            capabilities = RTCRtpReceiver.getCapabilities("video")
+            assert capabilities is not None  # aiortc always receives video
+            offered = [c for c in capabilities.codecs if c.mimeType.lower() == f"video/{codec.lower()}"]
             transceiver.setCodecPreferences(offered)
         pose_channel = pc.createDataChannel("pose", ordered=False, maxRetransmits=0)
         control_channel = pc.createDataChannel("control")
