@@ -239,13 +239,16 @@ class StreamSession:
         quality = self.session.controls.get("quality", "auto")
         scale = self.adaptive.next_scale(moving) if quality == "auto" else 1.0
         s = self.session
+        asked = time.perf_counter()
         answer = await self.worker.call({"kind": "session_frame", "case_id": s.case_id, "client": s.client,
                                          "width": s.width, "height": s.height, "controls": self._controls_now(),
                                          "pose": pose, "shm": self.shm.name, "scale": scale}, s.id)  # fmt: skip
         if "error" in answer:
             raise RuntimeError(answer["error"]["detail"]["message"])
         rendered = now_ms()
-        self.adaptive.record(scale, answer["render_ms"])
+        # The time until the frame is back, waiting for a shared worker included: when the machine is loaded
+        # every session lowers its resolution to keep its frame deadline, not only the one that renders slowly.
+        self.adaptive.record(scale, (time.perf_counter() - asked) * 1000.0)
         self.metrics.render.observe(answer["render_ms"] / 1000.0)
         self.rendered_pose_seq = pose["seq"] if pose is not None else -1
         rgb = np.ndarray((s.height, s.width, 3), np.uint8, buffer=self.shm.buf)
