@@ -15,8 +15,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from test_cli_demo import free_port, wait_healthy
-from test_snapshot import ADMIN, marker_case, start
+from test_snapshot import ADMIN, marker_case, service_stack
 
 from render_service import refclient
 
@@ -51,20 +50,8 @@ def percentile(values: list[float], p: float) -> float | None:
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[tuple[str, str, int]]:
-    tmp = tmp_path_factory.mktemp("load")
-    case_port, render_port = free_port(), free_port()
-    env = os.environ | {"STEREOTAX_REDIS_URL": redis_url, "STEREOTAX_DATA_DIR": str(tmp / "data"), "STEREOTAX_ADMIN_TOKEN": ADMIN,
-                        "STEREOTAX_KEY_PREFIX": f"load{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}",
-                        "STEREOTAX_MAX_SESSIONS_PER_TOKEN": "16"}  # fmt: skip
-    procs = [start("case_service.app:app", case_port, env), start("render_service.app:app", render_port, env)]
-    try:
-        for port, proc in ((case_port, procs[0]), (render_port, procs[1])):
-            wait_healthy(f"http://127.0.0.1:{port}", proc)
-        yield f"http://127.0.0.1:{case_port}", f"http://127.0.0.1:{render_port}", procs[1].pid
-    finally:
-        for p in procs:
-            p.terminate()
-            p.wait(timeout=20)
+    with service_stack(tmp_path_factory.mktemp("load"), redis_url, STEREOTAX_MAX_SESSIONS_PER_TOKEN="16") as found:
+        yield found
 
 
 def test_concurrent_sessions_share_the_renderer_fairly(stack: tuple[str, str, int], tmp_path: Path) -> None:

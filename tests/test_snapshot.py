@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import subprocess
@@ -27,22 +28,29 @@ def start(module: str, port: int, env: dict[str, str]) -> subprocess.Popen[bytes
     return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
 
 
-@pytest.fixture(scope="module")
-def services(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[tuple[str, str]]:
-    """Case service and render service sharing one Redis (so one token store), as deployed."""
-    tmp = tmp_path_factory.mktemp("snap")
+@contextlib.contextmanager
+def service_stack(tmp: Path, redis_url: str, **env_extra: str) -> Iterator[tuple[str, str, int]]:
+    """Case service and render service under uvicorn sharing one Redis (so one token store), as deployed:
+    their URLs and the render service's pid. ``env_extra``: more STEREOTAX_* settings."""
     case_port, render_port = free_port(), free_port()
     env = os.environ | {"STEREOTAX_REDIS_URL": redis_url, "STEREOTAX_DATA_DIR": str(tmp / "data"), "STEREOTAX_ADMIN_TOKEN": ADMIN,
-                        "STEREOTAX_KEY_PREFIX": f"snap{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}"}  # fmt: skip
+                        "STEREOTAX_KEY_PREFIX": f"t{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}"} | env_extra  # fmt: skip
     procs = [start("case_service.app:app", case_port, env), start("render_service.app:app", render_port, env)]
     try:
         for port, proc in ((case_port, procs[0]), (render_port, procs[1])):
             wait_healthy(f"http://127.0.0.1:{port}", proc)
-        yield f"http://127.0.0.1:{case_port}", f"http://127.0.0.1:{render_port}"
+        yield f"http://127.0.0.1:{case_port}", f"http://127.0.0.1:{render_port}", procs[1].pid
     finally:
         for p in procs:
             p.terminate()
             p.wait(timeout=20)
+
+
+@pytest.fixture(scope="module")
+def services(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[tuple[str, str]]:
+    """The two services with their default settings."""
+    with service_stack(tmp_path_factory.mktemp("snap"), redis_url) as (case_url, render_url, _):
+        yield case_url, render_url
 
 
 def marker_case(case_url: str, tmp: Path) -> str:

@@ -9,8 +9,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from test_cli_demo import free_port, wait_healthy
-from test_snapshot import ADMIN, marker_case, services, start  # noqa: F401 - services is a fixture
+from test_snapshot import ADMIN, marker_case, service_stack, services  # noqa: F401 - services is a fixture
 
 from render_service import refclient
 
@@ -159,20 +158,8 @@ def test_readyz_and_static_clients(services: tuple[str, str]) -> None:  # noqa: 
 @pytest.fixture(scope="module")
 def two_workers(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[tuple[str, str]]:
     """Case and render services, the render service with two worker processes."""
-    tmp = tmp_path_factory.mktemp("pool")
-    case_port, render_port = free_port(), free_port()
-    env = os.environ | {"STEREOTAX_REDIS_URL": redis_url, "STEREOTAX_DATA_DIR": str(tmp / "data"), "STEREOTAX_ADMIN_TOKEN": ADMIN,
-                        "STEREOTAX_KEY_PREFIX": f"pool{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}",
-                        "STEREOTAX_WORKERS": "2"}  # fmt: skip
-    procs = [start("case_service.app:app", case_port, env), start("render_service.app:app", render_port, env)]
-    try:
-        for port, proc in ((case_port, procs[0]), (render_port, procs[1])):
-            wait_healthy(f"http://127.0.0.1:{port}", proc)
-        yield f"http://127.0.0.1:{case_port}", f"http://127.0.0.1:{render_port}"
-    finally:
-        for p in procs:
-            p.terminate()
-            p.wait(timeout=20)
+    with service_stack(tmp_path_factory.mktemp("pool"), redis_url, STEREOTAX_WORKERS="2") as (case_url, render_url, _):
+        yield case_url, render_url
 
 
 def test_sessions_spread_over_workers_and_move_when_one_dies(two_workers: tuple[str, str], tmp_path: Path) -> None:
