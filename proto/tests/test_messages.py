@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from stereotax_proto import messages
 
@@ -67,3 +70,36 @@ def test_only_the_allowed_types_are_accepted_on_a_channel() -> None:
     frame = (EXAMPLES / "valid" / "frame-cardboard.json").read_bytes()
     with pytest.raises(messages.BadMessage, match="not one of pose, control"):
         messages.parse(frame, allowed=("pose", "control"))
+
+
+JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=False) | st.text(max_size=20),
+    lambda children: st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=12), children, max_size=6),
+    max_leaves=30,
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(base=st.sampled_from(VALID), key=st.text(max_size=12), value=JSON, drop=st.booleans())
+def test_mutated_messages_are_accepted_or_refused_cleanly(base: Path, key: str, value: object, drop: bool) -> None:
+    """A valid example with one field replaced, added or removed: either still valid for its schema or refused
+    with BadMessage — never another exception."""
+    message = json.loads(base.read_text())
+    target = key if (drop or not message) else sorted(message)[len(key) % len(message)]
+    if drop:
+        message.pop(target if target in message else sorted(message)[0], None)
+    else:
+        message[target] = value
+    refusal: messages.BadMessage | None = None
+    try:
+        messages.check(messages.parse(json.dumps(message).encode()))
+    except messages.BadMessage as exc:
+        refusal = exc
+    assert refusal is None or (refusal.code == "bad_message" and refusal.message)
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.binary(max_size=200) | JSON.map(lambda v: json.dumps(v).encode()))
+def test_arbitrary_bytes_never_crash_the_parser(data: bytes) -> None:
+    with contextlib.suppress(messages.BadMessage):
+        messages.check(messages.parse(data))
