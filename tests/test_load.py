@@ -67,7 +67,10 @@ def test_concurrent_sessions_share_the_renderer_fairly(stack: tuple[str, str, in
             jobs = [
                 refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=SECONDS) for _ in range(count)
             ]
-            return list(await asyncio.gather(*jobs))
+            done = await asyncio.gather(*jobs, return_exceptions=True)
+            failed = [repr(r) for r in done if isinstance(r, BaseException)]
+            assert not failed, f"{count} sessions: {failed}"
+            return [r for r in done if isinstance(r, refclient.Report)]
 
         reports = asyncio.run(sessions())
         cpu1, rss = usage(pid)
@@ -80,7 +83,7 @@ def test_concurrent_sessions_share_the_renderer_fairly(stack: tuple[str, str, in
                "service_rss_mib": round(rss / 2**20, 1)}  # fmt: skip
         results.append(row)
         print(json.dumps(row))
-        assert row["errors"] == 0, row
+        assert row["errors"] == 0, [r.errors for r in reports]
         assert min(fps) > 0 and min(fps) >= 0.5 * statistics.mean(fps), f"unfair sharing: {fps}"
     metrics = httpx.get(f"{render_url}/metrics").text
     dropped = sum(

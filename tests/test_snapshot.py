@@ -34,7 +34,8 @@ def service_stack(tmp: Path, redis_url: str, **env_extra: str) -> Iterator[tuple
     their URLs and the render service's pid. ``env_extra``: more STEREOTAX_* settings."""
     case_port, render_port = free_port(), free_port()
     env = os.environ | {"STEREOTAX_REDIS_URL": redis_url, "STEREOTAX_DATA_DIR": str(tmp / "data"), "STEREOTAX_ADMIN_TOKEN": ADMIN,
-                        "STEREOTAX_KEY_PREFIX": f"t{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}"} | env_extra  # fmt: skip
+                        "STEREOTAX_KEY_PREFIX": f"t{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}",
+                        "STEREOTAX_CHECK_OUTBOUND": "1", "STEREOTAX_CONNECT_TIMEOUT_S": "3"} | env_extra  # fmt: skip
     procs = [start("case_service.app:app", case_port, env), start("render_service.app:app", render_port, env)]
     try:
         for port, proc in ((case_port, procs[0]), (render_port, procs[1])):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,7 +19,7 @@ def auth(token: str = ADMIN) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
-def test_session_lifecycle_and_refusals(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+def test_session_lifecycle_and_refusals(services: tuple[str, str], tmp_path: Path) -> None:
     """Create, read, refuse a bad size / unknown case / missing secret / another viewer, delete."""
     case_url, render_url = services
     case_id = marker_case(case_url, tmp_path)
@@ -55,7 +56,7 @@ def test_session_lifecycle_and_refusals(services: tuple[str, str], tmp_path: Pat
     assert httpx.get(f"{api}/{sid}", headers=auth()).status_code == 404
 
 
-def test_cardboard_stream_follows_the_head_and_reports_latency(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+def test_cardboard_stream_follows_the_head_and_reports_latency(services: tuple[str, str], tmp_path: Path) -> None:
     """A Cardboard session at 2×160×180 streamed for 4 s over loopback WebRTC: frames decode at the session size,
     every frame announces the pose it was rendered with, poses only move forward, a control message is
     acknowledged, and the metrics count what was sent."""
@@ -89,7 +90,7 @@ def test_cardboard_stream_follows_the_head_and_reports_latency(services: tuple[s
         assert name in text, name
 
 
-def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path: Path) -> None:
     """Controls set in one connection are there when the client connects again with a new offer. A workstation
     frame is 2×2 (3D, axial, coronal, sagittal) with each view's place and edge labels in the frame metadata."""
     case_url, render_url = services
@@ -111,7 +112,7 @@ def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path
     assert (axial["left"], axial["right"]) == ("L", "R"), "neurological: the patient's left on the screen's left"
 
 
-def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, str], tmp_path: Path) -> None:
     """SIGKILL the render worker 1.5 s into a 5 s stream: the peer connection stays up, the worker is restarted
     (volumes fetched again) and frames resume within the stream; the failure is counted, not hidden."""
     import signal
@@ -140,7 +141,7 @@ def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, 
     assert gap < 3.0, f"the stream stalled for {gap:.1f} s"
 
 
-def test_vp8_only_client_gets_vp8(services: tuple[str, str], tmp_path: Path) -> None:  # noqa: F811
+def test_vp8_only_client_gets_vp8(services: tuple[str, str], tmp_path: Path) -> None:
     """A client that offers only VP8 (the H.264 preference cannot apply) decodes a VP8 stream."""
     case_url, render_url = services
     case_id = marker_case(case_url, tmp_path)
@@ -148,7 +149,7 @@ def test_vp8_only_client_gets_vp8(services: tuple[str, str], tmp_path: Path) -> 
     assert report.frames_decoded >= 3 and report.frame_size == (320, 180), report.summary()
 
 
-def test_readyz_and_static_clients(services: tuple[str, str]) -> None:  # noqa: F811
+def test_readyz_and_static_clients(services: tuple[str, str]) -> None:
     body = httpx.get(f"{services[1]}/readyz").json()
     assert body == {"ready": True, "problems": []}
     page = httpx.get(f"{services[1]}/clients/README.md")
@@ -192,3 +193,56 @@ def test_sessions_spread_over_workers_and_move_when_one_dies(two_workers: tuple[
         after = [t for t in report.decode_times_s if t > 2.5]
         gap = max(b - a for a, b in zip(report.decode_times_s, report.decode_times_s[1:], strict=False))
         assert len(after) >= 5 and gap < 3.0, f"{len(after)} frames after the kill, longest gap {gap:.2f} s"
+
+
+def active_sessions(render_url: str) -> float:
+    line = next(
+        x for x in httpx.get(f"{render_url}/metrics").text.splitlines() if x.startswith("stereotax_sessions_active ")
+    )
+    return float(line.split()[-1])
+
+
+def test_racing_offers_bad_offers_and_vanished_clients_leave_nothing_behind(
+    services: tuple[str, str], tmp_path: Path
+) -> None:
+    """Two offers at once for one session leave one connection; an unreadable SDP is a 400 that holds nothing; a
+    client that offers and vanishes before connecting is closed by the connect deadline (3 s here)."""
+    from aiortc import RTCPeerConnection
+
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    api = f"{render_url}/api/v1/sessions"
+    session = httpx.post(
+        api, json={"case_id": case_id, "client": "cardboard", "width": 320, "height": 180}, headers=auth()
+    ).json()
+    headers = auth() | {"X-Session-Secret": session["secret"]}
+
+    async def offer_sdp() -> str:
+        pc = RTCPeerConnection()
+        pc.addTransceiver("video", direction="recvonly")
+        pc.createDataChannel("pose")
+        await pc.setLocalDescription(await pc.createOffer())
+        sdp = pc.localDescription.sdp
+        await pc.close()  # this client vanishes: nobody will answer the server's checks
+        return str(sdp)
+
+    async def race() -> list[int]:
+        sdp = await offer_sdp()
+        async with httpx.AsyncClient(timeout=30) as http:
+            replies = await asyncio.gather(*[http.post(f"{api}/{session['session_id']}/offer", json={"sdp": sdp, "type": "offer"},
+                                                       headers=headers) for _ in range(3)])  # fmt: skip
+        return [r.status_code for r in replies]
+
+    assert asyncio.run(race()) == [200, 200, 200]
+    assert active_sessions(render_url) == 1, "racing offers left more than one connection"
+    bad = httpx.post(
+        f"{api}/{session['session_id']}/offer", json={"sdp": "v=0\r\nm=video x\r\n", "type": "offer"}, headers=headers
+    )
+    assert (bad.status_code, bad.json()["detail"]["code"]) == (400, "bad_offer")
+    assert active_sessions(render_url) == 0, "the refused offer (and the one it replaced) are not released"
+    asyncio.run(race())
+    deadline = time.monotonic() + 10
+    while active_sessions(render_url) > 0 and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert active_sessions(render_url) == 0, "a client that never connected still holds its stream"
+    assert httpx.get(f"{api}/{session['session_id']}", headers=auth()).json()["streaming"] is False

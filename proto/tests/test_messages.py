@@ -58,6 +58,9 @@ def test_every_type_has_valid_and_invalid_examples_and_a_sound_schema() -> None:
         ),
         (b'{"type": "control", "seq": 1, "op": "orbit", "azimuth_deg": 0, "elevation_deg": 95}', "elevation_deg"),
         (b'{"type": "pose", "seq": 1, "t_ms": 1, "orientation": [1, 0, 0]}', "pose.orientation"),
+        (b'{"type": "pose", "seq": 1, "t_ms": NaN, "orientation": [1, 0, 0, 0]}', "NaN is not a JSON number"),
+        (b'{"type": "control", "seq": 1, "op": "time", "t_s": Infinity}', "Infinity is not a JSON number"),
+        (b"[" * 5000 + b"]" * 5000, "nested too deeply"),
     ],
 )
 def test_reasons_name_the_field(data: bytes, reason: str) -> None:

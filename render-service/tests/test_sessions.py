@@ -39,6 +39,8 @@ def test_every_valid_control_example_applies() -> None:
             assert after["layers"]["0"] == {"window": [300, 600], "visible": True}
         elif op == "crop":
             assert after["crop_mm"] == message["box_mm"]
+        elif op == "time" and message["t_s"] is None:
+            assert after["time_s"] is None
         elif op == "time":
             assert (after["time_s"], after["playing"], after["speed"]) == (58.5, True, 2)
         elif op == "convention":
@@ -63,6 +65,13 @@ def test_recentring_makes_the_current_head_pose_straight_ahead() -> None:
     c = apply_control(default_controls(), {"type": "control", "seq": 0, "op": "recenter"}, pose=list(turned))
     rel = relative_to(turned, c["recenter"])
     assert quaternion_matrix(rel) == pytest.approx(quaternion_matrix((1, 0, 0, 0)), abs=1e-12)
+
+
+def test_inverted_crop_boxes_are_refused_and_time_can_be_cleared() -> None:
+    with pytest.raises(messages.BadMessage, match="box_mm"):
+        apply_control(default_controls(), {"type": "control", "seq": 0, "op": "crop", "box_mm": [10, 0, 0, 0, 5, 5]})
+    c = apply_control(default_controls(), {"type": "control", "seq": 0, "op": "time", "t_s": 30.0})
+    assert apply_control(c, {"type": "control", "seq": 1, "op": "time", "t_s": None})["time_s"] is None
 
 
 def test_frame_sizes() -> None:

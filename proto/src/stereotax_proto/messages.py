@@ -46,14 +46,21 @@ def _describe(kind: str, error: ValidationError) -> str:
     return f"{kind}{'.' + path if path else ''}: {best.message}"
 
 
+def _no_constants(name: str) -> Any:
+    """NaN and ±Infinity are not JSON (browsers' JSON.parse refuses them): refuse them on the way in."""
+    raise ValueError(f"{name} is not a JSON number")
+
+
 def parse(data: str | bytes, allowed: tuple[str, ...] = TYPES) -> dict[str, Any]:
     """One message, checked against its schema; raises BadMessage (code ``bad_message``) otherwise."""
     if len(data) > MAX_MESSAGE_BYTES:
         raise BadMessage("bad_message", f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
     try:
-        message = json.loads(data)
+        message = json.loads(data, parse_constant=_no_constants)
     except (ValueError, UnicodeDecodeError) as exc:
         raise BadMessage("bad_message", f"not JSON: {exc}") from None
+    except RecursionError:
+        raise BadMessage("bad_message", "nested too deeply") from None
     if not isinstance(message, dict):
         raise BadMessage("bad_message", f"a message is a JSON object, got {type(message).__name__}")
     kind = message.get("type")

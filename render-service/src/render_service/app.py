@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import math
@@ -53,15 +54,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.tokens = TokenStore(redis, cfg.admin_secret(), cfg.key_prefix)
         app.state.sessions = SessionStore(redis, cfg.key_prefix, cfg.session_ttl_s)
         app.state.streams = {}
+        app.state.offer_locks = {}
         app.state.metrics = Metrics()
         app.state.case_http = httpx.AsyncClient(
             base_url=cfg.case_service_url, headers={"Authorization": f"Bearer {cfg.admin_secret()}"}, timeout=10
         )
         if cfg.clients_dir.is_dir():
             app.mount("/clients", StaticFiles(directory=cfg.clients_dir, html=True), name="clients")
+
+        async def supervise() -> None:
+            """Restart dead render workers: streams avoid them, so nothing else would."""
+            while True:
+                await asyncio.sleep(5)
+                if not all(w.alive() for w in worker.workers):
+                    await anyio.to_thread.run_sync(worker.revive)
+
+        supervisor = asyncio.create_task(supervise())
         try:
             yield
         finally:
+            supervisor.cancel()
             for stream in list(app.state.streams.values()):
                 await stream.close()
             await app.state.case_http.aclose()

@@ -96,8 +96,8 @@ class CaseData:
             ))  # fmt: skip
         return layers
 
-    def contacts(self, case: dict[str, Any], limit: int, time_s: float | None = None,
-                 feature: str = "hg_power") -> list[Contact]:  # fmt: skip
+    def contacts(self, case: dict[str, Any], limit: int, time_s: float | None = None, feature: str = "hg_power",
+                 strict: bool = True) -> list[Contact]:  # fmt: skip
         """Placed electrode contacts of the case's iEEG recordings (world mm), as spheres sized from BIDS ``size``.
 
         With ``time_s``, each contact is coloured by ``feature`` at that time (the mean over the channels
@@ -105,7 +105,9 @@ class CaseData:
         out: list[Contact] = []
         values: list[float | None] = []
         for rec in case.get("ieeg", []):
-            frame = self._feature_frame(case["id"], rec, time_s, feature) if time_s is not None else None
+            frame = None
+            if time_s is not None and (strict or feature in (rec.get("features") or {}).get("names", [])):
+                frame = self._feature_frame(case["id"], rec, time_s, feature)
             types = {c["name"]: str(c.get("type", "")).upper() for c in rec.get("channels", [])}
             for e in rec["electrodes"]:
                 if e.get("position_mm") is None:

@@ -16,6 +16,7 @@ from redis.asyncio import Redis
 
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Forbidden, InvalidRequest, NotFound
+from stereotax_proto.messages import BadMessage
 
 Client = Literal["workstation", "cardboard"]
 DEFAULT_FPS: dict[str, int] = {"cardboard": 60, "workstation": 30}
@@ -54,9 +55,12 @@ def apply_control(controls: dict[str, Any], message: dict[str, Any], pose: list[
         elif "preset" in message:
             layer.pop("window", None)
     elif op == "crop":
-        out["crop_mm"] = message["box_mm"]
+        box = message["box_mm"]
+        if box is not None and not all(lo < hi for lo, hi in zip(box[:3], box[3:], strict=True)):
+            raise BadMessage("bad_message", f"control.box_mm: each minimum must be below its maximum, got {box}")
+        out["crop_mm"] = box
     elif op == "time":
-        out["time_s"] = float(message["t_s"])
+        out["time_s"] = None if message["t_s"] is None else float(message["t_s"])  # None: no time cursor
         out.update({k: message[k] for k in ("playing", "speed", "feature") if k in message})
     elif op == "convention":
         out["convention"] = message["value"]

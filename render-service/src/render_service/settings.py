@@ -36,6 +36,8 @@ class Settings(ServiceSettings):
     hardware_encoder: bool = Field(True, description="Use NVENC for H.264 when the GPU has it (H100/H200 do not).")
     bitrate_kbps: int = Field(6000, ge=100, le=100_000, description="Video bitrate per session.")
     keyframe_interval_s: float = Field(2.0, gt=0, le=60, description="Keyframe period, also while the view is idle.")
+    connect_timeout_s: float = Field(30.0, gt=0, description="A peer connection not connected by then is closed.")
+    check_outbound: bool = Field(False, description="Check every outgoing frame message against its schema (tests).")
     session_ttl_s: int = Field(
         3600, ge=60, description="A session's state stays in Redis this long after its last change."
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
-from multiprocessing import resource_tracker, shared_memory
+from multiprocessing import shared_memory
 from typing import Any
 
 import numpy as np
@@ -17,6 +17,7 @@ from .scene import preset_window, shafts
 
 CASE_MAX_AGE_S = 5.0  # a session's case record is re-read at most this often (new recordings show up)
 CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)
+MAX_MAPPED_BYTES = 256 * 1024**2  # frame buffers kept mapped (live sessions re-map when evicted)
 
 
 class SessionFrames:
@@ -36,12 +37,11 @@ class SessionFrames:
 
     def _buffer(self, name: str, size: int) -> memoryview:
         if name not in self._shm:
-            shm = shared_memory.SharedMemory(name=name)
-            # The main process owns the segment: this process only maps it, and must not unlink it at exit.
-            resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
-            self._shm[name] = shm
-            while len(self._shm) > 64:
-                self._shm.popitem(last=False)[1].close()
+            # The main process owns (and unlinks) the segment; spawned workers share its resource tracker, so
+            # nothing is unregistered here.
+            self._shm[name] = shared_memory.SharedMemory(name=name)
+            while len(self._shm) > 1 and sum(m.size for m in self._shm.values()) > MAX_MAPPED_BYTES:
+                self._shm.popitem(last=False)[1].close()  # least recently used mapping of a closed session
         self._shm.move_to_end(name)
         buf = self._shm[name].buf
         if buf is None or len(buf) < size:
@@ -49,6 +49,13 @@ class SessionFrames:
                 f"shared memory {name} holds {0 if buf is None else len(buf)} bytes, the frame needs {size}"
             )
         return buf
+
+    def forget(self, name: str) -> dict[str, Any]:
+        """Unmap a closed session's frame buffer."""
+        shm = self._shm.pop(name, None)
+        if shm is not None:
+            shm.close()
+        return {"forgotten": shm is not None}
 
     def render(self, request: dict[str, Any]) -> dict[str, Any]:
         """One frame: the session's controls and latest pose in; RGB into shared memory, metadata out."""
@@ -83,7 +90,8 @@ class SessionFrames:
         else:
             distance = controls["distance_scale"] * 1.05 * radius / math.sin(math.radians(15.0))
             camera = OrbitCamera(target, controls["azimuth_deg"], controls["elevation_deg"], distance, 30.0)  # type: ignore[arg-type]
-        contacts = self.cases.contacts(case, MAX_CONTACTS, controls["time_s"], controls["feature"])
+        # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
+        contacts = self.cases.contacts(case, MAX_CONTACTS, controls["time_s"], controls["feature"], strict=False)
         cursor = controls["cursor_mm"] or list(centre)
         crop = controls["crop_mm"]
         workstation = request["client"] != "cardboard"

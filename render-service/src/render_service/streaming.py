@@ -11,6 +11,8 @@ import contextlib
 import json
 import logging
 import time
+from collections import deque
+from collections.abc import Callable
 from fractions import Fraction
 from multiprocessing import shared_memory
 from typing import Any, cast
@@ -30,6 +32,8 @@ from .worker import WorkerPool
 
 log = logging.getLogger(__name__)
 VIDEO_CLOCK = 90_000  # RTP video timestamps
+POSE_RATE_LIMIT = 240  # poses per second per session (a 60 Hz client sends 60)
+CONTROL_RATE_LIMIT = 50  # control messages per second per session
 
 
 def now_ms() -> float:
@@ -43,12 +47,12 @@ class Encoder:
 
     def __init__(self, codec: str, width: int, height: int, fps: int, bitrate_kbps: int, keyframe_s: float,
                  hardware: bool = True) -> None:  # fmt: skip
-        gop = str(max(1, round(fps * keyframe_s)))
+        gop = str(max(1, round(4 * fps * keyframe_s)))  # a backstop: keyframes are forced every keyframe_s
         candidates: list[tuple[str, dict[str, str]]] = []
         if codec == "h264":
             if hardware and "h264_nvenc" in av.codecs_available:
                 candidates.append(("h264_nvenc", {"preset": "p1", "tune": "ull", "zerolatency": "1", "bf": "0",
-                                                  "g": gop, "profile": "baseline"}))  # fmt: skip
+                                                  "g": gop, "profile": "baseline", "forced-idr": "1"}))  # fmt: skip
             candidates.append(("libx264", {"preset": "ultrafast", "tune": "zerolatency", "profile": "baseline",
                                            "bf": "0", "g": gop, "repeat-headers": "1"}))  # fmt: skip
         else:
@@ -95,11 +99,12 @@ class FrameTrack(MediaStreamTrack):
 
 
 class StreamSession:
-    """One live peer connection of a session."""
+    """One live peer connection of a session. ``on_closed`` is called once when it closes, whatever the cause."""
 
-    def __init__(self, session: Session, store: SessionStore, worker: WorkerPool, metrics: Metrics,
-                 cfg: Any) -> None:  # fmt: skip
+    def __init__(self, session: Session, store: SessionStore, worker: WorkerPool, metrics: Metrics, cfg: Any,
+                 on_closed: Callable[[StreamSession], None] | None = None) -> None:  # fmt: skip
         self.session, self.store, self.worker, self.metrics, self.cfg = session, store, worker, metrics, cfg
+        self.on_closed = on_closed
         servers = [RTCIceServer(**s) for s in cfg.ice_servers]
         self.pc = RTCPeerConnection(RTCConfiguration(iceServers=servers))  # no public STUN unless configured
         self.shm = shared_memory.SharedMemory(create=True, size=session.width * session.height * 3)
@@ -112,22 +117,42 @@ class StreamSession:
         self.changed = asyncio.Event()
         self.changed.set()
         self.force_keyframe = True
+        self.last_keyframe = 0.0
         self.frame_no = 0
         self.started = time.monotonic()
         self.last_frame = 0.0
+        self.last_save = time.monotonic()
         self.play_anchor: tuple[float, float] | None = None  # (wall time, t_s) while the iEEG time plays
         self.pose_channel: RTCDataChannel | None = None
         self.control_channel: RTCDataChannel | None = None
         self.closed = False
         self._tasks: set[asyncio.Future[Any]] = set()
+        self._control_lock = asyncio.Lock()  # control messages are applied and saved one at a time, in order
+        self._encoding: asyncio.Future[Any] | None = None  # the encode reading the shared memory, if any
+        self._pose_times: deque[float] = deque(maxlen=POSE_RATE_LIMIT)
+        self._control_times: deque[float] = deque(maxlen=CONTROL_RATE_LIMIT)
         self.pc.on("datachannel", self._on_channel)
         self.pc.on("connectionstatechange", self._on_state)
         metrics.sessions.inc()
 
     async def answer(self, sdp: str, kind: str) -> RTCSessionDescription:
-        """Answer the client's offer (a receive-only video transceiver, the two data channels) with our track."""
-        await self.pc.setRemoteDescription(RTCSessionDescription(sdp=sdp, type=kind))
-        self.pc.addTrack(FrameTrack(self))
+        """Answer the client's offer (a receive-only video transceiver, the two data channels) with our track.
+        Raises ValueError for any offer that cannot be answered."""
+        try:
+            await self.pc.setRemoteDescription(RTCSessionDescription(sdp=sdp, type=kind))
+        except Exception as exc:  # aiortc's SDP parser raises assertion and value errors alike
+            raise ValueError(f"unreadable SDP ({type(exc).__name__}: {exc})") from exc
+        sender = self.pc.addTrack(FrameTrack(self))
+        # aiortc sets its own encoder's keyframe flag on a PLI/FIR; our packets bypass that encoder, so the
+        # request is forwarded to the next frame here.
+        forward = sender._send_keyframe
+
+        def keyframe_requested() -> None:
+            forward()
+            self.force_keyframe = True
+            self.changed.set()
+
+        sender._send_keyframe = keyframe_requested  # type: ignore[method-assign]
         preferred = f"video/{self.cfg.video_codec}"
         for t in self.pc.getTransceivers():
             if t.kind == "video":
@@ -140,11 +165,23 @@ class StreamSession:
         if not chosen or chosen[0] not in ("video/h264", "video/vp8"):
             raise ValueError(f"the offer has no H.264 or VP8 video to receive (offered: {', '.join(chosen) or 'none'})")
         self.codec = chosen[0].split("/")[1]
-        s = self.session
-        self.encoder = Encoder(
-            self.codec, s.width, s.height, s.fps, self.cfg.bitrate_kbps, self.cfg.keyframe_interval_s
-        )
+        s, cfg = self.session, self.cfg
+        try:  # opening a hardware encoder can take a while: not on the event loop
+            self.encoder = await asyncio.get_running_loop().run_in_executor(
+                None, Encoder, self.codec, s.width, s.height, s.fps, cfg.bitrate_kbps, cfg.keyframe_interval_s,
+                cfg.hardware_encoder,
+            )  # fmt: skip
+        except RuntimeError as exc:
+            raise ValueError(str(exc)) from exc
+        self._spawn(self._connect_deadline())
         return self.pc.localDescription
+
+    async def _connect_deadline(self) -> None:
+        """A client that never completes ICE (gone, or its candidates unreachable) is closed, not kept forever."""
+        await asyncio.sleep(self.cfg.connect_timeout_s)
+        if self.pc.connectionState != "connected":
+            log.info("session %s: not connected after %.0f s; closing", self.session.id, self.cfg.connect_timeout_s)
+            await self.close()
 
     def _on_state(self) -> None:
         if self.pc.connectionState in ("failed", "closed"):
@@ -164,35 +201,62 @@ class StreamSession:
             channel.on("message", lambda m: self._spawn(self._on_control(m)))
             self._send(channel, self.session.state_message())
 
+    @staticmethod
+    def _over_rate(times: deque[float]) -> bool:
+        """True when the window holds its maximum of messages from the last second (then this one is refused)."""
+        now = time.monotonic()
+        if len(times) == times.maxlen and now - times[0] < 1.0:
+            return True
+        times.append(now)
+        return False
+
     def _on_pose(self, data: str | bytes) -> None:
+        if self._over_rate(self._pose_times):
+            self.metrics.bad_messages.labels("pose").inc()
+            return  # a client flooding poses must not stall the other sessions on this loop
         try:
             pose = messages.parse(data, ("pose",))
         except messages.BadMessage:
             self.metrics.bad_messages.labels("pose").inc()
             return  # unreliable channel: a bad pose is dropped, the next one counts
+        q = pose["orientation"]
+        if sum(v * v for v in q) < 1e-6:
+            self.metrics.bad_messages.labels("pose").inc()
+            return  # no rotation at all: not a head pose
         if self.pose is None or pose["seq"] > self.pose["seq"]:  # unordered channel: never go back in time
             self.pose, self.pose_received_ms = pose, now_ms()
             self.changed.set()
 
     async def _on_control(self, data: str | bytes) -> None:
         channel = self.control_channel
-        try:
-            message = messages.parse(data, ("control",))
-        except messages.BadMessage as exc:
-            self.metrics.bad_messages.labels("control").inc()
+        async with self._control_lock:
+            try:
+                if self._over_rate(self._control_times):
+                    raise messages.BadMessage(
+                        "rate_limited", f"more than {CONTROL_RATE_LIMIT} control messages a second"
+                    )
+                message = messages.parse(data, ("control",))
+                controls = apply_control(self._controls_now(), message, self.pose["orientation"] if self.pose else None)
+            except messages.BadMessage as exc:
+                self.metrics.bad_messages.labels("control").inc()
+                if channel is not None:
+                    self._send(channel, {"type": "error", "code": exc.code, "message": exc.message})
+                return
+            self.session.controls = controls
+            self.session.ack = message["seq"]
+            self.play_anchor = None
+            if message["op"] == "keyframe":
+                self.force_keyframe = True
+            try:
+                await self.store.save(self.session)
+                self.last_save = time.monotonic()
+            except Exception as exc:  # the view changes anyway; the client learns it was not stored
+                log.warning("session %s: state not saved: %s", self.session.id, exc)
+                if channel is not None:
+                    self._send(channel, {"type": "error", "code": "state_not_saved", "message": f"the session state could not be stored: {exc}"})  # fmt: skip
+            self.changed.set()
             if channel is not None:
-                self._send(channel, {"type": "error", "code": exc.code, "message": exc.message})
-            return
-        controls = self._controls_now()
-        self.session.controls = apply_control(controls, message, self.pose["orientation"] if self.pose else None)
-        self.session.ack = message["seq"]
-        self.play_anchor = None
-        if message["op"] == "keyframe":
-            self.force_keyframe = True
-        await self.store.save(self.session)
-        self.changed.set()
-        if channel is not None:
-            self._send(channel, self.session.state_message())
+                self._send(channel, self.session.state_message())
 
     def _controls_now(self) -> dict[str, Any]:
         """The controls with the iEEG time advanced to now while playing."""
@@ -206,7 +270,9 @@ class StreamSession:
 
     def _send(self, channel: RTCDataChannel, message: dict[str, Any]) -> None:
         if channel.readyState == "open":
-            channel.send(json.dumps(messages.check(message)))
+            if message["type"] != "frame" or self.cfg.check_outbound:  # frames: 0.6 ms each, checked in tests
+                messages.check(message)
+            channel.send(json.dumps(message, allow_nan=False))
 
     async def next_packet(self) -> Any:
         """Wait until a frame is needed and due, render the latest state, encode, announce, return the packet."""
@@ -216,18 +282,21 @@ class StreamSession:
                 raise MediaStreamError
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self.changed.wait(), timeout=self.cfg.keyframe_interval_s)
+            if self.closed:
+                raise MediaStreamError
             if not self.changed.is_set():
                 self.force_keyframe = True  # idle: a periodic keyframe lets late joiners and lossy links recover
-            playing = bool(self.session.controls.get("playing"))
             wait = self.last_frame + interval - time.monotonic()
             if wait > 0:
                 await asyncio.sleep(wait)  # paced to the session's rate; newer poses keep replacing the older
             self.changed.clear()
-            if playing:
+            if self.session.controls.get("playing"):
                 self.changed.set()  # the time cursor moves: the next frame is needed too
             try:
                 return await self._frame()
             except Exception:  # a failed frame is counted; the stream goes on with the next one
+                if self.closed:
+                    raise MediaStreamError from None
                 log.exception("frame of session %s failed", self.session.id)
                 self.metrics.dropped.labels("render_failed").inc()
                 await asyncio.sleep(interval)
@@ -239,50 +308,73 @@ class StreamSession:
         quality = self.session.controls.get("quality", "auto")
         scale = self.adaptive.next_scale(moving) if quality == "auto" else 1.0
         s = self.session
+        if time.monotonic() - self.last_save > self.cfg.session_ttl_s / 4:  # a live session never expires
+            self.last_save = time.monotonic()
+            self._spawn(self.store.save(s))
         asked = time.perf_counter()
+        controls = self._controls_now()
         answer = await self.worker.call({"kind": "session_frame", "case_id": s.case_id, "client": s.client,
-                                         "width": s.width, "height": s.height, "controls": self._controls_now(),
+                                         "width": s.width, "height": s.height, "controls": controls,
                                          "pose": pose, "shm": self.shm.name, "scale": scale}, s.id)  # fmt: skip
         if "error" in answer:
             raise RuntimeError(answer["error"]["detail"]["message"])
+        if self.closed:
+            raise MediaStreamError
         rendered = now_ms()
         # The time until the frame is back, waiting for a shared worker included: when the machine is loaded
         # every session lowers its resolution to keep its frame deadline, not only the one that renders slowly.
         self.adaptive.record(scale, (time.perf_counter() - asked) * 1000.0)
         self.metrics.render.observe(answer["render_ms"] / 1000.0)
         self.rendered_pose_seq = pose["seq"] if pose is not None else -1
+        if scale < 1.0:
+            self.changed.set()  # the view may rest now: the next frame refines it to full resolution
         rgb = np.ndarray((s.height, s.width, 3), np.uint8, buffer=self.shm.buf)
-        keyframe, self.force_keyframe = self.force_keyframe, False
+        due = time.monotonic() - self.last_keyframe >= self.cfg.keyframe_interval_s
+        keyframe, self.force_keyframe = self.force_keyframe or due, False
+        if keyframe:
+            self.last_keyframe = time.monotonic()
         pts = int((time.monotonic() - self.started) * VIDEO_CLOCK)
         t = time.perf_counter()
         assert self.encoder is not None  # set when the offer was answered, before the track is asked for frames
-        packets = await asyncio.get_running_loop().run_in_executor(None, self.encoder.encode, rgb, pts, keyframe)
+        self._encoding = asyncio.get_running_loop().run_in_executor(None, self.encoder.encode, rgb, pts, keyframe)
+        try:
+            packets = await self._encoding
+        finally:
+            self._encoding = None
         encode_ms = (time.perf_counter() - t) * 1000.0
         self.metrics.encode.observe(encode_ms / 1000.0)
         if not packets:
             self.metrics.dropped.labels("encoder_buffering").inc()
             raise RuntimeError("the encoder returned no packet")
         sent = now_ms()
-        if pose is not None:
+        if moving and pose is not None:  # the latency of a new pose, not the age of a resting one
             self.metrics.pose_to_send.observe(max(sent - received, 0.0) / 1000.0)
         self.metrics.frames.inc()
         meta = {"type": "frame", "frame": self.frame_no, "pose_seq": pose["seq"] if pose else -1,
                 "pose_t_ms": pose["t_ms"] if pose else 0.0, "orientation": (pose or {}).get("orientation", [1, 0, 0, 0]),
                 "received_ms": received, "rendered_ms": rendered, "sent_ms": sent, "render_ms": answer["render_ms"],
                 "encode_ms": encode_ms, "width": s.width, "height": s.height, "scale": scale, "keyframe": keyframe,
-                "views": answer["views"]}  # fmt: skip
+                "time_s": controls.get("time_s"), "views": answer["views"]}  # fmt: skip
         self.frame_no += 1
         if self.pose_channel is not None:
             self._send(self.pose_channel, meta)
         return packets[0]
 
     async def close(self) -> None:
+        """Release everything the connection holds: peer connection, worker assignment, shared memory, registry."""
         if self.closed:
             return
         self.closed = True
+        self.changed.set()  # wake the track so it ends
         self.metrics.sessions.dec()
         self.worker.release(self.session.id)
+        if self.on_closed is not None:
+            self.on_closed(self)
         await self.pc.close()
+        if self._encoding is not None:  # the encoder thread may still read the shared memory
+            with contextlib.suppress(Exception):
+                await self._encoding
         self.shm.close()
         with contextlib.suppress(FileNotFoundError):
             self.shm.unlink()
+        self._spawn(self.worker.forget(self.shm.name, self.session.id))

@@ -58,11 +58,13 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
         if request is None:
             return
         try:
-            conn.send(
-                frames.render(request)
-                if request.get("kind") == "session_frame"
-                else _serve(request, cases, mpr, caster)
-            )
+            kind = request.get("kind")
+            if kind == "session_frame":
+                conn.send(frames.render(request))
+            elif kind == "forget":
+                conn.send(frames.forget(request["shm"]))
+            else:
+                conn.send(_serve(request, cases, mpr, caster))
         except StereotaxError as exc:
             conn.send({"error": exc.body(), "status": exc.status})
         except Exception as exc:  # the request fails, the worker stays up
@@ -161,12 +163,20 @@ class WorkerClient:
                 self._proc.join()
             self._proc = None
 
+    def restart(self) -> None:
+        """Replace a dead worker process (no-op when it runs)."""
+        with self._thread_lock:
+            self._ensure_running()
+
+    def _ensure_running(self) -> None:
+        if self._conn is None or self._proc is None or not self._proc.is_alive():
+            self.stop()
+            self.restarts += 1
+            self.start()
+
     def _call_blocking(self, request: dict[str, Any]) -> dict[str, Any]:
         with self._thread_lock:
-            if self._conn is None or self._proc is None or not self._proc.is_alive():
-                self.stop()
-                self.restarts += 1
-                self.start()
+            self._ensure_running()
             assert self._conn is not None
             try:
                 self._conn.send(request)
@@ -253,3 +263,21 @@ class WorkerPool:
 
     def release(self, session_id: str) -> None:
         self.assigned.pop(session_id, None)
+
+    async def forget(self, shm_name: str, session_id: str) -> None:
+        """Tell the live workers to unmap a closed session's frame buffer."""
+        for worker in self.workers:
+            if worker.alive():
+                with contextlib.suppress(WorkerUnavailable):
+                    await worker.call({"kind": "forget", "shm": shm_name})
+        self.assigned.pop(session_id, None)  # a frame in flight may have re-assigned it meanwhile
+
+    def revive(self) -> int:
+        """Restart dead workers (blocking: call it from a thread); how many were restarted."""
+        restarted = 0
+        for worker in self.workers:
+            if not worker.alive():
+                with contextlib.suppress(WorkerUnavailable):
+                    worker.restart()
+                    restarted += 1
+        return restarted

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, Header, Request, Response
@@ -17,7 +18,7 @@ router = APIRouter(prefix="/api/v1/sessions", tags=["sessions"])
 
 
 class NewSession(BaseModel):
-    case_id: str = Field(min_length=1, max_length=64)
+    case_id: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")
     client: Literal["workstation", "cardboard"]
     width: int = Field(ge=32, le=8192)
     height: int = Field(ge=32, le=8192)
@@ -63,21 +64,31 @@ async def create(body: NewSession, request: Request, who: Principal = Depends(pr
 async def offer(session_id: str, body: Offer, request: Request, who: Principal = Depends(principal),
                 x_session_secret: str | None = Header(None)) -> dict[str, str]:  # fmt: skip
     """WebRTC signaling: the client's offer in, our answer out. A second offer replaces the first connection and
-    resumes the session's state (reconnect)."""
+    resumes the session's state (reconnect); offers for one session are handled one at a time."""
     store = _store(request)
     session = await store.get(session_id, who)
     store.check_secret(session, x_session_secret)
     streams: dict[str, StreamSession] = request.app.state.streams
-    if (old := streams.pop(session_id, None)) is not None:
-        await old.close()
-    stream = StreamSession(session, store, request.app.state.worker, request.app.state.metrics, request.app.state.cfg)
-    streams[session_id] = stream
-    try:
-        answer = await stream.answer(body.sdp, body.type)
-    except ValueError as exc:
-        await stream.close()
-        streams.pop(session_id, None)
-        raise InvalidRequest("bad_offer", f"the offer could not be answered: {exc}") from exc
+    locks: dict[str, asyncio.Lock] = request.app.state.offer_locks
+    async with locks.setdefault(session_id, asyncio.Lock()):
+        if (old := streams.get(session_id)) is not None:
+            await old.close()  # removes itself from streams
+        session = await store.get(session_id, who)  # the state the old connection last saved
+
+        def closed(stream: StreamSession) -> None:
+            if streams.get(session_id) is stream:
+                del streams[session_id]
+
+        stream = StreamSession(session, store, request.app.state.worker, request.app.state.metrics,
+                               request.app.state.cfg, on_closed=closed)  # fmt: skip
+        streams[session_id] = stream
+        try:
+            answer = await stream.answer(body.sdp, body.type)
+        except Exception as exc:
+            await stream.close()
+            if isinstance(exc, ValueError):
+                raise InvalidRequest("bad_offer", f"the offer could not be answered: {exc}") from exc
+            raise
     return {"sdp": answer.sdp, "type": answer.type}
 
 
@@ -91,9 +102,17 @@ async def get(session_id: str, request: Request, who: Principal = Depends(princi
 
 @router.delete("/{session_id}", status_code=204)
 async def delete(session_id: str, request: Request, who: Principal = Depends(principal)) -> Response:
+    """Close the session's connection and forget its state (also when the state expired while it streamed)."""
     store = _store(request)
-    await store.get(session_id, who)
-    if (stream := request.app.state.streams.pop(session_id, None)) is not None:
+    stream: StreamSession | None = request.app.state.streams.get(session_id)
+    if (
+        stream is not None
+        and (stream.session.owner == who.token_id or who.is_admin)
+        and who.sees(stream.session.case_id)
+    ):
         await stream.close()
+        await store.delete(session_id)
+        return Response(status_code=204)
+    await store.get(session_id, who)
     await store.delete(session_id)
     return Response(status_code=204)
