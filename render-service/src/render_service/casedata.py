@@ -75,8 +75,7 @@ class CaseData:
         """The case's volumes as layers, MR first (grey), then CT (bone, 'hot'), then PET; each at a fitting level.
 
         ``ct_preset`` (ct-brain, ct-subdural, ct-bone) sets every CT's window; ``mr_preset`` (mr-auto) every MR's."""
-        order = {"MR": 0, "OTHER": 1, "CT": 2, "PET": 3}
-        records = sorted(case["volumes"], key=lambda r: (order.get(r["modality"], 9), r["created_at"]))
+        records = self.ordered(case)
         layers, budget = [], self.max_bytes
         for i, rec in enumerate(records):
             cached = self._volume(rec)
@@ -95,6 +94,12 @@ class CaseData:
                 colormap="grey" if base else "hot", opacity=1.0 if base else 0.7, key=(rec["id"], level),
             ))  # fmt: skip
         return layers
+
+    @staticmethod
+    def ordered(case: dict[str, Any]) -> list[dict[str, Any]]:
+        """The case's volume records in layer order: MR first, then other, CT, PET; older first within each."""
+        order = {"MR": 0, "OTHER": 1, "CT": 2, "PET": 3}
+        return sorted(case["volumes"], key=lambda r: (order.get(r["modality"], 9), r["created_at"]))
 
     def contacts(self, case: dict[str, Any], limit: int, time_s: float | None = None, feature: str = "hg_power",
                  strict: bool = True) -> list[Contact]:  # fmt: skip

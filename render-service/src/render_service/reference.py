@@ -265,7 +265,8 @@ def _hit_planes(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArra
 
 
 def _inside(layer: Layer, p: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-    vox = p @ np.linalg.inv(layer.affine)[:3, :3].T + np.linalg.inv(layer.affine)[:3, 3]
+    inv = np.linalg.inv(layer.affine)
+    vox = p @ inv[:3, :3].T + inv[:3, 3]
     inside: npt.NDArray[np.bool_] = np.all((vox >= -0.5) & (vox <= np.array(layer.data.shape[:3]) - 0.5), axis=1)
     return inside
 

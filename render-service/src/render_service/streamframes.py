@@ -66,10 +66,9 @@ class SessionFrames:
         centre = (lo + hi) / 2
         radius = float(np.linalg.norm(hi - lo)) / 2
         layers = self.cases.layers(case, max(float((hi - lo).max()), 1e-3) / max(width, height))
-        for index, layer in enumerate(layers):
+        for index, (layer, rec) in enumerate(zip(layers, self.cases.ordered(case), strict=True)):
             style = controls["layers"].get(str(index), {})
             if "preset" in style:
-                rec = sorted(case["volumes"], key=lambda r: r["created_at"])[0]
                 layer.window = preset_window(style["preset"], rec["stats"].get("percentiles"))
             if "window" in style:
                 layer.window = (float(style["window"][0]), float(style["window"][1]))

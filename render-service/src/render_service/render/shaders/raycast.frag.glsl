@@ -191,9 +191,19 @@ float brick_region(float t, out bool occupied) {
     return until;
 }
 
-// The next sample index on the ray's lattice t = start + n·step at or after the skip target (at least n + 1).
-int next_sample(int n, float start, float target) {
-    return max(n + 1, int(ceil((target - start) / step_mm)));
+// At sample n (at t) of the lattice start + n·step: when no layer can contribute here, move n to just before the
+// first sample past the empty region (the loop's ++n lands on it) and say so; otherwise note how far the current
+// bricks reach, so occupancy is looked up again only there.
+bool skip_empty(inout int n, float start, float t, inout float check_at) {
+    if (t < check_at) return false;
+    bool occupied;
+    float until = brick_region(t, occupied);
+    if (occupied) {
+        check_at = until;
+        return false;
+    }
+    n = max(n + 1, int(ceil((until - start) / step_mm))) - 1;
+    return true;
 }
 
 // First crossing of layer surfaces along [ta, tb]: refined by bisection; returns t or -1, and the layer.
@@ -206,12 +216,7 @@ float first_surface(vec3 o, vec3 d, float ta, float tb, out int layer_hit) {
     for (int n = 0; n < 100000; ++n) {
         float t = ta + float(n) * step_mm;
         if (t > tb) break;
-        if (ESS == 1 && t >= check_at) {  // bricks wholly below every surface cannot hold a crossing
-            bool occupied;
-            float until = brick_region(t, occupied);
-            if (!occupied) { n = next_sample(n, ta, until) - 1; continue; }
-            check_at = until;
-        }
+        if (ESS == 1 && skip_empty(n, ta, t, check_at)) continue;  // no brick below a surface holds a crossing
         for (int i = 0; i < N_LAYERS; ++i) {
             if (i >= n_layers) break;
             if (iso_use[i] == 0) continue;
@@ -342,12 +347,7 @@ void main() {
         for (int n = 0; n < 1000000; ++n) {
             float t = start + float(n) * step_mm;  // on a lattice: skipping changes no sample position
             if (t > t1) break;
-            if (ESS == 1 && MODE == 0 && t >= check_at) {
-                bool occupied;
-                float until = brick_region(t, occupied);
-                if (!occupied) { n = next_sample(n, start, until) - 1; continue; }
-                check_at = until;
-            }
+            if (ESS == 1 && MODE == 0 && skip_empty(n, start, t, check_at)) continue;
             for (int i = 0; i < N_LAYERS; ++i) {
                 if (i >= n_layers) break;
                 bool valid;
