@@ -22,6 +22,7 @@ setup_os() {
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
   done
   command -v python3.11 >/dev/null || missing+=(python3.11)
+  command -v node >/dev/null || missing+=(nodejs npm)  # the clients' tests (node --test)
   if [ ! -x "$VENV/bin/python" ] && ! python3.11 -c 'import ensurepip' 2>/dev/null; then missing+=(python3.11-venv); fi
   [ ${#missing[@]} -eq 0 ] && return
   log "installing OS packages: ${missing[*]}"
@@ -52,12 +53,24 @@ setup_python() {
   echo "$want" >"$stamp"
 }
 
-setup() { setup_os; setup_python; }
+setup_node() {
+  # Test-only packages of the clients (the pages themselves are plain ES modules, no build step).
+  local stamp="clients/node_modules/.stereotax-setup"
+  local want
+  want=$(sha256sum clients/package-lock.json | cut -d' ' -f1)
+  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then return; fi
+  log "installing the clients' test packages (npm ci)"
+  npm ci --prefix clients --no-audit --no-fund --silent
+  echo "$want" >"$stamp"
+}
+
+setup() { setup_os; setup_python; setup_node; }
 
 run_tests() {
   log "ruff check"; "$VENV/bin/ruff" check .
   log "ruff format --check"; "$VENV/bin/ruff" format --check .
   log "mypy"; "$VENV/bin/mypy"
+  log "node --test (clients)"; node --test clients/tests/
   log "pytest"; "$VENV/bin/pytest" "$@"
 }
 
