@@ -12,7 +12,7 @@ from typing import Any, Literal
 
 import anyio
 import httpx
-from fastapi import Depends, FastAPI, Header, Query, Request
+from fastapi import Depends, FastAPI, Query, Request
 from fastapi.responses import Response
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
@@ -23,6 +23,7 @@ from stereotax_proto.auth import Principal, TokenStore
 from stereotax_proto.errors import InvalidRequest
 
 from . import __version__
+from .deps import principal
 from .metrics import Metrics
 from .routers import sessions as sessions_router
 from .sessions import SessionStore
@@ -82,12 +83,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="Stereotax render service", version=__version__, lifespan=lifespan)
     errors.install(app)
-
-    async def principal(
-        request: Request, authorization: str | None = Header(None, include_in_schema=False)
-    ) -> Principal:
-        tokens: TokenStore = request.app.state.tokens
-        return await tokens.authenticate(authorization)
 
     @app.get("/healthz", tags=["ops"])
     async def healthz(request: Request) -> dict[str, Any]:

@@ -76,6 +76,14 @@ class OrbitCamera:
     def focus(self) -> tuple[float, float, float]:
         return self.target
 
+    @classmethod
+    def framing(cls, target: tuple[float, float, float], radius_mm: float, azimuth_deg: float, elevation_deg: float,
+                scale: float = 1.0, fov_y_deg: float = 30.0) -> OrbitCamera:  # fmt: skip
+        """A camera far enough that a sphere of ``radius_mm`` round the target fills the view with 5 % to spare
+        (``scale`` < 1 zooms in)."""
+        distance = scale * 1.05 * radius_mm / math.sin(math.radians(fov_y_deg / 2))
+        return cls(target, azimuth_deg, elevation_deg, distance, fov_y_deg)
+
     def basis(self) -> tuple[Vec, Vec, Vec, Vec]:
         """Eye position, and the screen right, screen up and forward unit vectors (world)."""
         az, el = math.radians(self.azimuth_deg), math.radians(self.elevation_deg)

@@ -87,8 +87,8 @@ class SessionFrames:
             camera = HeadPoseCamera(target, q, tuple(pose.get("position_mm") or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
                                     distance, fov_deg=CARDBOARD_FOV, seq=int(pose["seq"]))  # fmt: skip
         else:
-            distance = controls["distance_scale"] * 1.05 * radius / math.sin(math.radians(15.0))
-            camera = OrbitCamera(target, controls["azimuth_deg"], controls["elevation_deg"], distance, 30.0)  # type: ignore[arg-type]
+            camera = OrbitCamera.framing(target, radius, controls["azimuth_deg"], controls["elevation_deg"],  # type: ignore[arg-type]
+                                         controls["distance_scale"])  # fmt: skip
         # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
         contacts = self.cases.contacts(case, MAX_CONTACTS, controls["time_s"], controls["feature"], strict=False)
         cursor = controls["cursor_mm"] or list(centre)

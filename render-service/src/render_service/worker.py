@@ -96,11 +96,8 @@ def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[s
     for layer in layers:
         style_3d(layer)
     radius = float(np.linalg.norm(hi - lo)) / 2
-    fov = 30.0
     target = (float(centre[0]), float(centre[1]), float(centre[2]))
-    camera = OrbitCamera(
-        target, request["azimuth"], request["elevation"], 1.05 * radius / np.sin(np.radians(fov / 2)), fov
-    )
+    camera = OrbitCamera.framing(target, radius, request["azimuth"], request["elevation"])
     planes = Planes(tuple(float(c) for c in cursor)) if request.get("planes") else None  # type: ignore[arg-type]
     frame = caster.frame(layers, camera, width, height, request["mode"], contacts=contacts, shafts=shafts(contacts),
                          crop=request.get("crop"), planes=planes)  # fmt: skip

@@ -28,7 +28,7 @@ from ..raymodel import (
 from ..scene import Contact, Layer, Shaft
 from . import shaders
 from .shaders import uniform, write_array
-from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, set_layers
+from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, layer_key, set_layers
 
 MODES: tuple[Mode, ...] = ("composite", "mip", "iso")  # raycast.frag.glsl's MODE values
 ESS_MAX_OCCUPIED = 0.5  # empty-space skipping only while every layer has at most this fraction of bricks visible
@@ -100,7 +100,8 @@ class RayCaster(FullscreenPass):
         reference = np.asarray(camera.focus, dtype=np.float64)  # shader coordinates stay small
         visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
         table_ = np.zeros((MAX_LAYERS, 256, 4), np.float32)
-        step_mm = quality.step_fraction * finest_voxel_mm(layers)
+        finest = finest_voxel_mm(layers)
+        step_mm = quality.step_fraction * finest
         for i, layer in enumerate(visible):
             table_[i] = tf3d_table(layer)
         support = table_[:, :, 3].copy()  # where the function is not transparent (for empty-space skipping)
@@ -129,7 +130,6 @@ class RayCaster(FullscreenPass):
                 texels[i], brick_grid[i] = visible[i].data.shape[:3], occ.size
         write_array(self.prog, "texels", texels)
         write_array(self.prog, "bricks", brick_grid)
-        finest = finest_voxel_mm(layers)
         u = lambda name: uniform(self.prog, name, optional=True)  # noqa: E731 - local shorthand
         u("tf3d").value = TF_UNIT
         write_array(self.prog, "occupancy", OCCUPANCY_UNIT + np.arange(MAX_LAYERS, dtype="i4"))
@@ -269,7 +269,7 @@ class RayCaster(FullscreenPass):
     ) -> tuple[moderngl.Texture3D, float]:
         """The layer's brick occupancy under this transfer function (rebuilt only when the function changes), and
         the fraction of its bricks that are occupied."""
-        key = layer.key if layer.key is not None else ("layer", id(layer))
+        key = layer_key(layer)
         if key in self._ranges:
             self._ranges.move_to_end(key)
             ranges = self._ranges[key][1]

@@ -52,6 +52,12 @@ def world_to_texture(layer: Layer, reference: npt.NDArray[np.float64]) -> npt.ND
     return np.asarray(scale @ to_voxel @ shift)
 
 
+def layer_key(layer: Layer) -> Any:
+    """What GPU caches key a layer's data on: its (volume id, level), else the layer object itself (whose cache
+    entry must then keep the layer alive, so the id stays unique)."""
+    return layer.key if layer.key is not None else ("layer", id(layer))
+
+
 class TextureCache:
     """GPU textures of volume levels, shared by the renderers of one context, evicted least recently used
     (and released) beyond a byte budget. Keyed on the layer's (volume id, level), else on the layer itself."""
@@ -62,7 +68,7 @@ class TextureCache:
         self._entries: OrderedDict[Any, tuple[Layer, moderngl.Texture3D, tuple[float, float], int]] = OrderedDict()
 
     def get(self, layer: Layer) -> tuple[moderngl.Texture3D, tuple[float, float]]:
-        key = layer.key if layer.key is not None else ("layer", id(layer))
+        key = layer_key(layer)
         if key in self._entries:
             self._entries.move_to_end(key)
             _, tex, mapping, _ = self._entries[key]

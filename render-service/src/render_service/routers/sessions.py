@@ -11,6 +11,7 @@ from pydantic import BaseModel, Field
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Conflict, InvalidRequest, NotFound
 
+from ..deps import principal
 from ..sessions import SessionStore, check_size
 from ..streaming import StreamSession
 
@@ -27,11 +28,6 @@ class NewSession(BaseModel):
 class Offer(BaseModel):
     sdp: str = Field(min_length=1, max_length=100_000)
     type: Literal["offer"]
-
-
-async def principal(request: Request, authorization: str | None = Header(None, include_in_schema=False)) -> Principal:
-    result: Principal = await request.app.state.tokens.authenticate(authorization)
-    return result
 
 
 def _store(request: Request) -> SessionStore:

@@ -1,0 +1,13 @@
+"""FastAPI dependencies shared by the render service's routes."""
+
+from __future__ import annotations
+
+from fastapi import Header, Request
+
+from stereotax_proto.auth import Principal
+
+
+async def principal(request: Request, authorization: str | None = Header(None, include_in_schema=False)) -> Principal:
+    """The caller, from its bearer token (the token store the case service shares)."""
+    result: Principal = await request.app.state.tokens.authenticate(authorization)
+    return result
