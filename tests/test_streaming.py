@@ -10,7 +10,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from test_snapshot import ADMIN, marker_case, service_stack, services  # noqa: F401 - services is a fixture
+from test_snapshot import ADMIN, add_shaft, marker_case, service_stack, services  # noqa: F401 - services is a fixture
 
 from render_service import refclient
 
@@ -154,6 +154,13 @@ def test_readyz_and_static_clients(services: tuple[str, str]) -> None:
     assert body == {"ready": True, "problems": []}
     page = httpx.get(f"{services[1]}/clients/README.md")
     assert page.status_code == 200 and "clients" in page.text.lower()
+    home = httpx.get(f"{services[1]}/")
+    assert home.status_code == 307 and home.headers["location"] == "/workstation"
+    for name in ("workstation", "cardboard"):
+        r = httpx.get(f"{services[1]}/{name}")
+        assert r.status_code == 200 and f"/clients/{name}/app.js" in r.text
+        assert "default-src 'self'" in r.headers["content-security-policy"]
+        assert httpx.head(f"{services[1]}/{name}").status_code == 200
 
 
 @pytest.fixture(scope="module")
@@ -246,3 +253,62 @@ def test_racing_offers_bad_offers_and_vanished_clients_leave_nothing_behind(
         time.sleep(0.5)
     assert active_sessions(render_url) == 0, "a client that never connected still holds its stream"
     assert httpx.get(f"{api}/{session['session_id']}", headers=auth()).json()["streaming"] is False
+
+
+def test_abandoned_sessions_make_room_but_streaming_ones_count(services: tuple[str, str], tmp_path: Path) -> None:
+    """A token's session limit counts live streams: a new session takes the place of the oldest idle one (a page
+    closed without saying so), and is refused with 409 only while every session of the token is streaming."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    viewer = httpx.post(f"{case_url}/api/v1/tokens", json={"name": "limit", "role": "viewer", "cases": [case_id]},
+                        headers=auth()).json()["token"]  # fmt: skip
+    api = f"{render_url}/api/v1/sessions"
+    body = {"case_id": case_id, "client": "cardboard", "width": 160, "height": 90}
+    limit = 8  # the default STEREOTAX_MAX_SESSIONS_PER_TOKEN
+    made = [httpx.post(api, json=body, headers=auth(viewer)).json()["session_id"] for _ in range(limit)]
+    newest = httpx.post(api, json=body, headers=auth(viewer))
+    assert newest.status_code == 201, newest.text
+    assert httpx.get(f"{api}/{made[0]}", headers=auth(viewer)).status_code == 404, "the oldest idle session made room"
+    assert httpx.get(f"{api}/{made[1]}", headers=auth(viewer)).status_code == 200
+
+    for sid in [*made[1:], newest.json()["session_id"]]:
+        assert httpx.delete(f"{api}/{sid}", headers=auth(viewer)).status_code == 204
+
+    async def all_streaming() -> tuple[int, str]:
+        runs = [asyncio.ensure_future(refclient.run(render_url, viewer, case_id, "cardboard", 160, 90, seconds=6.0))
+                for _ in range(limit)]  # fmt: skip
+        await asyncio.sleep(4.0)
+        async with httpx.AsyncClient() as http:
+            r = await http.post(api, json=body, headers=auth(viewer))
+        reports = await asyncio.gather(*runs)
+        assert all(rep.frames_decoded > 0 for rep in reports), [rep.summary() for rep in reports]
+        return r.status_code, r.text
+
+    status, text = asyncio.run(all_streaming())
+    assert status == 409 and "too_many_sessions" in text, text
+
+
+def test_case_reads_are_forwarded_with_the_callers_own_token(services: tuple[str, str], tmp_path: Path) -> None:
+    """The pages read cases through the render service's origin; the case service still decides who sees what."""
+    case_url, render_url = services
+    mine, other = marker_case(case_url, tmp_path), marker_case(case_url, tmp_path)
+    add_shaft(case_url, mine, tmp_path, burst=True)
+    viewer = httpx.post(f"{case_url}/api/v1/tokens", json={"name": "fwd", "role": "viewer", "cases": [mine]},
+                        headers=auth()).json()["token"]  # fmt: skip
+    listed = httpx.get(f"{render_url}/api/v1/cases", headers=auth(viewer))
+    assert listed.status_code == 200 and [c["id"] for c in listed.json()] == [mine]
+    record = httpx.get(f"{render_url}/api/v1/cases/{mine}", headers=auth(viewer)).json()
+    assert record == httpx.get(f"{case_url}/api/v1/cases/{mine}", headers=auth(viewer)).json()
+    rec = record["ieeg"][0]["id"]
+    features = httpx.get(f"{render_url}/api/v1/cases/{mine}/ieeg/{rec}/features",
+                         params={"feature": "hg_power", "max_points": 20}, headers=auth(viewer))  # fmt: skip
+    assert features.status_code == 200 and len(features.json()["values"][0]) == 20
+    sig = httpx.get(f"{render_url}/api/v1/cases/{mine}/ieeg/{rec}/signal", params={"channels": "LA1", "t0": 0, "t1": 1},
+                    headers=auth(viewer))  # fmt: skip
+    assert sig.status_code == 200 and sig.json()["channels"] == ["LA1"]
+    bad = httpx.get(f"{render_url}/api/v1/cases/{mine}/ieeg/{rec}/signal", params={"channels": "NOPE"},
+                    headers=auth(viewer))  # fmt: skip
+    assert bad.status_code == 400 and bad.json()["detail"]["code"] == "unknown_channel"
+    assert httpx.get(f"{render_url}/api/v1/cases/{other}", headers=auth(viewer)).status_code in (403, 404)
+    assert httpx.get(f"{render_url}/api/v1/cases").status_code == 401
+    assert httpx.get(f"{render_url}/api/v1/cases", headers=auth("wrong-token")).status_code == 401

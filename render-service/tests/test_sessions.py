@@ -110,7 +110,7 @@ def test_store_keeps_state_with_a_ttl_and_only_for_its_owner(redis_url: str) -> 
         for wrong in (None, "", secret + "x"):
             with pytest.raises(Forbidden):
                 store.check_secret(again, wrong)
-        assert await store.count_for(alice) == 1 and await store.count_for(bob) == 0
+        assert await store.owned_by(alice) == [(session.created_at, session.id)] and await store.owned_by(bob) == []
         await store.delete(session.id)
         with pytest.raises(NotFound):
             await store.get(session.id, alice)

@@ -116,6 +116,9 @@ def run_demo(port: int, once: bool) -> int:
                 console.print(
                     f"    curl -H 'Authorization: Bearer {token}' -o snap.png '{render_url}/api/v1/cases/{full['id']}/snapshot.png?{q}'"
                 )
+            console.print(f"  [bold]workstation viewer:[/] {render_url}/workstation?case={full['id']}#token={token}")
+            console.print(f"  [bold]Cardboard viewer:[/] {render_url}/cardboard?case={full['id']}#token={token} "
+                          "(phones need https for motion sensors: see deploy/)")  # fmt: skip
         console.print(f"  admin token (dev mode): {env['STEREOTAX_ADMIN_TOKEN']}")
         console.print(
             f"  try: curl -H 'Authorization: Bearer {env['STEREOTAX_ADMIN_TOKEN']}' {url}/api/v1/cases/{full['id']}"

@@ -66,3 +66,9 @@ class Conflict(StereotaxError, RuntimeError):
     """The request conflicts with the current state (e.g. the case was deleted meanwhile)."""
 
     status = 409
+
+
+class UpstreamUnavailable(StereotaxError, ConnectionError):
+    """Another Stereotax service this request needs did not answer."""
+
+    status = 502

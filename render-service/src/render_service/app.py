@@ -13,18 +13,19 @@ from typing import Any, Literal
 import anyio
 import httpx
 from fastapi import Depends, FastAPI, Query, Request
-from fastapi.responses import Response
+from fastapi.responses import FileResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from redis.asyncio import Redis
 
 from stereotax_proto import http as errors
 from stereotax_proto.auth import Principal, TokenStore
-from stereotax_proto.errors import InvalidRequest
+from stereotax_proto.errors import InvalidRequest, NotFound
 
 from . import __version__
 from .deps import principal
 from .metrics import Metrics
+from .routers import cases as cases_router
 from .routers import sessions as sessions_router
 from .sessions import SessionStore
 from .settings import Settings
@@ -62,6 +63,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         if cfg.clients_dir.is_dir():
             app.mount("/clients", StaticFiles(directory=cfg.clients_dir, html=True), name="clients")
+            app.state.pages = {name: cfg.clients_dir / f"{name}.html" for name in PAGES}
 
         async def supervise() -> None:
             """Restart dead render workers: streams avoid them, so nothing else would."""
@@ -110,6 +112,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)
 
     app.include_router(sessions_router.router)
+
+    @app.get("/", include_in_schema=False)
+    async def home() -> RedirectResponse:
+        return RedirectResponse("/workstation")
+
+    async def page(request: Request) -> Response:
+        """A client page; its scripts and styles come from /clients/ on this origin only."""
+        path = getattr(request.app.state, "pages", {}).get(request.url.path.strip("/"))
+        if path is None or not path.is_file():
+            raise NotFound("no_clients", "the client pages are not installed (STEREOTAX_CLIENTS_DIR)")
+        return FileResponse(path, media_type="text/html", headers=PAGE_HEADERS)
+
+    for name in PAGES:
+        app.add_api_route(f"/{name}", page, methods=["GET", "HEAD"], include_in_schema=False, response_class=Response)
+    app.include_router(cases_router.router)
 
     @app.get("/api/v1/cases/{case_id}/snapshot.png", tags=["snapshot"], response_class=Response)
     async def snapshot(
@@ -182,6 +199,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return Response(content=answer["png"], media_type="image/png", headers=headers)
 
     return app
+
+
+PAGES = ("workstation", "cardboard")
+# The pages load only their own scripts; video arrives over WebRTC (no media URL), images are drawn locally.
+PAGE_HEADERS = {
+    "Content-Security-Policy": "default-src 'self'; img-src 'self' data: blob:; media-src 'self' blob:; "
+    "connect-src 'self'; object-src 'none'; base-uri 'none'; frame-ancestors 'none'",
+    "Cache-Control": "no-cache",
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+}
 
 
 def _vector(name: str, text: str) -> list[float]:

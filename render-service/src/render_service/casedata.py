@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -12,7 +13,7 @@ import numpy as np
 
 from stereotax_proto.errors import InvalidRequest, NotFound, StereotaxError
 
-from .scene import Contact, Layer, grid_corners, preset_window, with_values
+from .scene import PRESETS, Contact, Layer, grid_corners, preset_window, with_values
 
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)
@@ -84,7 +85,7 @@ class CaseData:
             budget -= data.nbytes
             info = cached.manifest["levels"][level]
             base = i == 0
-            window = self._window(rec, base)
+            window = self.default_window(rec, base)
             preset = ct_preset if rec["modality"] == "CT" else mr_preset if rec["modality"] == "MR" else None
             if preset is not None:
                 window = preset_window(preset, rec["stats"].get("percentiles"))
@@ -100,6 +101,23 @@ class CaseData:
         """The case's volume records in layer order: MR first, then other, CT, PET; older first within each."""
         order = {"MR": 0, "OTHER": 1, "CT": 2, "PET": 3}
         return sorted(case["volumes"], key=lambda r: (order.get(r["modality"], 9), r["created_at"]))
+
+    @classmethod
+    def layer_list(cls, case: dict[str, Any]) -> list[dict[str, Any]]:
+        """The layers a session's ``layer`` controls index, as clients show them: volume, modality, default look."""
+        out = []
+        for i, rec in enumerate(cls.ordered(case)):
+            names = [*PRESETS] if rec["modality"] == "CT" else ["mr-auto"] if rec["modality"] == "MR" else []
+            percentiles = rec["stats"].get("percentiles")
+            presets = {}
+            for name in names:  # the preset's numbers, so a window drag starts where the preset left it
+                with contextlib.suppress(ValueError):
+                    presets[name] = list(preset_window(name, percentiles))
+            out.append({"index": i, "volume_id": rec["id"], "label": rec.get("label") or rec["modality"],
+                        "modality": rec["modality"], "window": list(cls.default_window(rec, i == 0)),
+                        "opacity": 1.0 if i == 0 else 0.7, "colormap": "grey" if i == 0 else "hot",
+                        "presets": presets})  # fmt: skip
+        return out
 
     def contacts(self, case: dict[str, Any], limit: int, time_s: float | None = None, feature: str = "hg_power",
                  strict: bool = True) -> list[Contact]:  # fmt: skip
@@ -178,7 +196,8 @@ class CaseData:
         return data
 
     @staticmethod
-    def _window(rec: dict[str, Any], base: bool) -> tuple[float, float]:
+    def default_window(rec: dict[str, Any], base: bool) -> tuple[float, float]:
+        """A layer's window (centre, width) before any control changes it."""
         if rec["modality"] == "CT":
             return CT_BRAIN if base else CT_BONE_OVERLAY
         w = rec["stats"].get("window") or {"center": 0.5, "width": 1.0}

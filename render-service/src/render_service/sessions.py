@@ -142,14 +142,14 @@ class SessionStore:
     async def delete(self, session_id: str) -> None:
         await self.redis.delete(self._key(session_id))
 
-    async def count_for(self, who: Principal) -> int:
-        """Live sessions created with this principal's token."""
-        n = 0
+    async def owned_by(self, who: Principal) -> list[tuple[float, str]]:
+        """(created_at, id) of the sessions created with this principal's token, oldest first."""
+        out = []
         async for key in self.redis.scan_iter(match=self._key("*"), count=500):
             raw = await self.redis.get(key)
-            if raw is not None and json.loads(raw).get("owner") == who.token_id:
-                n += 1
-        return n
+            if raw is not None and (body := json.loads(raw)).get("owner") == who.token_id:
+                out.append((float(body["created_at"]), str(body["id"])))
+        return sorted(out)
 
 
 def check_size(client: Client, width: int, height: int, max_pixels: int) -> None:

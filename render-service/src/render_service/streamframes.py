@@ -119,7 +119,9 @@ class SessionFrames:
                 img, plane = self.mpr.render(layers, view, cursor, pw, ph, controls["convention"], contacts=contacts,
                                              crosshair=True)  # fmt: skip
                 out[y : y + ph, x : x + pw] = img
+                # Where each pixel lies, so a click sets the cursor and hovering finds a contact in the client.
                 views.append({"view": view, "x": x, "y": y, "width": pw, "height": ph, "edge_labels": plane.labels,
-                              "mm_per_pixel": plane.mm_per_pixel})  # fmt: skip
+                              "mm_per_pixel": plane.mm_per_pixel, "top_left_mm": plane.origin.tolist(),
+                              "right_mm": plane.dx.tolist(), "up_mm": plane.dy.tolist()})  # fmt: skip
             render_ms += (time.perf_counter() - started) * 1000.0
         return {"render_ms": render_ms, "views": views, "pose": pose, "ess": frame.extra.get("ess", False)}

@@ -36,6 +36,13 @@ POSE_RATE_LIMIT = 240  # poses per second per session (a 60 Hz client sends 60)
 CONTROL_RATE_LIMIT = 50  # control messages per second per session
 
 
+def _same_pose(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Equal orientation and position (to 1e-9): rendering it again would give the same frame."""
+    same = all(abs(x - y) < 1e-9 for x, y in zip(a["orientation"], b["orientation"], strict=True))
+    pa, pb = a.get("position_mm") or (0.0, 0.0, 0.0), b.get("position_mm") or (0.0, 0.0, 0.0)
+    return same and all(abs(x - y) < 1e-9 for x, y in zip(pa, pb, strict=True))
+
+
 def now_ms() -> float:
     return time.time() * 1000.0
 
@@ -223,9 +230,12 @@ class StreamSession:
         if sum(v * v for v in q) < 1e-6:
             self.metrics.bad_messages.labels("pose").inc()
             return  # no rotation at all: not a head pose
-        if self.pose is None or pose["seq"] > self.pose["seq"]:  # unordered channel: never go back in time
-            self.pose, self.pose_received_ms = pose, now_ms()
-            self.changed.set()
+        if self.pose is not None and pose["seq"] <= self.pose["seq"]:
+            return  # unordered channel: never go back in time
+        if self.pose is not None and _same_pose(pose, self.pose):
+            return  # a still head (clients send every animation frame): no new frame, and latency counts from the first
+        self.pose, self.pose_received_ms = pose, now_ms()
+        self.changed.set()
 
     async def _on_control(self, data: str | bytes) -> None:
         channel = self.control_channel
@@ -354,7 +364,7 @@ class StreamSession:
                 "pose_t_ms": pose["t_ms"] if pose else 0.0, "orientation": (pose or {}).get("orientation", [1, 0, 0, 0]),
                 "received_ms": received, "rendered_ms": rendered, "sent_ms": sent, "render_ms": answer["render_ms"],
                 "encode_ms": encode_ms, "width": s.width, "height": s.height, "scale": scale, "keyframe": keyframe,
-                "time_s": controls.get("time_s"), "views": answer["views"]}  # fmt: skip
+                "time_s": controls.get("time_s"), "views": answer["views"], "pts": pts, "ack": s.ack}  # fmt: skip
         self.frame_no += 1
         if self.pose_channel is not None:
             self._send(self.pose_channel, meta)

@@ -11,6 +11,7 @@ from pydantic import BaseModel, Field
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Conflict, InvalidRequest, NotFound
 
+from ..casedata import CaseData
 from ..deps import principal
 from ..sessions import SessionStore, check_size
 from ..streaming import StreamSession
@@ -44,16 +45,28 @@ async def create(body: NewSession, request: Request, who: Principal = Depends(pr
     r = await request.app.state.case_http.get(f"/api/v1/cases/{body.case_id}")
     if r.status_code == 404:
         raise NotFound("case_not_found", f"no case {body.case_id!r}")
-    if r.status_code != 200 or not r.json().get("volumes"):
+    case = r.json() if r.status_code == 200 else {}
+    if not case.get("volumes"):
         raise InvalidRequest("case_not_renderable", f"case {body.case_id!r} has no volumes to stream")
     store = _store(request)
-    if await store.count_for(who) >= cfg.max_sessions_per_token:
+    owned = await store.owned_by(who)
+    streams: dict[str, StreamSession] = request.app.state.streams
+    idle = [sid for _, sid in owned if sid not in streams or streams[sid].closed]
+    # A page closed without saying so (a crash, a phone put away) leaves its session behind: the oldest idle ones
+    # make room rather than locking the user out until they expire. Streaming sessions are never taken.
+    held = len(owned)
+    while held >= cfg.max_sessions_per_token and idle:
+        await store.delete(idle.pop(0))
+        held -= 1
+    if held >= cfg.max_sessions_per_token:
         raise Conflict(
-            "too_many_sessions", f"this token already holds {cfg.max_sessions_per_token} sessions; close one"
+            "too_many_sessions",
+            f"this token already streams {cfg.max_sessions_per_token} sessions (STEREOTAX_MAX_SESSIONS_PER_TOKEN); "
+            "close one",
         )
     session, secret = await store.create(who, body.case_id, body.client, body.width, body.height)
     return session.public() | {"session_id": session.id, "secret": secret, "ice_servers": cfg.ice_servers,
-                               "expires_in_s": cfg.session_ttl_s}  # fmt: skip
+                               "expires_in_s": cfg.session_ttl_s, "layers": CaseData.layer_list(case)}  # fmt: skip
 
 
 @router.post("/{session_id}/offer")

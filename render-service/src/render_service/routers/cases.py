@@ -1,0 +1,48 @@
+"""The case service's read routes the client pages need, forwarded with the caller's own token.
+
+The pages are served by the render service and call one origin. Behind the deployment's TLS proxy these paths go
+to the case service directly; forwarding them here keeps the pages working without it (development, tests). The
+case service decides access: the caller's bearer token is passed on, never the render service's own."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Request, Response
+
+from stereotax_proto.auth import Principal
+from stereotax_proto.errors import UpstreamUnavailable
+
+from ..deps import principal
+
+router = APIRouter(prefix="/api/v1/cases", tags=["cases (forwarded)"])
+PASSED_HEADERS = ("content-type", "etag", "cache-control")
+
+
+async def _forward(request: Request, path: str) -> Response:
+    http = request.app.state.case_http
+    try:
+        r = await http.get(path, params=request.query_params,
+                           headers={"Authorization": request.headers.get("authorization", "")})  # fmt: skip
+    except Exception as exc:  # connection refused, timeout: the pages say the case service is unreachable
+        raise UpstreamUnavailable("case_service_unavailable", f"the case service did not answer: {exc}") from exc
+    headers = {k: r.headers[k] for k in PASSED_HEADERS if k in r.headers}
+    return Response(r.content, status_code=r.status_code, headers=headers)
+
+
+@router.get("")
+async def list_cases(request: Request, _: Principal = Depends(principal)) -> Response:
+    return await _forward(request, "/api/v1/cases")
+
+
+@router.get("/{case_id}")
+async def get_case(case_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
+    return await _forward(request, f"/api/v1/cases/{case_id}")
+
+
+@router.get("/{case_id}/ieeg/{ieeg_id}/features")
+async def get_features(case_id: str, ieeg_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
+    return await _forward(request, f"/api/v1/cases/{case_id}/ieeg/{ieeg_id}/features")
+
+
+@router.get("/{case_id}/ieeg/{ieeg_id}/signal")
+async def get_signal(case_id: str, ieeg_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
+    return await _forward(request, f"/api/v1/cases/{case_id}/ieeg/{ieeg_id}/signal")
