@@ -1,0 +1,212 @@
+// The Cardboard viewer: head orientation from the phone's motion sensors goes to the render service every animation
+// frame; the latest stereo frame is reprojected to the head pose of now and pre-distorted for the lenses, so turning
+// the head feels immediate even when the network and the server add 50–100 ms. One tap opens a ring menu.
+import { Api, ApiError, saveToken, takeToken } from "../shared/api.js";
+import { caseExtent, centre } from "../shared/geometry.js";
+import { axisAngle, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
+import { StreamClient } from "../shared/stream.js";
+import { Display, relative } from "./display.js";
+
+const $ = (id) => document.getElementById(id);
+const params = new URLSearchParams(location.search);
+const TAP_PX = 10;
+const ITEMS = [
+  { id: "layer", label: "layer", at: [0, 0.2] },
+  { id: "play", label: "play", at: [0.2, 0] },
+  { id: "crop", label: "crop", at: [0, -0.2] },
+  { id: "recenter", label: "centre", at: [-0.2, 0] },
+];
+
+const ui = {
+  api: null, caseRecord: null, stream: null, display: null, sensor: null,
+  drag: { yaw: 0, pitch: 0 }, shown: null, menu: null, highlighted: null, layerMode: 0, playing: false,
+  cropped: false, latency: [], displayed: [], poses: 0,
+};
+window.stereotax = ui; // for the browser tests and for support
+
+function status(text) {
+  $("start-status").textContent = text;
+}
+
+async function boot() {
+  const token = takeToken();
+  if (!token) return askToken("");
+  ui.api = new Api(token);
+  let cases;
+  try {
+    cases = await ui.api.get("/api/v1/cases");
+  } catch (exc) {
+    if (exc instanceof ApiError && exc.status === 401) return askToken("That token was not accepted.");
+    return status(`The case list could not be read: ${exc.message}`);
+  }
+  const picker = $("case-picker");
+  picker.innerHTML = "";
+  for (const c of cases) picker.add(new Option(c.label, c.id));
+  if (!cases.length) return status("No cases yet: import a study first.");
+  const wanted = params.get("case");
+  picker.value = cases.some((c) => c.id === wanted) ? wanted : cases[0].id;
+  $("enter").disabled = false;
+  $("enter").onclick = () => enter(picker.value);
+  if (!window.isSecureContext) status("This page is not secure (http): phones give motion sensors only to https pages. Drag to look.");
+}
+
+function askToken(message) {
+  $("login").hidden = false;
+  $("login-error").textContent = message;
+  $("login").onsubmit = (e) => {
+    e.preventDefault();
+    saveToken($("token").value.trim());
+    $("login").hidden = true;
+    boot();
+  };
+}
+
+async function enter(caseId) {
+  $("enter").disabled = true;
+  // iOS asks for motion-sensor permission, and only from a tap.
+  if (typeof DeviceOrientationEvent !== "undefined" && typeof DeviceOrientationEvent.requestPermission === "function") {
+    try {
+      if ((await DeviceOrientationEvent.requestPermission()) !== "granted") status("Motion sensors were refused: drag to look.");
+    } catch {
+      status("Motion sensors are not available: drag to look.");
+    }
+  }
+  if (params.get("fullscreen") !== "0") {
+    await document.documentElement.requestFullscreen?.().catch(() => {});
+    await screen.orientation?.lock?.("landscape").catch(() => {});
+  }
+  try {
+    ui.caseRecord = await ui.api.get(`/api/v1/cases/${caseId}`);
+    ui.extent = caseExtent(ui.caseRecord);
+  } catch (exc) {
+    $("enter").disabled = false;
+    return status(`The case could not be opened: ${exc.message}`);
+  }
+  $("start").hidden = true;
+  $("display").hidden = false;
+  $("hud").hidden = false;
+  ui.display = await Display.create($("display"), $("video"));
+  if (params.get("distortion") === "0") ui.display.distort = false;
+  if (params.get("screen_mm")) ui.display.screenMm = Number(params.get("screen_mm"));
+  const [w, h] = (params.get("size") ?? "1280x640").split("x").map(Number);
+  const even = (v) => Math.max(32, Math.floor(v / 2) * 2);
+  ui.stream = new StreamClient(ui.api, { caseId, client: "cardboard", width: even(w), height: even(h), video: $("video") });
+  ui.stream.addEventListener("status", (e) => { ui.state = e.detail; });
+  ui.stream.addEventListener("frame", (e) => { if (!ui.shown) ui.shown = e.detail; });
+  ui.stream.addEventListener("displayed", (e) => {
+    const { meta, latencyMs } = e.detail;
+    if (meta) ui.shown = meta;
+    const now = performance.now();
+    ui.displayed.push(now);
+    while (ui.displayed[0] < now - 1000) ui.displayed.shift();
+    if (latencyMs !== null) {
+      ui.latency.push(latencyMs);
+      if (ui.latency.length > 600) ui.latency.shift();
+    }
+  });
+  try {
+    await ui.stream.start();
+  } catch (exc) {
+    $("hud").textContent = `The stream could not start: ${exc.message}`;
+    return;
+  }
+  requestAnimationFrame(loop);
+}
+
+/** The head orientation now: the sensors' once they have spoken (a still phone may fall silent), else drag to look. */
+function head() {
+  if (ui.sensor) return ui.sensor;
+  return multiply(axisAngle([0, 1, 0], ui.drag.yaw), axisAngle([1, 0, 0], ui.drag.pitch));
+}
+
+function loop() {
+  const q = head();
+  if (ui.stream.pose(q)) ui.poses += 1;
+  if (ui.menu) {
+    // Where the reticle points, in the plane of the menu.
+    const d = rotate(relative(ui.menu.rotation, q), [0, 0, -1]);
+    const p = d[2] < 0 ? [d[0] / -d[2], d[1] / -d[2]] : [9, 9];
+    const near = ITEMS.find((it) => Math.hypot(it.at[0] - p[0], it.at[1] - p[1]) < 0.08)?.id ?? null;
+    if (near !== ui.highlighted) {
+      ui.highlighted = near;
+      ui.display.drawMenu(ITEMS, near);
+    }
+  }
+  ui.display.draw(q, ui.shown, ui.menu);
+  hud();
+  requestAnimationFrame(loop);
+}
+
+function hud() {
+  const s = ui.state ?? { state: "connecting" };
+  const sorted = [...ui.latency.slice(-60)].sort((a, b) => a - b);
+  const p50 = sorted.length ? Math.round(sorted[Math.floor(sorted.length / 2)]) : null;
+  const text = s.state === "streaming"
+    ? `${ui.displayed.length} fps${p50 !== null ? ` · ${p50} ms` : ""}${ui.menu ? " · look at an item, tap" : ""}`
+    : s.message || s.state;
+  if ($("hud").textContent !== text) $("hud").textContent = text;
+}
+
+function choose(id) {
+  const L = ui.stream.controls ?? {};
+  if (id === "recenter") {
+    ui.stream.control({ op: "recenter" });
+    ui.drag = { yaw: 0, pitch: 0 };
+  } else if (id === "play") {
+    ui.playing = !L.playing;
+    ui.stream.control({ op: "time", t_s: ui.shown?.time_s ?? L.time_s ?? 0, playing: ui.playing });
+  } else if (id === "crop") {
+    ui.cropped = !L.crop_mm;
+    const [lo, hi] = ui.extent;
+    const c = centre(ui.extent);
+    // The half of the head nearer the viewer is cut away (the front half when looking from the front).
+    ui.stream.control({ op: "crop", box_mm: ui.cropped ? [lo[0], lo[1], lo[2], hi[0], c[1], hi[2]] : null });
+  } else if (id === "layer") {
+    const n = (ui.stream.session?.layers ?? []).length;
+    ui.layerMode = (ui.layerMode + 1) % (n + 1); // all layers, then each one alone
+    for (let i = 0; i < n; i++) ui.stream.control({ op: "layer", index: i, visible: ui.layerMode === 0 || ui.layerMode === i + 1 });
+  }
+}
+
+function tap() {
+  if (!ui.menu) {
+    ui.menu = { rotation: head() };
+    ui.highlighted = null;
+    ui.display.drawMenu(ITEMS, null);
+    return;
+  }
+  const id = ui.highlighted;
+  ui.menu = null;
+  if (id) choose(id);
+}
+
+window.addEventListener("deviceorientation", (e) => {
+  if (e.alpha === null || e.beta === null || e.gamma === null) return;
+  const angle = screen.orientation?.angle ?? window.orientation ?? 0;
+  ui.sensor = fromDeviceOrientation(e.alpha, e.beta, e.gamma, angle);
+});
+
+const canvas = $("display");
+let press = null;
+canvas.addEventListener("pointerdown", (e) => {
+  canvas.setPointerCapture(e.pointerId);
+  press = { x: e.clientX, y: e.clientY, yaw: ui.drag.yaw, pitch: ui.drag.pitch, moved: false };
+});
+canvas.addEventListener("pointermove", (e) => {
+  if (!press) return;
+  const dx = e.clientX - press.x;
+  const dy = e.clientY - press.y;
+  if (Math.hypot(dx, dy) > TAP_PX) press.moved = true;
+  // Drag the scene: moving the pointer right turns the head left, as dragging a photo sphere.
+  const perPx = 1.2 / (canvas.clientWidth / 2);
+  ui.drag = { yaw: press.yaw + dx * perPx, pitch: Math.max(-1.5, Math.min(1.5, press.pitch + dy * perPx)) };
+});
+canvas.addEventListener("pointerup", () => {
+  if (press && !press.moved) tap();
+  press = null;
+});
+document.addEventListener("keydown", (e) => {
+  if (e.key === " " || e.key === "Enter") tap();
+});
+window.addEventListener("pagehide", () => ui.stream?.stop());
+boot();

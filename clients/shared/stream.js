@@ -1,0 +1,222 @@
+// One streaming session in the browser: create it, connect over WebRTC (one receive-only video track and the
+// 'pose' and 'control' data channels, as proto/ describes), reconnect when the connection drops, and tell which
+// frame message belongs to the frame on screen. Events: 'status', 'state', 'error', 'frame' (a frame message),
+// 'displayed' ({meta, displayedAt, latencyMs, controlLatencyMs}).
+import { ApiError } from "./api.js";
+import { FrameMatcher } from "./framematch.js";
+
+const GATHER_TIMEOUT_MS = 3000; // the service answers once, without trickle ICE: wait for our candidates
+const CANDIDATES_QUIET_MS = 300;
+const CONTROL_INTERVAL_MS = 40; // coalesced controls: at most 25 sends a second (the service allows 50)
+const RECONNECT_MS = [500, 1000, 2000, 4000, 8000];
+
+export class StreamClient extends EventTarget {
+  constructor(api, { caseId, client, width, height, video }) {
+    super();
+    Object.assign(this, { api, caseId, client, width, height, video });
+    this.session = null;
+    this.pc = null;
+    this.matcher = new FrameMatcher();
+    this.controlSeq = 0;
+    this.poseSeq = 0;
+    this.pending = new Map(); // coalescing key → control fields, sent on the next tick
+    this.controlSentAt = new Map(); // seq → performance.now() at sending
+    this.stopped = false;
+    this.attempt = 0;
+    this.lastDisplayedAck = -1;
+    this.timer = setInterval(() => this.flush(), CONTROL_INTERVAL_MS);
+  }
+
+  status(state, message = "") {
+    this.state = state;
+    this.dispatchEvent(new CustomEvent("status", { detail: { state, message } }));
+  }
+
+  /** Create the session (unless resuming one) and connect. */
+  async start(session = null) {
+    this.session = session ?? (await this.api.call("POST", "/api/v1/sessions", {
+      case_id: this.caseId, client: this.client, width: this.width, height: this.height,
+    }));
+    await this.connect();
+    return this.session;
+  }
+
+  async connect() {
+    this.status("connecting", "connecting the video stream…");
+    this.closePeer();
+    this.matcher.reset();
+    const pc = new RTCPeerConnection({ iceServers: this.session.ice_servers ?? [] });
+    this.pc = pc;
+    pc.addTransceiver("video", { direction: "recvonly" });
+    this.poseChannel = pc.createDataChannel("pose", { ordered: false, maxRetransmits: 0 });
+    this.controlChannel = pc.createDataChannel("control");
+    this.poseChannel.onmessage = (e) => this.onFrameMessage(e.data);
+    this.controlChannel.onmessage = (e) => this.onControlMessage(e.data);
+    this.controlChannel.onopen = () => this.flush();
+    // The service closed this connection (restarted, or the session was taken over): connect again.
+    this.controlChannel.onclose = () => pc === this.pc && this.reconnectSoon("the stream was closed by the service");
+    pc.ontrack = (e) => {
+      this.video.srcObject = e.streams[0] ?? new MediaStream([e.track]);
+      this.video.play().catch(() => {});
+      this.watchFrames();
+    };
+    pc.onconnectionstatechange = () => {
+      if (pc !== this.pc) return;
+      if (pc.connectionState === "connected") {
+        this.attempt = 0;
+        this.status("streaming", "");
+      } else if (pc.connectionState === "failed" || pc.connectionState === "disconnected") {
+        this.reconnectSoon(`the stream dropped (${pc.connectionState})`);
+      }
+    };
+    await pc.setLocalDescription(await pc.createOffer());
+    await new Promise((resolve) => {
+      if (pc.iceGatheringState === "complete") return resolve();
+      pc.addEventListener("icegatheringstatechange", () => pc.iceGatheringState === "complete" && resolve());
+      // Host candidates come at once; 'complete' can lag by seconds. Go on once candidates stop coming.
+      let quiet = null;
+      pc.addEventListener("icecandidate", () => {
+        clearTimeout(quiet);
+        quiet = setTimeout(resolve, CANDIDATES_QUIET_MS);
+      });
+      setTimeout(resolve, GATHER_TIMEOUT_MS);
+    });
+    let answer;
+    try {
+      answer = await this.api.call("POST", `/api/v1/sessions/${this.session.session_id}/offer`,
+        { sdp: pc.localDescription.sdp, type: "offer" }, { "X-Session-Secret": this.session.secret });
+    } catch (exc) {
+      if (exc instanceof ApiError && exc.status === 404 && !this.stopped) {
+        this.session = null; // expired: a new session (the view starts afresh)
+        return this.start();
+      }
+      throw exc;
+    }
+    if (pc !== this.pc) return;
+    await pc.setRemoteDescription(answer);
+  }
+
+  reconnectSoon(why) {
+    if (this.stopped || this.reconnecting) return;
+    const delay = RECONNECT_MS[Math.min(this.attempt, RECONNECT_MS.length - 1)];
+    this.attempt += 1;
+    this.reconnecting = true;
+    this.status("reconnecting", `${why}; reconnecting in ${(delay / 1000).toFixed(1)} s…`);
+    setTimeout(async () => {
+      this.reconnecting = false;
+      if (this.stopped) return;
+      try {
+        await this.connect();
+      } catch (exc) {
+        if (exc instanceof ApiError && (exc.status === 401 || exc.status === 403)) {
+          this.status("failed", exc.message);
+          return;
+        }
+        this.reconnectSoon(exc.message);
+      }
+    }, delay);
+  }
+
+  onFrameMessage(data) {
+    let meta;
+    try {
+      meta = JSON.parse(data);
+    } catch {
+      return;
+    }
+    if (meta.type !== "frame") return;
+    this.matcher.add(meta);
+    this.lastMeta = meta;
+    this.dispatchEvent(new CustomEvent("frame", { detail: meta }));
+  }
+
+  onControlMessage(data) {
+    let message;
+    try {
+      message = JSON.parse(data);
+    } catch {
+      return;
+    }
+    if (message.type === "state") {
+      this.controls = message.controls;
+      this.dispatchEvent(new CustomEvent("state", { detail: message }));
+    } else if (message.type === "error") {
+      this.dispatchEvent(new CustomEvent("error", { detail: message }));
+    }
+  }
+
+  /** Follow the frames the video element presents, matched to their frame messages. */
+  watchFrames() {
+    const video = this.video;
+    if (this.watching || !("requestVideoFrameCallback" in video)) return;
+    this.watching = true;
+    const onFrame = (now, md) => {
+      const meta = this.matcher.match(md.rtpTimestamp);
+      // The callback runs as the frame is handed to the compositor. Chromium's expectedDisplayTime for WebRTC video
+      // can lie before the frame even arrived (seen headless), so the callback time is the displayed time.
+      const displayedAt = now;
+      let latencyMs = null;
+      let controlLatencyMs = null;
+      if (meta) {
+        if (meta.pose_seq >= 0 && meta.pose_t_ms > 0) latencyMs = displayedAt - meta.pose_t_ms;
+        if (meta.ack > this.lastDisplayedAck) {
+          const sent = this.controlSentAt.get(meta.ack);
+          if (sent !== undefined) controlLatencyMs = displayedAt - sent;
+          this.lastDisplayedAck = meta.ack;
+        }
+      }
+      this.dispatchEvent(new CustomEvent("displayed", { detail: { meta, displayedAt, latencyMs, controlLatencyMs, md } }));
+      video.requestVideoFrameCallback(onFrame);
+    };
+    video.requestVideoFrameCallback(onFrame);
+  }
+
+  /**
+   * Change the view. Controls with the same key (default: the op, plus the layer index) are coalesced: a drag
+   * sends its latest value at most every 40 ms. Returns nothing; the 'state' event says what was applied.
+   */
+  control(fields, key = fields.op + (fields.index ?? "")) {
+    this.pending.set(key, { ...(this.pending.get(key) ?? {}), ...fields });
+  }
+
+  flush() {
+    if (!this.pending.size || this.controlChannel?.readyState !== "open") return;
+    for (const fields of this.pending.values()) {
+      const seq = this.controlSeq++;
+      this.controlSentAt.set(seq, performance.now());
+      if (this.controlSentAt.size > 500) this.controlSentAt.delete(this.controlSentAt.keys().next().value);
+      this.controlChannel.send(JSON.stringify({ type: "control", seq, ...fields }));
+    }
+    this.pending.clear();
+  }
+
+  /** Send the head pose now (Cardboard: every animation frame). Returns the message sent, or null. */
+  pose(orientation, position = null) {
+    if (this.poseChannel?.readyState !== "open") return null;
+    const message = { type: "pose", seq: this.poseSeq++, t_ms: performance.now(), orientation };
+    if (position) message.position_mm = position;
+    this.poseChannel.send(JSON.stringify(message));
+    return message;
+  }
+
+  closePeer() {
+    if (this.pc) {
+      const pc = this.pc;
+      this.pc = null;
+      pc.onconnectionstatechange = null;
+      pc.close();
+    }
+  }
+
+  /** Close the connection and the session (also on page hide: the DELETE is sent with keepalive). */
+  async stop() {
+    this.stopped = true;
+    clearInterval(this.timer);
+    this.closePeer();
+    if (this.session) {
+      const id = this.session.session_id;
+      this.session = null;
+      await this.api.call("DELETE", `/api/v1/sessions/${id}`).catch(() => {});
+    }
+  }
+}
