@@ -258,6 +258,7 @@ def test_cardboard_turns_with_the_head_and_reprojects_while_the_server_stalls(st
             await asyncio.sleep(8)
             await page.evaluate("() => clearInterval(window.sway)")
             latency = await page.evaluate("() => window.stereotax.latency")
+            server_ms = await page.evaluate("() => window.stereotax.serverMs")
             fps = await page.evaluate("() => window.stereotax.displayed.length")
             # The view turns: at rest facing 20° left, the frame on screen was rendered for that pose.
             for _ in range(20):
@@ -283,7 +284,7 @@ def test_cardboard_turns_with_the_head_and_reprojects_while_the_server_stalls(st
                 for w in workers:
                     os.kill(w["pid"], signal.SIGCONT)
             await page.close()
-            return {"problems": problems, "latency": latency, "fps": fps, "at20": at20, "still": still, "at26": at26,
+            return {"problems": problems, "latency": latency, "server_ms": server_ms, "fps": fps, "at20": at20, "still": still, "at26": at26,
                     "frames": (frame_before, frame_after)}  # fmt: skip
         raise AssertionError("no browser")
 
@@ -313,5 +314,5 @@ def test_cardboard_turns_with_the_head_and_reprojects_while_the_server_stalls(st
     latency = got["latency"]
     p50, p99 = statistics.median(latency), float(np.percentile(latency, 99))
     print(f"\ncardboard 2×320×320, pose → displayed frame in Chromium: p50 {p50:.0f} ms, p99 {p99:.0f} ms, "
-          f"{got['fps']} fps, n={len(latency)}")  # fmt: skip
+          f"of which in the service p50 {statistics.median(got['server_ms']):.0f} ms; {got['fps']} fps, n={len(latency)}")  # fmt: skip
     assert 0 < p50 < 5000, f"pose → displayed latency p50 {p50:.0f} ms"

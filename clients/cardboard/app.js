@@ -20,7 +20,7 @@ const ITEMS = [
 const ui = {
   api: null, caseRecord: null, stream: null, display: null, sensor: null,
   drag: { yaw: 0, pitch: 0 }, shown: null, menu: null, highlighted: null, layerMode: 0, playing: false,
-  cropped: false, latency: [], displayed: [], poses: 0,
+  cropped: false, latency: [], serverMs: [], displayed: [], poses: 0,
 };
 window.stereotax = ui; // for the browser tests and for support
 
@@ -101,7 +101,9 @@ async function enter(caseId) {
     while (ui.displayed[0] < now - 1000) ui.displayed.shift();
     if (latencyMs !== null) {
       ui.latency.push(latencyMs);
+      ui.serverMs.push(meta.sent_ms - meta.received_ms); // of that latency, the time in the service
       if (ui.latency.length > 600) ui.latency.shift();
+      if (ui.serverMs.length > 600) ui.serverMs.shift();
     }
   });
   try {
