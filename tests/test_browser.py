@@ -151,6 +151,14 @@ def test_workstation_streams_and_follows_the_mouse(stack: tuple[str, str, str]) 
             contact = await page.evaluate("() => window.stereotax.stream.controls.cursor_mm")
             traces = await page.evaluate("() => window.stereotax.timebar.selected")
             latency = await page.evaluate("() => window.stereotax.controlLatency")
+            await page.focus("#view")
+            await page.keyboard.press("2")  # the axial view alone, at the stream's full size
+            await settled(page)
+            alone = await page.evaluate("() => window.stereotax.meta.views.map((v) => [v.view, v.width, v.height])")
+            alone_img = await shot(page, **await view_rect(page, "axial"))
+            await page.keyboard.press("0")
+            await settled(page)
+            four = await page.evaluate("() => window.stereotax.meta.views.map((v) => v.view)")
             # The stream drops: a failed offer for this session makes the service close its connection first.
             session = await page.evaluate("() => window.stereotax.session")
             async with httpx.AsyncClient() as http:
@@ -171,7 +179,8 @@ def test_workstation_streams_and_follows_the_mouse(stack: tuple[str, str, str]) 
             return {"problems": problems, "before": before, "narrowed": narrowed, "window0": window0,
                     "state": state, "sagittal": (sagittal_before, sagittal_after), "clicked": clicked,
                     "contact": contact, "traces": traces, "axial": axial_meta, "latency": latency, "banner": shown,
-                    "back_s": back_s, "resumed": resumed}  # fmt: skip
+                    "back_s": back_s, "resumed": resumed, "alone": alone, "alone_img": alone_img,
+                    "four": four}  # fmt: skip
         raise AssertionError("no browser")
 
     got = asyncio.run(run())
@@ -193,6 +202,10 @@ def test_workstation_streams_and_follows_the_mouse(stack: tuple[str, str, str]) 
     expected_la3 = [-25.0, 25.0 - 2 * 3.5, 0.0]  # ieeggen.shaft: 3.5 mm between contacts, running posterior
     assert np.allclose(got["contact"], expected_la3, atol=0.6), f"cursor {got['contact']} is not at LA3 {expected_la3}"
     assert got["traces"] == ["LA3"], got["traces"]
+    size = (got["axial"]["width"] * 2, got["axial"]["height"] * 2)
+    assert got["alone"] == [["axial", *size]], f"key 2: the axial view alone fills the frame, got {got['alone']}"
+    assert got["alone_img"].std() > 10, "the maximised axial view is blank"
+    assert got["four"] == ["3d", "axial", "coronal", "sagittal"], got["four"]
     assert "reconnecting" in got["banner"], f"the page says the stream dropped: {got['banner']!r}"
     assert got["resumed"] == window, "the reconnected stream resumes the session's state"
     assert got["back_s"] < 10, f"streaming again {got['back_s']:.1f} s after the drop"

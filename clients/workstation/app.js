@@ -121,6 +121,8 @@ function flash(text) {
 
 function onState(message) {
   if (!ui.drag) ui.local = structuredClone(message.controls);
+  ui.maximise = message.controls.layout ?? "";
+  $("maximise").value = ui.maximise;
   ui.panel.sync(ui);
   ui.timebar.sync(ui);
 }
@@ -362,10 +364,15 @@ function hover(e) {
 
 // ---------------------------------------------------------------- keyboard, help, views
 
+/** One view alone (rendered by the service at the full frame size), or "" for all four. */
 export function maximise(view) {
   ui.maximise = view;
   $("maximise").value = view;
-  draw();
+  if (ui.local) {
+    ui.local.layout = view || null;
+    send({ op: "layout", view: view || null });
+  }
+  draw(); // until the service's frame arrives, the view is cut out of the 2×2 frame
 }
 
 $("maximise").onchange = (e) => maximise(e.target.value);

@@ -117,3 +117,11 @@ def test_store_keeps_state_with_a_ttl_and_only_for_its_owner(redis_url: str) -> 
         await redis.aclose()
 
     asyncio.run(scenario())
+
+
+def test_layout_shows_one_workstation_view_alone_and_back() -> None:
+    controls = default_controls()
+    assert controls["layout"] is None
+    one = apply_control(controls, {"type": "control", "seq": 1, "op": "layout", "view": "axial"})
+    assert one["layout"] == "axial" and controls["layout"] is None
+    assert apply_control(one, {"type": "control", "seq": 2, "op": "layout", "view": None})["layout"] is None

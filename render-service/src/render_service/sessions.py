@@ -28,7 +28,7 @@ def default_controls() -> dict[str, Any]:
         "azimuth_deg": 0.0, "elevation_deg": 0.0, "distance_scale": 1.0, "pan_mm": [0.0, 0.0],
         "cursor_mm": None, "mode": "composite", "quality": "auto", "planes": False, "layers": {},
         "crop_mm": None, "time_s": None, "playing": False, "speed": 1.0, "feature": "hg_power",
-        "convention": "radiological", "recenter": [1.0, 0.0, 0.0, 0.0],
+        "convention": "radiological", "recenter": [1.0, 0.0, 0.0, 0.0], "layout": None,
     }  # fmt: skip
 
 
@@ -64,6 +64,8 @@ def apply_control(controls: dict[str, Any], message: dict[str, Any], pose: list[
         out.update({k: message[k] for k in ("playing", "speed", "feature") if k in message})
     elif op == "convention":
         out["convention"] = message["value"]
+    elif op == "layout":
+        out["layout"] = message["view"]
     elif op == "recenter":
         out["recenter"] = list(pose) if pose is not None else [1.0, 0.0, 0.0, 0.0]
     # "keyframe" changes no state: the stream sends a keyframe

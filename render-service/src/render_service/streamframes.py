@@ -94,8 +94,12 @@ class SessionFrames:
         cursor = controls["cursor_mm"] or list(centre)
         crop = controls["crop_mm"]
         workstation = request["client"] != "cardboard"
-        # The workstation frame is 2×2: 3D top left, axial top right, coronal bottom left, sagittal bottom right.
-        w3, h3 = (width // 2, height // 2) if workstation else (width, height)
+        layout = controls.get("layout") if workstation else None
+        if layout in ("axial", "coronal", "sagittal"):  # one slice view fills the frame: no ray casting at all
+            return self._planar(request, layers, cursor, contacts, [(layout, 0, 0, width, height)])
+        # The workstation frame is 2×2: 3D top left, axial top right, coronal bottom left, sagittal bottom right,
+        # or the 3D view alone.
+        w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
         frame = self.caster.frame(
             layers, camera, w3, h3, controls["mode"],
             quality=Quality(resolution_scale=float(request.get("scale", 1.0))), contacts=contacts,
@@ -107,21 +111,31 @@ class SessionFrames:
         views: list[dict[str, Any]] = [{"view": n, "x": e.viewport[0], "y": 0, "width": e.viewport[1], "height": h3,
                   "tan_left_right_bottom_top": [e.tan_left, e.tan_right, e.tan_bottom, e.tan_top]}
                  for n, e in zip(names, frame.eyes, strict=True)]  # fmt: skip
-        render_ms = frame.render_ms
-        if not workstation:
+        if not workstation or layout == "3d":
             out[:] = frame.pixels
-        else:
-            out[:] = 0
-            out[:h3, :w3] = frame.pixels
-            started = time.perf_counter()
-            for view, (x, y) in (("axial", (w3, 0)), ("coronal", (0, h3)), ("sagittal", (w3, h3))):
-                pw, ph = width - x if x else w3, height - y if y else h3
-                img, plane = self.mpr.render(layers, view, cursor, pw, ph, controls["convention"], contacts=contacts,
-                                             crosshair=True)  # fmt: skip
-                out[y : y + ph, x : x + pw] = img
-                # Where each pixel lies, so a click sets the cursor and hovering finds a contact in the client.
-                views.append({"view": view, "x": x, "y": y, "width": pw, "height": ph, "edge_labels": plane.labels,
-                              "mm_per_pixel": plane.mm_per_pixel, "top_left_mm": plane.origin.tolist(),
-                              "right_mm": plane.dx.tolist(), "up_mm": plane.dy.tolist()})  # fmt: skip
-            render_ms += (time.perf_counter() - started) * 1000.0
-        return {"render_ms": render_ms, "views": views, "pose": pose, "ess": frame.extra.get("ess", False)}
+            return {"render_ms": frame.render_ms, "views": views, "pose": pose, "ess": frame.extra.get("ess", False)}
+        out[:] = 0
+        out[:h3, :w3] = frame.pixels
+        places = [(v, x, y, width - x if x else w3, height - y if y else h3)
+                  for v, (x, y) in (("axial", (w3, 0)), ("coronal", (0, h3)), ("sagittal", (w3, h3)))]  # fmt: skip
+        planar = self._planar(request, layers, cursor, contacts, places)
+        return planar | {"render_ms": frame.render_ms + planar["render_ms"], "views": views + planar["views"],
+                         "ess": frame.extra.get("ess", False)}  # fmt: skip
+
+    def _planar(self, request: dict[str, Any], layers: list[Any], cursor: list[float], contacts: list[Any],
+                places: list[tuple[str, int, int, int, int]]) -> dict[str, Any]:  # fmt: skip
+        """Slice views drawn into their places (view, x, y, width, height) of the session's frame."""
+        width, height = request["width"], request["height"]
+        out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request["shm"], width * height * 3))
+        started = time.perf_counter()
+        views = []
+        for view, x, y, pw, ph in places:
+            img, plane = self.mpr.render(layers, view, cursor, pw, ph, request["controls"]["convention"],
+                                         contacts=contacts, crosshair=True)  # fmt: skip
+            out[y : y + ph, x : x + pw] = img
+            # Where each pixel lies, so a click sets the cursor and hovering finds a contact in the client.
+            views.append({"view": view, "x": x, "y": y, "width": pw, "height": ph, "edge_labels": plane.labels,
+                          "mm_per_pixel": plane.mm_per_pixel, "top_left_mm": plane.origin.tolist(),
+                          "right_mm": plane.dx.tolist(), "up_mm": plane.dy.tolist()})  # fmt: skip
+        pose = request.get("pose") or {"seq": -1, "t_ms": 0.0, "orientation": [1.0, 0.0, 0.0, 0.0]}
+        return {"render_ms": (time.perf_counter() - started) * 1000.0, "views": views, "pose": pose, "ess": False}

@@ -322,7 +322,7 @@ class StreamSession:
             self.last_save = time.monotonic()
             self._spawn(self.store.save(s))
         asked = time.perf_counter()
-        controls = self._controls_now()
+        controls, ack = self._controls_now(), s.ack  # the frame shows the controls up to this ack
         answer = await self.worker.call({"kind": "session_frame", "case_id": s.case_id, "client": s.client,
                                          "width": s.width, "height": s.height, "controls": controls,
                                          "pose": pose, "shm": self.shm.name, "scale": scale}, s.id)  # fmt: skip
@@ -364,7 +364,7 @@ class StreamSession:
                 "pose_t_ms": pose["t_ms"] if pose else 0.0, "orientation": (pose or {}).get("orientation", [1, 0, 0, 0]),
                 "received_ms": received, "rendered_ms": rendered, "sent_ms": sent, "render_ms": answer["render_ms"],
                 "encode_ms": encode_ms, "width": s.width, "height": s.height, "scale": scale, "keyframe": keyframe,
-                "time_s": controls.get("time_s"), "views": answer["views"], "pts": pts, "ack": s.ack}  # fmt: skip
+                "time_s": controls.get("time_s"), "views": answer["views"], "pts": pts, "ack": ack}  # fmt: skip
         self.frame_no += 1
         if self.pose_channel is not None:
             self._send(self.pose_channel, meta)
