@@ -17,4 +17,4 @@ USER stereotax
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --retries=3 \
   CMD python -c "import urllib.request,sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz').status != 200)"
-CMD ["uvicorn", "case_service.app:app", "--host", "0.0.0.0", "--port", "8000"]
+CMD ["uvicorn", "case_service.app:app", "--host", "127.0.0.1", "--port", "8000"]

@@ -176,3 +176,13 @@ def test_token_roles_round_trip(client: TestClient, role: str) -> None:
     token = make_token(client, role)
     assert client.get("/api/v1/cases", headers=bearer(token)).status_code == 200
     assert upload(client, "nope", b"").status_code == 404
+
+
+def test_metrics_count_imports_by_outcome_and_report_redis(client: TestClient, case_id: str) -> None:
+    """Prometheus text: one import ok, one refused (not NIfTI), and Redis answering."""
+    imported(client, case_id, to_bytes(make(pattern((8, 8, 8)), AFFINE)))
+    assert upload(client, case_id, b"not a nifti file at all").status_code in (400, 413, 415, 422)
+    text = client.get("/metrics").text
+    assert 'stereotax_imports_total{kind="volumes",result="ok"} 1.0' in text, text
+    assert 'stereotax_imports_total{kind="volumes",result="refused"} 1.0' in text, text
+    assert "stereotax_import_seconds_bucket" in text and "stereotax_redis_up 1.0" in text

@@ -9,6 +9,8 @@ from typing import Any
 
 import anyio
 from fastapi import FastAPI
+from fastapi.responses import Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from redis.asyncio import Redis
 
 from stereotax_proto import http as errors
@@ -62,6 +64,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         st: State = app.state.stx
         await st.redis.ping()
         return {"status": "ok", "service": "case-service", "version": __version__}
+
+    @app.get("/metrics", tags=["ops"], response_class=Response)
+    async def metrics() -> Response:
+        st: State = app.state.stx
+        try:
+            await st.redis.ping()
+            st.metrics.redis_up.set(1)
+        except Exception:  # the scrape itself must answer: Redis down is what it reports
+            st.metrics.redis_up.set(0)
+        return Response(generate_latest(st.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
     app.add_middleware(BodyLimit)
     return app

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import anyio
 from fastapi import Depends, Header, Request
@@ -11,6 +11,7 @@ from redis.asyncio import Redis
 from stereotax_proto.auth import Principal, TokenStore
 
 from .catalogue import Catalogue
+from .metrics import CaseMetrics
 from .settings import Settings
 from .store import DataStore
 
@@ -25,6 +26,7 @@ class State:
     catalogue: Catalogue
     store: DataStore
     import_limiter: anyio.CapacityLimiter
+    metrics: CaseMetrics = field(default_factory=CaseMetrics)
 
 
 def state(request: Request) -> State:

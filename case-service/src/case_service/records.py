@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -9,6 +10,7 @@ from typing import Any
 import anyio
 
 from stereotax_proto.auth import Principal, Role
+from stereotax_proto.errors import StereotaxError
 
 from .deps import State
 from .store import write_json
@@ -23,6 +25,7 @@ async def import_record(
     Any failure removes what was written, so a refused or interrupted import leaves nothing behind.
     """
     staged = st.store.staging()
+    started = time.perf_counter()
     try:
         try:
             async with st.import_limiter:
@@ -31,14 +34,18 @@ async def import_record(
             await anyio.to_thread.run_sync(release_memory)
         await anyio.to_thread.run_sync(write_json, staged / "record.json", record)
         final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, kind, record_id)
-    except BaseException:
+    except BaseException as exc:
         await anyio.to_thread.run_sync(st.store.discard, staged)
+        st.metrics.imports.labels(kind, "refused" if isinstance(exc, StereotaxError) else "failed").inc()
         raise
     try:
         await st.catalogue.add_record(case_id, kind, record)
     except BaseException:
         await anyio.to_thread.run_sync(st.store.discard, final)
+        st.metrics.imports.labels(kind, "failed").inc()
         raise
+    st.metrics.imports.labels(kind, "ok").inc()
+    st.metrics.import_seconds.labels(kind).observe(time.perf_counter() - started)
     return record
 
 

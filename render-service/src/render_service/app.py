@@ -108,7 +108,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/metrics", tags=["ops"], response_class=Response)
     async def metrics(request: Request) -> Response:
         m: Metrics = request.app.state.metrics
-        m.restarts.set(request.app.state.worker.restarts)
+        worker: WorkerPool = request.app.state.worker
+        m.restarts.set(worker.restarts)
+        m.workers_alive.set(sum(w.alive() for w in worker.workers))
+        try:
+            await request.app.state.redis.ping()
+            m.redis_up.set(1)
+        except Exception:  # the scrape itself must answer: Redis down is what it reports
+            m.redis_up.set(0)
         return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)
 
     app.include_router(sessions_router.router)

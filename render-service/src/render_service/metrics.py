@@ -22,4 +22,6 @@ class Metrics:
         self.sessions = Gauge("stereotax_sessions_active", "Sessions with a live peer connection.", registry=r)
         self.frames = Counter("stereotax_frames_sent_total", "Video frames sent.", registry=r)
         self.restarts = Gauge("stereotax_worker_restarts", "Render worker processes restarted since start.", registry=r)
+        self.redis_up = Gauge("stereotax_redis_up", "1 when Redis answered the last scrape's ping, else 0.", registry=r)  # fmt: skip
+        self.workers_alive = Gauge("stereotax_workers_alive", "Render worker processes running.", registry=r)  # fmt: skip
         self.bad_messages = Counter("stereotax_bad_messages_total", "Data-channel messages refused.", ["channel"], registry=r)  # fmt: skip
