@@ -15,9 +15,7 @@ from typing import Any
 
 import pytest
 import yaml
-from fastapi import FastAPI
-from fastapi.routing import APIRoute
-from starlette.routing import Mount
+from apps import app_of, route_paths
 
 from case_service.metrics import CaseMetrics
 from case_service.settings import Settings as CaseSettings
@@ -34,7 +32,15 @@ FILLED = {"STEREOTAX_SITE": "stereotax.hospital.lan", "STEREOTAX_ADMIN_TOKEN": "
           "REDIS_PASSWORD": "redis-secret-0123", "GRAFANA_ADMIN_PASSWORD": "grafana-secret-0123"}  # fmt: skip
 APPS = {"case-service": ("case_service.app", CaseSettings), "render-service": ("render_service.app", RenderSettings),
         "render-service-cpu": ("render_service.app", RenderSettings)}  # fmt: skip
-OPS_ROUTES = {"/healthz", "/readyz", "/metrics", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"}
+OPS_ROUTES = {
+    "/healthz",
+    "/readyz",
+    "/metrics",
+    "/docs",
+    "/docs/oauth2-redirect",
+    "/redoc",
+    "/openapi.json",
+}  # not public
 
 
 def tool(name: str) -> str:
@@ -97,28 +103,6 @@ def test_env_example_names_every_variable_the_compose_file_uses() -> None:
     }
     assert names >= ALL_VARS, f"not in .env.example: {sorted(ALL_VARS - names)}"
     assert set(REQUIRED) <= set(FILLED), "the test fills in every required variable"
-
-
-def app_of(module: str) -> FastAPI:
-    mod = __import__(module, fromlist=["create_app"])
-    app: FastAPI = mod.create_app()  # routes only: the lifespan (Redis, workers) does not run
-    return app
-
-
-def route_paths(app: FastAPI) -> dict[str, set[str]]:
-    """Path → methods of every route of the app: the OpenAPI schema's (included routers too), plus the app's own
-    routes kept out of the schema (the pages)."""
-    out: dict[str, set[str]] = {}
-    for path, operations in app.openapi()["paths"].items():
-        out.setdefault(path, set()).update(m.upper() for m in operations)
-    for route in app.routes:
-        if isinstance(route, APIRoute):
-            out.setdefault(route.path, set()).update(route.methods)
-        elif isinstance(route, Mount):
-            out.setdefault(route.path + "/*", set()).add("GET")
-        elif hasattr(route, "path"):
-            out.setdefault(route.path, set()).update(getattr(route, "methods", None) or {"GET"})
-    return out
 
 
 def command_port(service: dict[str, Any], module: str) -> tuple[str, int]:

@@ -14,13 +14,14 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from redis.asyncio import Redis
 
 from stereotax_proto import http as errors
+from stereotax_proto.audit import AuditLog
 from stereotax_proto.auth import TokenStore
 
 from . import __version__
 from .catalogue import Catalogue
 from .deps import State
 from .limits import BodyLimit
-from .routers import cases, ieeg, tokens, volumes
+from .routers import audit, cases, ieeg, tokens, volumes
 from .settings import Settings
 from .store import DataStore
 
@@ -47,6 +48,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             catalogue=catalogue,
             store=store,
             import_limiter=anyio.CapacityLimiter(cfg.import_concurrency),
+            audit=AuditLog(redis, cfg.key_prefix, "case-service"),
         )
         log.info("case service ready: data in %s, redis %s", cfg.data_dir, cfg.redis_url.split("@")[-1])
         try:
@@ -56,7 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan)
     errors.install(app)
-    for r in (cases.router, volumes.router, ieeg.router, tokens.router):
+    for r in (cases.router, volumes.router, ieeg.router, tokens.router, audit.router):
         app.include_router(r)
 
     @app.get("/healthz", tags=["ops"])
@@ -76,6 +78,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return Response(generate_latest(st.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
     app.add_middleware(BodyLimit)
+    errors.install_auth_gate(app, lambda: app.state.stx.tokens)  # before the body limit: no token, no body read
+    errors.install_cors(app, lambda: app.state.stx.settings.cors_origins)  # outermost: preflights carry no token
     return app
 
 

@@ -8,7 +8,9 @@ import anyio
 from fastapi import Depends, Header, Request
 from redis.asyncio import Redis
 
+from stereotax_proto.audit import AuditLog
 from stereotax_proto.auth import Principal, TokenStore
+from stereotax_proto.http import gated_principal
 
 from .catalogue import Catalogue
 from .metrics import CaseMetrics
@@ -26,6 +28,7 @@ class State:
     catalogue: Catalogue
     store: DataStore
     import_limiter: anyio.CapacityLimiter
+    audit: AuditLog
     metrics: CaseMetrics = field(default_factory=CaseMetrics)
 
 
@@ -35,6 +38,9 @@ def state(request: Request) -> State:
 
 
 async def principal(
-    authorization: str | None = Header(None, include_in_schema=False), st: State = Depends(state)
+    request: Request, authorization: str | None = Header(None, include_in_schema=False), st: State = Depends(state)
 ) -> Principal:
+    """The caller, from its bearer token (the gate already checked it, before the request was validated)."""
+    if (gated := gated_principal(request)) is not None:
+        return gated
     return await st.tokens.authenticate(authorization)

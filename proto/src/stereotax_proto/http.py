@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Receive, Scope, Send
 
+from .auth import Principal, TokenStore
 from .errors import StereotaxError
 
 
@@ -32,3 +37,70 @@ def install(app: FastAPI) -> None:
         code = {404: "not_found", 405: "method_not_allowed", 413: "upload_too_large"}.get(exc.status_code, "http_error")
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         return JSONResponse({"detail": {"code": code, "message": message}}, status_code=exc.status_code)
+
+
+class _Cors:
+    """CORS from the settings the lifespan reads (after the app is built): built at the first request."""
+
+    def __init__(self, app: ASGIApp, origins: Callable[[], list[str]]) -> None:
+        self.app, self.origins = app, origins
+        self.inner: ASGIApp | None = None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        if self.inner is None:
+            allowed = self.origins()
+            # None configured: no CORS headers at all, so browsers refuse every cross-origin read.
+            self.inner = CORSMiddleware(self.app, allow_origins=allowed, allow_credentials=False,
+                                        allow_methods=["GET", "POST", "DELETE"],
+                                        allow_headers=["Authorization", "Content-Type", "X-Session-Secret"]) if allowed else self.app  # fmt: skip
+        await self.inner(scope, receive, send)
+
+
+def install_cors(app: FastAPI, origins: Callable[[], list[str]]) -> None:
+    """Cross-origin calls only from the configured origins (``STEREOTAX_CORS_ORIGINS``); none by default."""
+    app.add_middleware(_Cors, origins=origins)
+
+
+# Routes anyone may call: health, metrics (the deployment's proxy keeps them on the host), the API docs, and the
+# client pages with their files (they hold no data and ask for a token before reading anything).
+PUBLIC_PATHS = frozenset({"/healthz", "/readyz", "/metrics", "/docs", "/docs/oauth2-redirect", "/redoc",
+                          "/openapi.json", "/", "/workstation", "/cardboard"})  # fmt: skip
+PUBLIC_PREFIXES = ("/clients/",)
+
+
+class _AuthGate:
+    """Authenticate before routing: a request without a valid token is refused with 401 before its parameters are
+    validated or its body is read, so nothing about a route can be learnt without a token. The principal is left in
+    the request state for the routes' own dependency, which then decides what the caller may see."""
+
+    def __init__(self, app: ASGIApp, tokens: Callable[[], TokenStore]) -> None:
+        self.app, self.tokens = app, tokens
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        path = scope.get("path", "")
+        if scope["type"] != "http" or path in PUBLIC_PATHS or path.startswith(PUBLIC_PREFIXES):
+            await self.app(scope, receive, send)
+            return
+        header = next((v.decode("latin-1") for k, v in scope["headers"] if k == b"authorization"), None)
+        try:
+            principal = await self.tokens().authenticate(header)
+        except StereotaxError as exc:
+            response = JSONResponse(exc.body(), status_code=exc.status, headers={"WWW-Authenticate": "Bearer"})
+            await response(scope, receive, send)
+            return
+        scope.setdefault("state", {})["principal"] = principal
+        await self.app(scope, receive, send)
+
+
+def install_auth_gate(app: FastAPI, tokens: Callable[[], TokenStore]) -> None:
+    """Every route but the public ones needs a valid bearer token (checked once, before anything else)."""
+    app.add_middleware(_AuthGate, tokens=tokens)
+
+
+def gated_principal(request: Request) -> Principal | None:
+    """The principal the gate authenticated for this request, if it ran."""
+    found = getattr(request.state, "principal", None)
+    return found if isinstance(found, Principal) else None

@@ -17,6 +17,11 @@ class ServiceSettings(BaseSettings):
     redis_url: str = Field("redis://localhost:6379/0", description="Token store and catalogue (redis:// or unix://).")
     admin_token: SecretStr | None = Field(None, description="Bearer token with every right.")
     key_prefix: str = Field("stereotax", description="Prefix of every Redis key.")
+    cors_origins: list[str] = Field(
+        default_factory=list,
+        description='Browser origins allowed to call the API from other sites, as JSON (["https://viewer.example"]). '
+        "Empty (the default): none; the pages are served from the same origin and need none.",
+    )
 
     @model_validator(mode="after")
     def _secrets_present(self) -> ServiceSettings:

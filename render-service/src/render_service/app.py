@@ -19,6 +19,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from redis.asyncio import Redis
 
 from stereotax_proto import http as errors
+from stereotax_proto.audit import AuditLog
 from stereotax_proto.auth import Principal, TokenStore
 from stereotax_proto.errors import InvalidRequest, NotFound
 
@@ -54,6 +55,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await anyio.to_thread.run_sync(worker.start)
         app.state.cfg, app.state.redis, app.state.worker = cfg, redis, worker
         app.state.tokens = TokenStore(redis, cfg.admin_secret(), cfg.key_prefix)
+        app.state.audit = AuditLog(redis, cfg.key_prefix, "render-service")
         app.state.sessions = SessionStore(redis, cfg.key_prefix, cfg.session_ttl_s)
         app.state.streams = {}
         app.state.offer_locks = {}
@@ -85,6 +87,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="Stereotax render service", version=__version__, lifespan=lifespan)
     errors.install(app)
+    errors.install_auth_gate(app, lambda: app.state.tokens)
+    errors.install_cors(app, lambda: app.state.cfg.cors_origins)  # outermost: preflights carry no token
 
     @app.get("/healthz", tags=["ops"])
     async def healthz(request: Request) -> dict[str, Any]:
@@ -198,6 +202,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                     "mr_preset": mr_preset})  # fmt: skip
         if "error" in answer:
             return Response(content=_json(answer["error"]), status_code=answer["status"], media_type="application/json")
+        await request.app.state.audit.record(who, "snapshot", case_id, once_per_s=60)
         if view == "3d":
             return Response(content=answer["png"], media_type="image/png", headers={"Cache-Control": "no-store"})
         labels = answer["frame"]["edge_labels"]

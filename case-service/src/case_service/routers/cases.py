@@ -33,6 +33,7 @@ async def create_case(body: CaseIn, who: Principal = Depends(principal), st: Sta
     who.require_role(Role.ADMIN, Role.IMPORTER)
     case = await st.catalogue.create_case(body.label, created_by=who.name, description=body.description)
     await st.tokens.grant_case(who, case["id"])
+    await st.audit.record(who, "case.create", case["id"])
     return case | {"volumes": [], "ieeg": []}
 
 
@@ -44,7 +45,9 @@ async def list_cases(who: Principal = Depends(principal), st: State = Depends(st
 @router.get("/{case_id}")
 async def get_case(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> dict[str, Any]:
     who.require_read(case_id)
-    return await case_view(st, case_id)
+    view = await case_view(st, case_id)
+    await st.audit.record(who, "case.open", case_id, once_per_s=60)
+    return view
 
 
 @router.delete("/{case_id}", status_code=204)
@@ -54,3 +57,4 @@ async def delete_case(case_id: str, who: Principal = Depends(principal), st: Sta
     await st.catalogue.delete_case(case_id)
     await st.tokens.forget_case(case_id)
     await anyio.to_thread.run_sync(st.store.delete_case, case_id)
+    await st.audit.record(who, "case.delete", case_id)

@@ -64,6 +64,7 @@ async def import_recording(
     finally:
         await form.close()
     log.info("case %s: iEEG %s imported by %s", case_id, ieeg_id, who.name)
+    await st.audit.record(who, "ieeg.import", case_id, record=ieeg_id)
     return record
 
 

@@ -29,6 +29,8 @@ async def create_token(
     for case_id in body.cases or []:
         await st.catalogue.case(case_id)
     secret, record = await st.tokens.create(body.name, body.role, body.cases, created_by=who.name)
+    await st.audit.record(who, "token.create", None, token=record.id, role_given=body.role.value,
+                          cases=",".join(body.cases) if body.cases is not None else "*")  # fmt: skip
     return record.public() | {"token": secret}
 
 
@@ -42,3 +44,4 @@ async def list_tokens(who: Principal = Depends(principal), st: State = Depends(s
 async def revoke_token(token_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> None:
     who.require_unrestricted_admin()
     await st.tokens.revoke(token_id)
+    await st.audit.record(who, "token.revoke", None, token=token_id)

@@ -66,6 +66,7 @@ async def import_volume(
 
     record = await import_record(st, case_id, "volumes", volume_id, work)
     log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record["modality"])
+    await st.audit.record(who, "volume.import", case_id, record=volume_id)
     return public_volume(record)
 
 
@@ -106,6 +107,7 @@ async def get_nifti(
 ) -> Response:
     """The stored volume as a single-file NIfTI: same world geometry and scaled values as imported."""
     record = await _record(st, who, case_id, volume_id)
+    await st.audit.record(who, "volume.download", case_id, once_per_s=60, record=volume_id)
     etag = f'"{volume_id}-nifti"'
     if (cached := not_modified(request, etag)) is not None:
         return cached

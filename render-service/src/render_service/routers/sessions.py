@@ -65,6 +65,7 @@ async def create(body: NewSession, request: Request, who: Principal = Depends(pr
             "close one",
         )
     session, secret = await store.create(who, body.case_id, body.client, body.width, body.height)
+    await request.app.state.audit.record(who, "session.create", body.case_id, session=session.id, client=body.client)
     return session.public() | {"session_id": session.id, "secret": secret, "ice_servers": cfg.ice_servers,
                                "expires_in_s": cfg.session_ttl_s, "layers": CaseData.layer_list(case)}  # fmt: skip
 
