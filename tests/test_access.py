@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
 import pytest
@@ -41,7 +40,7 @@ def world(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[
         session = httpx.post(f"{render_url}/api/v1/sessions", headers=auth(ADMIN),
                              json={"case_id": ids["case_b"], "client": "workstation", "width": 64, "height": 64})  # fmt: skip
         assert session.status_code == 201, session.text
-        ids["session_b"] = session.json()["session_id"]
+        ids["session_b"], ids["session_secret"] = session.json()["session_id"], session.json()["secret"]
         yield ids
 
 
@@ -140,11 +139,11 @@ def test_the_audit_log_says_who_opened_which_case(world: dict[str, str]) -> None
 
 
 def test_tokens_are_kept_hashed_in_redis(world: dict[str, str], redis_url: str) -> None:
-    """No Redis key or value anywhere holds the viewer's token or the session's secret in clear."""
+    """No Redis key or value anywhere holds a token (the viewer's, the admin's) or a session's secret in clear."""
     import redis
 
     client = redis.Redis.from_url(redis_url)
-    secrets = [world["viewer"].encode()]
+    secrets = [world["viewer"].encode(), world["session_secret"].encode(), ADMIN.encode()]
     found = []
     for key in client.scan_iter(count=1000):
         kind = client.type(key)
@@ -159,4 +158,3 @@ def test_tokens_are_kept_hashed_in_redis(world: dict[str, str], redis_url: str) 
             values += [b for _, fields in client.xrange(key) for kv in fields.items() for b in kv]
         found += [key for v in values for s in secrets if s in v]
     assert not found, found
-    assert Path  # the module's imports stay used when tests are selected one by one

@@ -329,3 +329,36 @@ def test_cardboard_turns_with_the_head_and_reprojects_while_the_server_stalls(st
     print(f"\ncardboard 2×320×320, pose → displayed frame in Chromium: p50 {p50:.0f} ms, p99 {p99:.0f} ms, "
           f"of which in the service p50 {statistics.median(got['server_ms']):.0f} ms; {got['fps']} fps, n={len(latency)}")  # fmt: skip
     assert 0 < p50 < 5000, f"pose → displayed latency p50 {p50:.0f} ms"
+
+
+def test_signing_in_without_a_token_in_the_address(stack: tuple[str, str, str]) -> None:
+    """No token: both pages ask for one; a wrong one is refused with a message; the right one lists the cases."""
+    _, render_url, case_id = stack
+
+    async def run() -> dict[str, Any]:
+        async for b in browser():
+            seen: dict[str, Any] = {}
+            for name in ("workstation", "cardboard"):
+                page, problems = await open_page(b, f"{render_url}/{name}", 1000, 600)
+                await page.wait_for_selector("#login:not([hidden])", timeout=20_000)
+                await page.fill("#token", "sts_wrong-token-0123456789")
+                await page.click("#login-form button[type=submit]")
+                await page.wait_for_function("() => document.getElementById('login-error').textContent.length > 0")
+                refused = await page.text_content("#login-error")
+                await page.fill("#token", ADMIN)
+                await page.click("#login-form button[type=submit]")
+                await page.wait_for_function(
+                    f"() => [...document.querySelectorAll('#case-picker option')].some((o) => o.value === '{case_id}')"
+                )
+                seen[name] = {"refused": refused, "hidden": await page.is_hidden("#login"),
+                              "problems": [p for p in problems if "401" not in p]}  # fmt: skip
+                if name == "workstation":
+                    await page.evaluate("() => window.stereotax.stream && window.stereotax.stream.stop()")
+                await page.close()
+            return seen
+        raise AssertionError("no browser")
+
+    got = asyncio.run(run())
+    for name, seen in got.items():
+        assert "not accepted" in seen["refused"], (name, seen)
+        assert seen["hidden"] and not seen["problems"], (name, seen)

@@ -250,3 +250,14 @@ def test_snapshot_oblique_planes_presets_and_crosshair(services: tuple[str, str]
     assert np.abs(with_planes - plain).max() > 60, "planes not drawn in 3D"
     auto = image(snapshot(render_url, case_id, view="coronal", mr_preset="mr-auto", **cursor))
     assert auto.shape == coronal.shape
+
+
+def test_snapshot_size_limits(services: tuple[str, str], tmp_path: Path) -> None:
+    """Planar snapshots up to 4096² pixels; 3D ones, costlier per pixel, up to 1024² (both settings)."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    r = snapshot(render_url, case_id, view="3d", width=2048, height=2048)
+    assert r.status_code == 400 and r.json()["detail"]["code"] == "snapshot_too_large", r.text
+    assert "STEREOTAX_MAX_3D_PIXELS" in r.json()["detail"]["message"]
+    r = snapshot(render_url, case_id, view="axial", width=5000, height=4096)
+    assert r.status_code == 422, r.text  # beyond the route's own bound (4096 a side)

@@ -312,3 +312,26 @@ def test_case_reads_are_forwarded_with_the_callers_own_token(services: tuple[str
     assert httpx.get(f"{render_url}/api/v1/cases/{other}", headers=auth(viewer)).status_code in (403, 404)
     assert httpx.get(f"{render_url}/api/v1/cases").status_code == 401
     assert httpx.get(f"{render_url}/api/v1/cases", headers=auth("wrong-token")).status_code == 401
+
+
+def test_floods_on_the_data_channels_are_cut_to_their_rates(services: tuple[str, str], tmp_path: Path) -> None:
+    """200 control messages at once: at most 50 a second are applied, the rest answered rate_limited; poses at
+    ~1000 Hz: those over 240 a second are dropped and counted. The stream itself goes on."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+
+    def refused_poses() -> float:
+        line = [x for x in httpx.get(f"{render_url}/metrics").text.splitlines()
+                if x.startswith('stereotax_bad_messages_total{channel="pose"}')]  # fmt: skip
+        return float(line[0].split()[-1]) if line else 0.0
+
+    before = refused_poses()
+    controls = [{"op": "orbit", "azimuth_deg": i % 90, "elevation_deg": 0} for i in range(200)]
+    report = asyncio.run(refclient.run(render_url, ADMIN, case_id, "cardboard", 160, 90, seconds=3.0, pose_hz=1000,
+                                       controls=controls, control_interval_s=0))  # fmt: skip
+    limited = [e for e in report.errors if e["code"] == "rate_limited"]
+    applied = max(s["ack"] for s in report.states)
+    assert limited and len(limited) + len([s for s in report.states if s["ack"] >= 0]) <= 200, report.summary()
+    assert applied >= 0 and len(limited) >= 100, f"{len(limited)} refused of 200 sent at once"
+    assert refused_poses() - before > 0, "poses over 240/s are dropped and counted"
+    assert report.frames_decoded > 5, report.summary()

@@ -182,3 +182,14 @@ def test_mutated_headers_never_crash(settings: Settings, tmp_path: Path, edits: 
         return
     assert 400 <= refusal.status < 500
     assert refusal.message
+
+
+def test_a_scaling_beyond_float32_is_refused(client: TestClient, case_id: str) -> None:
+    """Found by the import fuzzer: scl_slope 1.7e38 on int16 voxels overflowed the float32 header fields (a 500)."""
+    img = make(pattern((6, 7, 5)), np.diag([1.5, 1.5, 2.0, 1.0]))
+    img.header["scl_slope"], img.header["scl_inter"] = 1.7e38, np.nan
+    r = upload(client, case_id, to_bytes(img))
+    assert r.status_code == 422 and r.json()["detail"]["code"] == "bad_scaling", r.text
+    assert "1.7e+38" in r.json()["detail"]["message"]
+    img.header["scl_slope"] = 1e30  # large, but the int16 voxels times it still fit
+    assert upload(client, case_id, to_bytes(img)).status_code == 201

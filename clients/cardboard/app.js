@@ -1,7 +1,7 @@
 // The Cardboard viewer: head orientation from the phone's motion sensors goes to the render service every animation
 // frame; the latest stereo frame is reprojected to the head pose of now and pre-distorted for the lenses, so turning
 // the head feels immediate even when the network and the server add 50–100 ms. One tap opens a ring menu.
-import { Api, ApiError, saveToken, takeToken } from "../shared/api.js";
+import { openCatalogue } from "../shared/api.js";
 import { caseExtent, centre } from "../shared/geometry.js";
 import { axisAngle, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
 import { StreamClient } from "../shared/stream.js";
@@ -29,16 +29,10 @@ function status(text) {
 }
 
 async function boot() {
-  const token = takeToken();
-  if (!token) return askToken("");
-  ui.api = new Api(token);
-  let cases;
-  try {
-    cases = await ui.api.get("/api/v1/cases");
-  } catch (exc) {
-    if (exc instanceof ApiError && exc.status === 401) return askToken("That token was not accepted.");
-    return status(`The case list could not be read: ${exc.message}`);
-  }
+  const opened = await openCatalogue(boot, status);
+  if (!opened) return;
+  ui.api = opened.api;
+  const cases = opened.cases;
   const picker = $("case-picker");
   picker.innerHTML = "";
   for (const c of cases) picker.add(new Option(c.label, c.id));
@@ -48,17 +42,6 @@ async function boot() {
   $("enter").disabled = false;
   $("enter").onclick = () => enter(picker.value);
   if (!window.isSecureContext) status("This page is not secure (http): phones give motion sensors only to https pages. Drag to look.");
-}
-
-function askToken(message) {
-  $("login").hidden = false;
-  $("login-error").textContent = message;
-  $("login").onsubmit = (e) => {
-    e.preventDefault();
-    saveToken($("token").value.trim());
-    $("login").hidden = true;
-    boot();
-  };
 }
 
 async function enter(caseId) {

@@ -68,3 +68,41 @@ export class Api {
     return this.call("GET", path);
   }
 }
+
+/** Show the page's sign-in form (#login with #login-form, #token, #login-error); `retry` runs with the new token. */
+export function askToken(message, retry) {
+  const $ = (id) => document.getElementById(id);
+  $("login").hidden = false;
+  $("login-error").textContent = message;
+  $("token").focus();
+  $("login-form").onsubmit = (e) => {
+    e.preventDefault();
+    saveToken($("token").value.trim());
+    $("login").hidden = true;
+    retry();
+  };
+}
+
+/**
+ * The signed-in API and the case list, or null: without a token (or with a refused one) the sign-in form is shown
+ * and `retry` runs once a token is given; any other failure goes to `fail` with a sentence for the user.
+ */
+export async function openCatalogue(retry, fail) {
+  const token = takeToken();
+  if (!token) {
+    askToken("", retry);
+    return null;
+  }
+  const api = new Api(token);
+  try {
+    return { api, cases: await api.get("/api/v1/cases") };
+  } catch (exc) {
+    if (exc instanceof ApiError && exc.status === 401) {
+      forgetToken();
+      askToken("That token was not accepted.", retry);
+    } else {
+      fail(`The case list could not be read: ${exc.message}`);
+    }
+    return null;
+  }
+}

@@ -1,7 +1,7 @@
 // The workstation viewer: a case's 3D view and its axial, coronal and sagittal planes streamed from the render
 // service, driven with the mouse and keyboard. It renders nothing of the study itself: it draws the video frames
 // and labels them from the frame messages.
-import { Api, ApiError, forgetToken, saveToken, takeToken } from "../shared/api.js";
+import { ApiError, askToken, forgetToken, openCatalogue } from "../shared/api.js";
 import { caseExtent, centre, contactAt, finestSpacing, orbitBasis, sliceNormal, viewPixelToWorld } from "../shared/geometry.js";
 import { StreamClient } from "../shared/stream.js";
 import { Panel } from "./panel.js";
@@ -33,17 +33,10 @@ function setStatus(state, message = "") {
 // ---------------------------------------------------------------- start-up and the case picker
 
 async function boot() {
-  const token = takeToken();
-  if (!token) return askToken("");
-  ui.api = new Api(token);
-  let cases;
-  try {
-    cases = await ui.api.get("/api/v1/cases");
-  } catch (exc) {
-    if (exc instanceof ApiError && exc.status === 401) return askToken("That token was not accepted.");
-    setStatus("failed", `The case list could not be read: ${exc.message}`);
-    return;
-  }
+  const opened = await openCatalogue(boot, (message) => setStatus("failed", message));
+  if (!opened) return;
+  ui.api = opened.api;
+  const cases = opened.cases;
   const picker = $("case-picker");
   picker.innerHTML = "";
   if (!cases.length) {
@@ -58,18 +51,6 @@ async function boot() {
   await openCase(picker.value);
 }
 
-function askToken(message) {
-  $("login").hidden = false;
-  $("login-error").textContent = message;
-  $("token").focus();
-  $("login-form").onsubmit = (e) => {
-    e.preventDefault();
-    saveToken($("token").value.trim());
-    $("login").hidden = true;
-    boot();
-  };
-}
-
 async function openCase(caseId) {
   if (ui.stream) await ui.stream.stop();
   ui.stream = null;
@@ -82,7 +63,7 @@ async function openCase(caseId) {
   } catch (exc) {
     if (exc instanceof ApiError && exc.status === 401) {
       forgetToken();
-      return askToken("The token was refused; sign in again.");
+      return askToken("The token was refused; sign in again.", boot);
     }
     return setStatus("failed", `The case could not be opened: ${exc.message}`);
   }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -82,7 +83,8 @@ JSON = st.recursive(
 )
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=int(os.environ.get("STEREOTAX_FUZZ_EXAMPLES", "300")), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
 @given(base=st.sampled_from(VALID), key=st.text(max_size=12), value=JSON, drop=st.booleans())
 def test_mutated_messages_are_accepted_or_refused_cleanly(base: Path, key: str, value: object, drop: bool) -> None:
     """A valid example with one field replaced, added or removed: either still valid for its schema or refused
@@ -101,7 +103,7 @@ def test_mutated_messages_are_accepted_or_refused_cleanly(base: Path, key: str, 
     assert refusal is None or (refusal.code == "bad_message" and refusal.message)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=int(os.environ.get("STEREOTAX_FUZZ_EXAMPLES", "200")), deadline=None)
 @given(data=st.binary(max_size=200) | JSON.map(lambda v: json.dumps(v).encode()))
 def test_arbitrary_bytes_never_crash_the_parser(data: bytes) -> None:
     with contextlib.suppress(messages.BadMessage):

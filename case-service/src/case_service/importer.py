@@ -91,6 +91,7 @@ def import_nifti(
     writer.drop_identifying(p, report)
     data = reader.read_frame(data_stream, p, report, raw_size=data_size)
     slope, inter = reader.scaling(p.header, report)
+    reader.check_scaled_range(data, slope, inter, report)
     nans, infs = reader.mask_nonfinite(data, report)
     geo = geometry.choose(p.header, p.shape, report, settings.geometry_tolerance_mm)
     data, affine, axcodes = reader.to_canonical(data, geo.affine, report)

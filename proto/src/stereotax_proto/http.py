@@ -8,6 +8,8 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
+from redis.exceptions import ConnectionError as RedisConnectionError
+from redis.exceptions import TimeoutError as RedisTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Receive, Scope, Send
 
@@ -31,6 +33,11 @@ def install(app: FastAPI) -> None:
             problems.append(f"{where or 'request'}: {err.get('msg', 'invalid')}")
         message = "; ".join(problems) or "the request is invalid"
         return JSONResponse({"detail": {"code": "invalid_request", "message": message}}, status_code=422)
+
+    @app.exception_handler(RedisConnectionError)
+    @app.exception_handler(RedisTimeoutError)
+    async def _redis(_: Request, exc: Exception) -> JSONResponse:
+        return redis_unavailable(exc)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -91,6 +98,9 @@ class _AuthGate:
             response = JSONResponse(exc.body(), status_code=exc.status, headers={"WWW-Authenticate": "Bearer"})
             await response(scope, receive, send)
             return
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            await redis_unavailable(exc)(scope, receive, send)
+            return
         scope.setdefault("state", {})["principal"] = principal
         await self.app(scope, receive, send)
 
@@ -104,3 +114,10 @@ def gated_principal(request: Request) -> Principal | None:
     """The principal the gate authenticated for this request, if it ran."""
     found = getattr(request.state, "principal", None)
     return found if isinstance(found, Principal) else None
+
+
+def redis_unavailable(exc: Exception) -> JSONResponse:
+    """Redis is down or restarting: a clear 503 the client may retry, not a bare 500."""
+    return JSONResponse({"detail": {"code": "redis_unavailable", "message": f"the catalogue (Redis) is not reachable, "
+                                    f"try again shortly: {type(exc).__name__}"}}, status_code=503,
+                        headers={"Retry-After": "2"})  # fmt: skip

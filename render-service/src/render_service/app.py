@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 import math
@@ -75,6 +76,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     await anyio.to_thread.run_sync(worker.revive)
 
         supervisor = asyncio.create_task(supervise())
+        gc.freeze()  # what start-up made lives as long as the process: later collections skip it
         try:
             yield
         finally:

@@ -70,9 +70,11 @@ def yaw_sweep(t: float, degrees: float = 30.0, period_s: float = 4.0) -> list[fl
 
 async def run(url: str, token: str, case_id: str, client: str = "cardboard", width: int = 320, height: int = 180,
               seconds: float = 5.0, pose_hz: float = 60.0, controls: list[dict[str, Any]] | None = None,
-              session: dict[str, Any] | None = None, keep: bool = False, codec: str | None = None) -> Report:  # fmt: skip
+              session: dict[str, Any] | None = None, keep: bool = False, codec: str | None = None,
+              control_interval_s: float = 0.2) -> Report:  # fmt: skip
     """One session (created here unless ``session`` gives one to reconnect to) streamed for ``seconds``;
-    ``codec`` ('VP8', 'H264') offers only that codec, as a browser without the other would."""
+    ``codec`` ('VP8', 'H264') offers only that codec, as a browser without the other would; ``control_interval_s``
+    0 sends the controls all at once (a flood)."""
     auth = {"Authorization": f"Bearer {token}"}
     async with httpx.AsyncClient(base_url=url, headers=auth, timeout=30) as http:
         if session is None:
@@ -157,7 +159,8 @@ async def run(url: str, token: str, case_id: str, client: str = "cardboard", wid
             await control_open.wait()
             for i, message in enumerate(controls or []):
                 control_channel.send(json.dumps({"type": "control", "seq": i} | message))
-                await asyncio.sleep(0.2)
+                if control_interval_s > 0:
+                    await asyncio.sleep(control_interval_s)
 
         tasks = [asyncio.ensure_future(job()) for job in (decode, poses, send_controls)]
         await asyncio.sleep(seconds)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import json
 import logging
 import time
@@ -41,6 +42,31 @@ def _same_pose(a: dict[str, Any], b: dict[str, Any]) -> bool:
     same = all(abs(x - y) < 1e-9 for x, y in zip(a["orientation"], b["orientation"], strict=True))
     pa, pb = a.get("position_mm") or (0.0, 0.0, 0.0), b.get("position_mm") or (0.0, 0.0, 0.0)
     return same and all(abs(x - y) < 1e-9 for x, y in zip(pa, pb, strict=True))
+
+
+_collect_pending = False
+COLLECT_DELAY_S = 2.0
+
+
+def collect_soon() -> None:
+    """A garbage collection shortly after a connection closes (several closes share one).
+
+    A peer connection is a web of reference cycles holding codec, DTLS and SCTP state in C memory the collector does
+    not see, so its thresholds do not trigger: without this, every connect/disconnect cycle left 1.8 MiB behind until
+    a full collection happened to run. Objects alive since start-up are frozen (``gc.freeze``) so this stays short."""
+    global _collect_pending
+    if _collect_pending:
+        return
+    _collect_pending = True
+
+    def collect() -> None:
+        global _collect_pending
+        _collect_pending = False
+        started = time.perf_counter()
+        gc.collect()
+        log.debug("garbage collection after closed connections: %.1f ms", (time.perf_counter() - started) * 1000)
+
+    asyncio.get_running_loop().call_later(COLLECT_DELAY_S, collect)
 
 
 def now_ms() -> float:
@@ -387,4 +413,9 @@ class StreamSession:
         self.shm.close()
         with contextlib.suppress(FileNotFoundError):
             self.shm.unlink()
+        current = asyncio.current_task()
+        for task in list(self._tasks):  # the connect deadline would keep this connection alive for 30 s more
+            if task is not current and not task.done():
+                task.cancel()
         self._spawn(self.worker.forget(self.shm.name, self.session.id))
+        collect_soon()

@@ -103,6 +103,32 @@ def scaling(hdr: object, report: Report) -> tuple[float, float]:
     return slope, 0.0 if np.isnan(inter) else inter
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def check_scaled_range(data: npt.NDArray[np.generic], slope: float, inter: float, report: Report) -> None:
+    """Scaled values must fit the float32 the views and statistics use: a huge scl_slope would turn them into inf."""
+    if data.dtype.kind in "iu":
+        info_ = np.iinfo(data.dtype)  # type: ignore[type-var]
+        lo, hi = float(info_.min), float(info_.max)
+    else:
+        lo, hi = -FLOAT32_MAX, FLOAT32_MAX
+    if max(abs(lo * slope + inter), abs(hi * slope + inter)) <= FLOAT32_MAX:
+        return  # whatever the voxels hold, the scaled values fit
+    with np.errstate(all="ignore"):  # the data's own range, only when the type's range does not settle it
+        finite = data[np.isfinite(data)] if data.dtype.kind == "f" else data
+        if finite.size == 0:
+            return
+        lo, hi = float(np.min(finite)), float(np.max(finite))
+    top = max(abs(lo * slope + inter), abs(hi * slope + inter))
+    if not top <= FLOAT32_MAX:
+        report.refuse(
+            "bad_scaling",
+            f"scl_slope={slope:g} and scl_inter={inter:g} scale the stored values {lo:g}…{hi:g} to {top:g}, beyond the "
+            f"largest 32-bit float ({FLOAT32_MAX:.3g}); the header's scaling is wrong",
+        )
+
+
 def mask_nonfinite(data: npt.NDArray[np.generic], report: Report) -> tuple[int, int]:
     """Count NaN and ±Inf voxels; ±Inf are stored as NaN, the 'no data' value, and warned about."""
     if data.dtype.kind != "f":
