@@ -266,6 +266,9 @@ def test_abandoned_sessions_make_room_but_streaming_ones_count(services: tuple[s
     body = {"case_id": case_id, "client": "cardboard", "width": 160, "height": 90}
     limit = 8  # the default STEREOTAX_MAX_SESSIONS_PER_TOKEN
     made = [httpx.post(api, json=body, headers=auth(viewer)).json()["session_id"] for _ in range(limit)]
+    fresh = httpx.post(api, json=body, headers=auth(viewer))
+    assert fresh.status_code == 409, "sessions younger than the connect deadline may still be connecting: kept"
+    time.sleep(3.2)  # STEREOTAX_CONNECT_TIMEOUT_S is 3 in these tests
     newest = httpx.post(api, json=body, headers=auth(viewer))
     assert newest.status_code == 201, newest.text
     assert httpx.get(f"{api}/{made[0]}", headers=auth(viewer)).status_code == 404, "the oldest idle session made room"

@@ -133,7 +133,8 @@ function hud() {
 }
 
 function choose(id) {
-  const L = ui.stream.controls ?? {};
+  if (!ui.stream.controls) return; // no state from the service yet
+  const L = ui.stream.controls;
   if (id === "recenter") {
     ui.stream.control({ op: "recenter" });
     ui.drag = { yaw: 0, pitch: 0 };

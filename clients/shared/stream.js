@@ -24,6 +24,7 @@ export class StreamClient extends EventTarget {
     this.stopped = false;
     this.attempt = 0;
     this.lastDisplayedAck = -1;
+    this.lastDisplayedPose = -1;
     this.timer = setInterval(() => this.flush(), CONTROL_INTERVAL_MS);
   }
 
@@ -34,14 +35,22 @@ export class StreamClient extends EventTarget {
 
   /** Create the session (unless resuming one) and connect. */
   async start(session = null) {
-    this.session = session ?? (await this.api.call("POST", "/api/v1/sessions", {
+    const made = session ?? (await this.api.call("POST", "/api/v1/sessions", {
       case_id: this.caseId, client: this.client, width: this.width, height: this.height,
     }));
+    if (this.stopped) {
+      // Stopped while the session was being made (the user picked another case): it is nobody's now.
+      if (!session) await this.api.call("DELETE", `/api/v1/sessions/${made.session_id}`).catch(() => {});
+      return null;
+    }
+    this.session = made;
     await this.connect();
     return this.session;
   }
 
   async connect() {
+    if (this.stopped) return;
+    if (!this.session) return this.start(); // the last session expired and a new one could not be made then
     this.status("connecting", "connecting the video stream…");
     this.closePeer();
     this.matcher.reset();
@@ -92,7 +101,7 @@ export class StreamClient extends EventTarget {
       }
       throw exc;
     }
-    if (pc !== this.pc) return;
+    if (pc !== this.pc || this.stopped) return;
     await pc.setRemoteDescription(answer);
   }
 
@@ -151,18 +160,25 @@ export class StreamClient extends EventTarget {
     if (this.watching || !("requestVideoFrameCallback" in video)) return;
     this.watching = true;
     const onFrame = (now, md) => {
-      const meta = this.matcher.match(md.rtpTimestamp);
+      if (this.stopped) return; // a stopped client's video element no longer belongs to it
+      const matched = this.matcher.match(md.rtpTimestamp);
+      // Until the RTP offset is known (or where a browser gives no rtpTimestamp), the newest frame message is the
+      // best guess for the picture; it is never used to measure latency.
+      const meta = matched ?? (this.matcher.offset === null ? this.lastMeta ?? null : null);
       // The callback runs as the frame is handed to the compositor. Chromium's expectedDisplayTime for WebRTC video
       // can lie before the frame even arrived (seen headless), so the callback time is the displayed time.
       const displayedAt = now;
       let latencyMs = null;
       let controlLatencyMs = null;
-      if (meta) {
-        if (meta.pose_seq >= 0 && meta.pose_t_ms > 0) latencyMs = displayedAt - meta.pose_t_ms;
-        if (meta.ack > this.lastDisplayedAck) {
-          const sent = this.controlSentAt.get(meta.ack);
+      if (matched) {
+        // Only a frame showing a newer pose (or control) than the last one on screen measures latency: an idle
+        // keyframe carries the pose of long ago.
+        if (matched.pose_seq > this.lastDisplayedPose && matched.pose_t_ms > 0) latencyMs = displayedAt - matched.pose_t_ms;
+        this.lastDisplayedPose = Math.max(this.lastDisplayedPose, matched.pose_seq);
+        if (matched.ack > this.lastDisplayedAck) {
+          const sent = this.controlSentAt.get(matched.ack);
           if (sent !== undefined) controlLatencyMs = displayedAt - sent;
-          this.lastDisplayedAck = meta.ack;
+          this.lastDisplayedAck = matched.ack;
         }
       }
       this.dispatchEvent(new CustomEvent("displayed", { detail: { meta, displayedAt, latencyMs, controlLatencyMs, md } }));

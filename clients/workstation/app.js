@@ -85,8 +85,10 @@ async function openCase(caseId) {
   try {
     ui.session = await stream.start();
   } catch (exc) {
-    return setStatus("failed", `The stream could not start: ${exc.message}`);
+    if (ui.stream === stream) setStatus("failed", `The stream could not start: ${exc.message}`);
+    return;
   }
+  if (ui.stream !== stream) return; // another case was picked meanwhile
   ui.layers = ui.session.layers ?? [];
   ui.panel.show(ui);
   ui.timebar.show(ui);
@@ -242,6 +244,7 @@ export function layerWindow(index) {
 }
 
 export function setLayer(index, fields) {
+  if (!ui.local) return; // no state from the service yet
   const style = (ui.local.layers[String(index)] ??= {});
   Object.assign(style, fields);
   if (fields.window) delete style.preset;

@@ -22,12 +22,14 @@ export class Panel {
   }
 
   setConvention(value) {
+    if (!this.ui?.local) return;
     this.ui.local.convention = value;
     for (const input of document.querySelectorAll("input[name=convention]")) input.checked = input.value === value;
     this.actions.control({ op: "convention", value });
   }
 
   setMode(mode) {
+    if (!this.ui?.local) return;
     this.ui.local.mode = mode;
     $("mode").value = mode;
     this.actions.control({ op: "render", mode }, "rendermode");
@@ -121,6 +123,7 @@ export class Panel {
   }
 
   sendCrop() {
+    if (!this.ui?.local) return;
     const on = $("crop-on").checked;
     $("crop").hidden = !on;
     if (!on) return this.actions.control({ op: "crop", box_mm: null });

@@ -78,7 +78,7 @@ export class TimeBar {
   }
 
   togglePlay() {
-    if (!this.rec) return;
+    if (!this.rec || !this.ui?.local) return;
     const playing = !this.ui.local.playing;
     this.sendTime({ playing, speed: Number($("speed").value) });
   }
@@ -108,17 +108,21 @@ export class TimeBar {
   }
 
   async loadOverview() {
+    const asked = (this.overviewAsked = (this.overviewAsked ?? 0) + 1);
     const rec = this.rec;
     if (!rec || !(rec.features?.names ?? []).includes(this.feature())) {
       this.overview = null;
       return this.draw();
     }
     const width = Math.max(100, Math.round($("overview").clientWidth || 800));
+    let overview = null;
     try {
-      this.overview = await this.ui.api.get(`/api/v1/cases/${this.ui.caseRecord.id}/ieeg/${rec.id}/features?feature=${this.feature()}&max_points=${width}`);
+      overview = await this.ui.api.get(`/api/v1/cases/${this.ui.caseRecord.id}/ieeg/${rec.id}/features?feature=${this.feature()}&max_points=${width}`);
     } catch {
-      this.overview = null;
+      overview = null;
     }
+    if (asked !== this.overviewAsked) return; // a newer request (another feature or recording) answers instead
+    this.overview = overview;
     this.draw();
   }
 
@@ -157,7 +161,10 @@ export class TimeBar {
     const t = this.now() ?? 0;
     const t0 = Math.max(0, Math.min(t - TRACE_WINDOW_S / 2, rec.duration_s - TRACE_WINDOW_S));
     const t1 = Math.min(rec.duration_s, t0 + TRACE_WINDOW_S);
-    if (this.loading) return;
+    if (this.loading) {
+      this.reloadTraces = true; // asked again while loading: load once more when this one is back
+      return;
+    }
     this.loading = true;
     try {
       const width = Math.max(200, Math.round($("traces").clientWidth || 800));
@@ -167,6 +174,10 @@ export class TimeBar {
       this.traces = { error: exc.message, t0, t1 };
     } finally {
       this.loading = false;
+    }
+    if (this.reloadTraces) {
+      this.reloadTraces = false;
+      return this.loadTraces();
     }
     this.drawTraces();
   }

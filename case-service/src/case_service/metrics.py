@@ -13,6 +13,6 @@ class CaseMetrics:
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
         r = self.registry
-        self.imports = Counter("stereotax_imports_total", "Imports by record kind and outcome (ok, refused, failed).", ["kind", "result"], registry=r)  # fmt: skip
+        self.imports = Counter("stereotax_imports_total", "Imports by record kind and outcome (ok, refused, aborted by the client, failed).", ["kind", "result"], registry=r)  # fmt: skip
         self.import_seconds = Histogram("stereotax_import_seconds", "Time to import one record, staged to committed.", ["kind"], buckets=IMPORT_BUCKETS, registry=r)  # fmt: skip
         self.redis_up = Gauge("stereotax_redis_up", "1 when Redis answered the last scrape's ping, else 0.", registry=r)  # fmt: skip

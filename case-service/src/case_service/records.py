@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from asyncio import CancelledError
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,11 @@ async def import_record(
         final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, kind, record_id)
     except BaseException as exc:
         await anyio.to_thread.run_sync(st.store.discard, staged)
-        st.metrics.imports.labels(kind, "refused" if isinstance(exc, StereotaxError) else "failed").inc()
+        # A client that hangs up mid-import cancels it: that is not the service failing (no alert).
+        result = (
+            "refused" if isinstance(exc, StereotaxError) else "aborted" if isinstance(exc, CancelledError) else "failed"
+        )
+        st.metrics.imports.labels(kind, result).inc()
         raise
     try:
         await st.catalogue.add_record(case_id, kind, record)

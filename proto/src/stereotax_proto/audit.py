@@ -28,26 +28,32 @@ class AuditLog:
 
         ``once_per_s``: repeated reads (a page polling its case, a render worker refreshing it) are recorded once
         per caller, action and case in that window."""
-        if once_per_s > 0:
-            key, now = (who.token_id, action, case_id), time.monotonic()
-            if now - self._last.get(key, -1e18) < once_per_s:
-                return
-            if len(self._last) > 100_000:
-                self._last.clear()
-            self._last[key] = now
+        key, now = (who.token_id, action, case_id), time.monotonic()
+        if once_per_s > 0 and now - self._last.get(key, -1e18) < once_per_s:
+            return
         entry = {"t": f"{time.time():.3f}", "service": self.service, "action": action, "case_id": case_id or "",
                  "token_id": who.token_id, "token_name": who.name, "role": who.role.value} | detail  # fmt: skip
         log.info(json.dumps(entry, sort_keys=True))
-        await self.redis.xadd(self.key, entry, maxlen=MAX_ENTRIES, approximate=True)  # type: ignore[arg-type]
+        try:
+            await self.redis.xadd(self.key, entry, maxlen=MAX_ENTRIES, approximate=True)  # type: ignore[arg-type]
+        except Exception:  # the action itself succeeded: say so loudly, do not turn it into an error
+            log.exception("audit entry not stored in Redis (it is in this log): %s", action)
+            return
+        if once_per_s > 0:
+            if len(self._last) > 100_000:
+                self._last.clear()
+            self._last[key] = now
 
-    async def entries(self, case_id: str | None = None, limit: int = 100) -> list[dict[str, Any]]:
-        """The newest entries first, optionally of one case."""
+    async def entries(self, case_id: str | None = None, limit: int = 100, scan: int = 50_000) -> list[dict[str, Any]]:
+        """The newest entries first, optionally of one case, among the newest ``scan`` entries."""
         out: list[dict[str, Any]] = []
         last = "+"
-        while len(out) < limit:
+        scanned = 0
+        while len(out) < limit and scanned < scan:
             batch: list[Any] = list(await self.redis.xrevrange(self.key, max=last, count=500) or [])
             if not batch:
                 break
+            scanned += len(batch)
             for entry_id, fields in batch:
                 entry = {_text(k): _text(v) for k, v in fields.items()}
                 if case_id is None or entry["case_id"] == case_id:

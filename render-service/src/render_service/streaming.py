@@ -44,7 +44,7 @@ def _same_pose(a: dict[str, Any], b: dict[str, Any]) -> bool:
     return same and all(abs(x - y) < 1e-9 for x, y in zip(pa, pb, strict=True))
 
 
-_collect_pending = False
+_collect_loop: asyncio.AbstractEventLoop | None = None  # the loop a collection is scheduled on
 COLLECT_DELAY_S = 2.0
 
 
@@ -54,19 +54,20 @@ def collect_soon() -> None:
     A peer connection is a web of reference cycles holding codec, DTLS and SCTP state in C memory the collector does
     not see, so its thresholds do not trigger: without this, every connect/disconnect cycle left 1.8 MiB behind until
     a full collection happened to run. Objects alive since start-up are frozen (``gc.freeze``) so this stays short."""
-    global _collect_pending
-    if _collect_pending:
+    global _collect_loop
+    loop = asyncio.get_running_loop()
+    if _collect_loop is loop:
         return
-    _collect_pending = True
+    _collect_loop = loop
 
     def collect() -> None:
-        global _collect_pending
-        _collect_pending = False
+        global _collect_loop
+        _collect_loop = None
         started = time.perf_counter()
         gc.collect()
         log.debug("garbage collection after closed connections: %.1f ms", (time.perf_counter() - started) * 1000)
 
-    asyncio.get_running_loop().call_later(COLLECT_DELAY_S, collect)
+    loop.call_later(COLLECT_DELAY_S, collect)
 
 
 def now_ms() -> float:
@@ -162,6 +163,7 @@ class StreamSession:
         self._tasks: set[asyncio.Future[Any]] = set()
         self._control_lock = asyncio.Lock()  # control messages are applied and saved one at a time, in order
         self._encoding: asyncio.Future[Any] | None = None  # the encode reading the shared memory, if any
+        self._deadline: asyncio.Future[Any] | None = None  # closes a connection that never completes ICE
         self._pose_times: deque[float] = deque(maxlen=POSE_RATE_LIMIT)
         self._control_times: deque[float] = deque(maxlen=CONTROL_RATE_LIMIT)
         self.pc.on("datachannel", self._on_channel)
@@ -206,7 +208,7 @@ class StreamSession:
             )  # fmt: skip
         except RuntimeError as exc:
             raise ValueError(str(exc)) from exc
-        self._spawn(self._connect_deadline())
+        self._deadline = asyncio.ensure_future(self._connect_deadline())
         return self.pc.localDescription
 
     async def _connect_deadline(self) -> None:
@@ -413,9 +415,7 @@ class StreamSession:
         self.shm.close()
         with contextlib.suppress(FileNotFoundError):
             self.shm.unlink()
-        current = asyncio.current_task()
-        for task in list(self._tasks):  # the connect deadline would keep this connection alive for 30 s more
-            if task is not current and not task.done():
-                task.cancel()
+        if self._deadline is not None and self._deadline is not asyncio.current_task():
+            self._deadline.cancel()  # it would keep this connection alive for 30 s more
         self._spawn(self.worker.forget(self.shm.name, self.session.id))
         collect_soon()

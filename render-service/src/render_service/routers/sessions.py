@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, Header, Request, Response
@@ -51,7 +52,9 @@ async def create(body: NewSession, request: Request, who: Principal = Depends(pr
     store = _store(request)
     owned = await store.owned_by(who)
     streams: dict[str, StreamSession] = request.app.state.streams
-    idle = [sid for _, sid in owned if sid not in streams or streams[sid].closed]
+    # Idle: not streaming here, and made long enough ago that its client is not still connecting (another tab).
+    settled = time.time() - cfg.connect_timeout_s
+    idle = [sid for made, sid in owned if made < settled and (sid not in streams or streams[sid].closed)]
     # A page closed without saying so (a crash, a phone put away) leaves its session behind: the oldest idle ones
     # make room rather than locking the user out until they expire. Streaming sessions are never taken.
     held = len(owned)
