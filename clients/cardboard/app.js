@@ -3,9 +3,9 @@
 // the head feels immediate even when the network and the server add 50–100 ms. One tap opens a ring menu.
 import { openCatalogue } from "../shared/api.js";
 import { caseExtent, centre } from "../shared/geometry.js";
-import { axisAngle, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
+import { axisAngle, conjugate, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
 import { StreamClient } from "../shared/stream.js";
-import { Display, relative } from "./display.js";
+import { Display } from "./display.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -109,7 +109,7 @@ function loop() {
   if (ui.stream.pose(q)) ui.poses += 1;
   if (ui.menu) {
     // Where the reticle points, in the plane of the menu.
-    const d = rotate(relative(ui.menu.rotation, q), [0, 0, -1]);
+    const d = rotate(multiply(conjugate(ui.menu.rotation), q), [0, 0, -1]); // the reticle, in the menu's frame
     const p = d[2] < 0 ? [d[0] / -d[2], d[1] / -d[2]] : [9, 9];
     const near = ITEMS.find((it) => Math.hypot(it.at[0] - p[0], it.at[1] - p[1]) < 0.08)?.id ?? null;
     if (near !== ui.highlighted) {

@@ -1,8 +1,7 @@
 // The Cardboard display in WebGL 1: both eyes of the latest video frame, reprojected for the current head pose and
 // pre-distorted for the lenses, with the gaze reticle and the ring menu.
 import { CARDBOARD_V2 } from "../shared/distortion.js";
-import { conjugate, matrix, multiply } from "../shared/quat.js";
-import { reprojectionMatrix } from "../shared/reproject.js";
+import { relativeRotation, reprojectionMatrix } from "../shared/reproject.js";
 import { CARDBOARD_V2_VIEWER, lensCentrePx } from "../shared/viewer.js";
 
 export const MENU_HALF = 0.35; // the menu spans ±0.35 in tangent (about ±19°)
@@ -136,7 +135,7 @@ export class Display {
     const pxPerMm = w / this.screenWidthMm(w);
     gl.uniform1f(this.u.u_tanPerPx, 1 / (pxPerMm * CARDBOARD_V2_VIEWER.screenToLensMm));
     gl.uniform1f(this.u.u_menuOn, menu ? 1 : 0);
-    const toMenu = menu ? relative(menu.rotation, head) : IDENTITY;
+    const toMenu = menu ? relativeRotation(menu.rotation, head) : IDENTITY; // head now → the menu's frame
     gl.uniformMatrix3fv(this.u.u_headToMenu, false, columnMajor(toMenu));
     gl.enable(gl.SCISSOR_TEST);
     for (const eye of [0, 1]) {
@@ -159,9 +158,4 @@ export class Display {
     const cssPx = widthPx / (window.devicePixelRatio || 1);
     return (cssPx / 160) * 25.4;
   }
-}
-
-/** Rotation taking directions of the head frame `now` into the head frame `then` (both world orientations). */
-export function relative(then, now) {
-  return matrix(multiply(conjugate(then), now));
 }

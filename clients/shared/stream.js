@@ -127,29 +127,19 @@ export class StreamClient extends EventTarget {
   }
 
   onFrameMessage(data) {
-    let meta;
-    try {
-      meta = JSON.parse(data);
-    } catch {
-      return;
-    }
-    if (meta.type !== "frame") return;
+    const meta = parsed(data);
+    if (meta?.type !== "frame") return;
     this.matcher.add(meta);
     this.lastMeta = meta;
     this.dispatchEvent(new CustomEvent("frame", { detail: meta }));
   }
 
   onControlMessage(data) {
-    let message;
-    try {
-      message = JSON.parse(data);
-    } catch {
-      return;
-    }
-    if (message.type === "state") {
+    const message = parsed(data);
+    if (message?.type === "state") {
       this.controls = message.controls;
       this.dispatchEvent(new CustomEvent("state", { detail: message }));
-    } else if (message.type === "error") {
+    } else if (message?.type === "error") {
       this.dispatchEvent(new CustomEvent("error", { detail: message }));
     }
   }
@@ -234,5 +224,14 @@ export class StreamClient extends EventTarget {
       this.session = null;
       await this.api.call("DELETE", `/api/v1/sessions/${id}`).catch(() => {});
     }
+  }
+}
+
+/** A data-channel message as an object, or null when it is not JSON (the service only sends JSON). */
+function parsed(data) {
+  try {
+    return JSON.parse(data);
+  } catch {
+    return null;
   }
 }

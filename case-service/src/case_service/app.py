@@ -70,11 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/metrics", tags=["ops"], response_class=Response)
     async def metrics() -> Response:
         st: State = app.state.stx
-        try:
-            await st.redis.ping()
-            st.metrics.redis_up.set(1)
-        except Exception:  # the scrape itself must answer: Redis down is what it reports
-            st.metrics.redis_up.set(0)
+        st.metrics.redis_up.set(await errors.redis_reachable(st.redis))
         return Response(generate_latest(st.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
     app.add_middleware(BodyLimit)

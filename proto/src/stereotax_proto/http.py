@@ -8,6 +8,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
+from redis.asyncio import Redis
 from redis.exceptions import ConnectionError as RedisConnectionError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -121,3 +122,12 @@ def redis_unavailable(exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": {"code": "redis_unavailable", "message": f"the catalogue (Redis) is not reachable, "
                                     f"try again shortly: {type(exc).__name__}"}}, status_code=503,
                         headers={"Retry-After": "2"})  # fmt: skip
+
+
+async def redis_reachable(redis: Redis) -> int:
+    """1 when Redis answers a ping, else 0: for the services' ``stereotax_redis_up`` gauge, read at each scrape."""
+    try:
+        await redis.ping()
+    except Exception:  # the scrape itself must answer: Redis down is what it reports
+        return 0
+    return 1

@@ -117,11 +117,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         worker: WorkerPool = request.app.state.worker
         m.restarts.set(worker.restarts)
         m.workers_alive.set(sum(w.alive() for w in worker.workers))
-        try:
-            await request.app.state.redis.ping()
-            m.redis_up.set(1)
-        except Exception:  # the scrape itself must answer: Redis down is what it reports
-            m.redis_up.set(0)
+        m.redis_up.set(await errors.redis_reachable(request.app.state.redis))
         return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)
 
     app.include_router(sessions_router.router)

@@ -84,15 +84,15 @@ class CaseData:
             data = self._data(cached, level)
             budget -= data.nbytes
             info = cached.manifest["levels"][level]
-            base = i == 0
-            window = self.default_window(rec, base)
+            look = self.default_look(rec, i == 0)
+            window = look["window"]
             preset = ct_preset if rec["modality"] == "CT" else mr_preset if rec["modality"] == "MR" else None
             if preset is not None:
                 window = preset_window(preset, rec["stats"].get("percentiles"))
             layers.append(Layer(
                 data=data, affine=np.asarray(info["affine"], dtype=np.float64),
                 slope=float(rec["scale"]["slope"]), inter=float(rec["scale"]["inter"]), window=window,
-                colormap="grey" if base else "hot", opacity=1.0 if base else 0.7, key=(rec["id"], level),
+                colormap=look["colormap"], opacity=look["opacity"], key=(rec["id"], level),
             ))  # fmt: skip
         return layers
 
@@ -113,10 +113,10 @@ class CaseData:
             for name in names:  # the preset's numbers, so a window drag starts where the preset left it
                 with contextlib.suppress(ValueError):
                     presets[name] = list(preset_window(name, percentiles))
+            look = cls.default_look(rec, i == 0)
             out.append({"index": i, "volume_id": rec["id"], "label": rec.get("label") or rec["modality"],
-                        "modality": rec["modality"], "window": list(cls.default_window(rec, i == 0)),
-                        "opacity": 1.0 if i == 0 else 0.7, "colormap": "grey" if i == 0 else "hot",
-                        "presets": presets})  # fmt: skip
+                        "modality": rec["modality"], "window": list(look["window"]), "opacity": look["opacity"],
+                        "colormap": look["colormap"], "presets": presets})  # fmt: skip
         return out
 
     def contacts(self, case: dict[str, Any], limit: int, time_s: float | None = None, feature: str = "hg_power",
@@ -196,9 +196,12 @@ class CaseData:
         return data
 
     @staticmethod
-    def default_window(rec: dict[str, Any], base: bool) -> tuple[float, float]:
-        """A layer's window (centre, width) before any control changes it."""
+    def default_look(rec: dict[str, Any], base: bool) -> dict[str, Any]:
+        """A layer's window (centre, width), opacity and colormap before any control changes them: the base (first)
+        layer grey and opaque, the others 'hot' over it."""
         if rec["modality"] == "CT":
-            return CT_BRAIN if base else CT_BONE_OVERLAY
-        w = rec["stats"].get("window") or {"center": 0.5, "width": 1.0}
-        return float(w["center"]), float(w["width"])
+            window = CT_BRAIN if base else CT_BONE_OVERLAY
+        else:
+            w = rec["stats"].get("window") or {"center": 0.5, "width": 1.0}
+            window = (float(w["center"]), float(w["width"]))
+        return {"window": window, "opacity": 1.0 if base else 0.7, "colormap": "grey" if base else "hot"}

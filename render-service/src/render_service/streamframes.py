@@ -95,8 +95,12 @@ class SessionFrames:
         crop = controls["crop_mm"]
         workstation = request["client"] != "cardboard"
         layout = controls.get("layout") if workstation else None
+        out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request["shm"], width * height * 3))
         if layout in ("axial", "coronal", "sagittal"):  # one slice view fills the frame: no ray casting at all
-            return self._planar(request, layers, cursor, contacts, [(layout, 0, 0, width, height)])
+            ms, planar = self._planar(
+                out, controls["convention"], layers, cursor, contacts, [(layout, 0, 0, width, height)]
+            )
+            return {"render_ms": ms, "views": planar, "pose": pose, "ess": False}
         # The workstation frame is 2×2: 3D top left, axial top right, coronal bottom left, sagittal bottom right,
         # or the 3D view alone.
         w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
@@ -106,7 +110,6 @@ class SessionFrames:
             shafts=shafts(contacts), crop=(crop[:3], crop[3:]) if crop else None,
             planes=Planes(tuple(cursor)) if controls["planes"] else None,
         )  # fmt: skip
-        out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request["shm"], width * height * 3))
         names = ["left-eye", "right-eye"] if len(frame.eyes) == 2 else ["3d"]
         views: list[dict[str, Any]] = [{"view": n, "x": e.viewport[0], "y": 0, "width": e.viewport[1], "height": h3,
                   "tan_left_right_bottom_top": [e.tan_left, e.tan_right, e.tan_bottom, e.tan_top]}
@@ -118,24 +121,20 @@ class SessionFrames:
         out[:h3, :w3] = frame.pixels
         places = [(v, x, y, width - x if x else w3, height - y if y else h3)
                   for v, (x, y) in (("axial", (w3, 0)), ("coronal", (0, h3)), ("sagittal", (w3, h3)))]  # fmt: skip
-        planar = self._planar(request, layers, cursor, contacts, places)
-        return planar | {"render_ms": frame.render_ms + planar["render_ms"], "views": views + planar["views"],
-                         "ess": frame.extra.get("ess", False)}  # fmt: skip
+        ms, planar = self._planar(out, controls["convention"], layers, cursor, contacts, places)
+        return {"render_ms": frame.render_ms + ms, "views": views + planar, "pose": pose,
+                "ess": frame.extra.get("ess", False)}  # fmt: skip
 
-    def _planar(self, request: dict[str, Any], layers: list[Any], cursor: list[float], contacts: list[Any],
-                places: list[tuple[str, int, int, int, int]]) -> dict[str, Any]:  # fmt: skip
-        """Slice views drawn into their places (view, x, y, width, height) of the session's frame."""
-        width, height = request["width"], request["height"]
-        out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request["shm"], width * height * 3))
+    def _planar(self, out: np.ndarray, convention: str, layers: list[Any], cursor: list[float], contacts: list[Any],
+                places: list[tuple[str, int, int, int, int]]) -> tuple[float, list[dict[str, Any]]]:  # fmt: skip
+        """Slice views drawn into their places (view, x, y, width, height) of the frame: ms taken, and the views."""
         started = time.perf_counter()
         views = []
         for view, x, y, pw, ph in places:
-            img, plane = self.mpr.render(layers, view, cursor, pw, ph, request["controls"]["convention"],
-                                         contacts=contacts, crosshair=True)  # fmt: skip
+            img, plane = self.mpr.render(layers, view, cursor, pw, ph, convention, contacts=contacts, crosshair=True)
             out[y : y + ph, x : x + pw] = img
             # Where each pixel lies, so a click sets the cursor and hovering finds a contact in the client.
             views.append({"view": view, "x": x, "y": y, "width": pw, "height": ph, "edge_labels": plane.labels,
                           "mm_per_pixel": plane.mm_per_pixel, "top_left_mm": plane.origin.tolist(),
                           "right_mm": plane.dx.tolist(), "up_mm": plane.dy.tolist()})  # fmt: skip
-        pose = request.get("pose") or {"seq": -1, "t_ms": 0.0, "orientation": [1.0, 0.0, 0.0, 0.0]}
-        return {"render_ms": (time.perf_counter() - started) * 1000.0, "views": views, "pose": pose, "ess": False}
+        return (time.perf_counter() - started) * 1000.0, views
