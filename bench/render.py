@@ -37,12 +37,12 @@ import numpy.typing as npt
 from render_scenes import OUT, Scene, demo, synthetic
 from scipy import ndimage
 
-from render_service import reference
-from render_service.adaptive import AdaptiveResolution
-from render_service.camera import HeadPoseCamera, OrbitCamera
-from render_service.raymodel import Quality
-from render_service.render.context import create_context
-from render_service.render.raycast import RayCaster
+from render_service.gpu.context import create_context
+from render_service.gpu.raycast import RayCaster
+from render_service.model.camera import HeadPoseCamera, OrbitCamera
+from render_service.model.raymodel import Quality
+from render_service.stream.adaptive import AdaptiveResolution
+from render_service.testing import reference
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"

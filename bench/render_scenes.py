@@ -10,8 +10,8 @@ import nibabel as nib
 import numpy as np
 from scipy import ndimage
 
-from render_service.raymodel import style_3d
-from render_service.scene import Contact, Layer, Shaft, shafts
+from render_service.model.raymodel import style_3d
+from render_service.model.scene import Contact, Layer, Shaft, shafts
 
 OUT = Path(__file__).resolve().parent / "out"
 

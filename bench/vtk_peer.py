@@ -46,9 +46,9 @@ from vtkmodules.vtkRenderingCore import (
 from vtkmodules.vtkRenderingOpenGL2 import vtkEGLRenderWindow
 from vtkmodules.vtkRenderingVolume import vtkFixedPointVolumeRayCastMapper, vtkGPUVolumeRayCastMapper
 
-from render_service.camera import OrbitCamera
-from render_service.raymodel import REFERENCE_MM, tf3d_table
-from render_service.scene import Layer
+from render_service.model.camera import OrbitCamera
+from render_service.model.raymodel import REFERENCE_MM, tf3d_table
+from render_service.model.scene import Layer
 
 Mapper = Literal["gpu", "cpu"]
 VolumeMapper = vtkGPUVolumeRayCastMapper | vtkFixedPointVolumeRayCastMapper
@@ -298,7 +298,7 @@ def _phantom(spacing: Sequence[float], shape: tuple[int, int, int], rotation: np
 def _self_check() -> None:
     """PSNR of both mappers against the reference renderer, then frame times on a 256³ volume."""
     global CPU_IMAGE  # the self-check shows both CPU images
-    from render_service import reference
+    from render_service.testing import reference
 
     rot = np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))[0]
     rot[:, 0] *= np.sign(np.linalg.det(rot))

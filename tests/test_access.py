@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import httpx
 import pytest
 from apps import PUBLIC, app_of, fill, route_paths
-from test_snapshot import ADMIN, add_shaft, marker_case, service_stack
+from stack import ADMIN, add_shaft, marker_case, service_stack
 
 CASE_ROUTES = route_paths(app_of("case_service.app"))
 RENDER_ROUTES = route_paths(app_of("render_service.app"))

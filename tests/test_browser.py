@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from PIL import Image
 from playwright.async_api import Browser, Page, async_playwright
-from test_snapshot import ADMIN, add_shaft, service_stack
+from stack import ADMIN, add_shaft, service_stack
 
 CHROMIUM = "/usr/bin/chromium"
 # As root, in a closed network: no sandbox, no background connections; host ICE candidates as plain addresses

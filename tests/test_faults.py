@@ -12,8 +12,7 @@ from pathlib import Path
 import httpx
 import nibabel as nib
 import numpy as np
-from test_cli_demo import free_port, wait_healthy
-from test_snapshot import ADMIN, marker_case, service_stack, start
+from stack import ADMIN, free_port, marker_case, service_stack, start, wait_healthy
 
 from stereotax_proto.redis_server import RedisServer
 

@@ -15,37 +15,11 @@ from pathlib import Path
 
 import httpx
 import pytest
-from test_snapshot import ADMIN, marker_case, service_stack
+from stack import ADMIN, OUT, marker_case, percentile, service_stack, usage
 
-from render_service import refclient
+from render_service.testing import refclient
 
 SECONDS = float(os.environ.get("STEREOTAX_LOAD_SECONDS", "5"))
-OUT = Path(__file__).resolve().parents[1] / "bench" / "out"
-
-
-def tree(pid: int) -> list[int]:
-    """The process and its descendants (the render worker is a child)."""
-    out = [pid]
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        children = (task / "children").read_text().split()
-        for child in children:
-            out += tree(int(child))
-    return out
-
-
-def usage(pid: int) -> tuple[float, int]:
-    """CPU seconds and resident bytes of a process tree."""
-    cpu, rss = 0.0, 0
-    tick = os.sysconf("SC_CLK_TCK")
-    for p in tree(pid):
-        fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
-        cpu += (int(fields[11]) + int(fields[12])) / tick
-        rss += int(Path(f"/proc/{p}/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-    return cpu, rss
-
-
-def percentile(values: list[float], p: float) -> float | None:
-    return round(values[min(len(values) - 1, int(p / 100 * len(values)))], 1) if values else None
 
 
 @pytest.fixture(scope="module")

@@ -2,78 +2,13 @@
 
 from __future__ import annotations
 
-import contextlib
 import io
-import os
-import subprocess
-import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
-import nibabel as nib
 import numpy as np
-import pytest
-from ieeggen import Recording, noise, shaft
 from PIL import Image
-from test_cli_demo import free_port, wait_healthy
-
-ADMIN = "snapshot-test-admin-token-0123"
-
-
-def start(module: str, port: int, env: dict[str, str]) -> subprocess.Popen[bytes]:
-    cmd = [sys.executable, "-m", "uvicorn", module, "--host", "127.0.0.1", "--port", str(port)]
-    logs = os.environ.get("STEREOTAX_TEST_LOGS")  # a folder: keep each service's output there for debugging
-    out = open(Path(logs) / f"{module.split('.')[0]}-{port}.log", "wb") if logs else subprocess.DEVNULL  # noqa: SIM115
-    return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
-
-
-@contextlib.contextmanager
-def service_stack(tmp: Path, redis_url: str, **env_extra: str) -> Iterator[tuple[str, str, int]]:
-    """Case service and render service under uvicorn sharing one Redis (so one token store), as deployed:
-    their URLs and the render service's pid. ``env_extra``: more STEREOTAX_* settings."""
-    case_port, render_port = free_port(), free_port()
-    env = os.environ | {"STEREOTAX_REDIS_URL": redis_url, "STEREOTAX_DATA_DIR": str(tmp / "data"), "STEREOTAX_ADMIN_TOKEN": ADMIN,
-                        "STEREOTAX_KEY_PREFIX": f"t{case_port}", "STEREOTAX_CASE_SERVICE_URL": f"http://127.0.0.1:{case_port}",
-                        "STEREOTAX_CHECK_OUTBOUND": "1", "STEREOTAX_CONNECT_TIMEOUT_S": "3"} | env_extra  # fmt: skip
-    procs = [start("case_service.app:app", case_port, env), start("render_service.app:app", render_port, env)]
-    try:
-        for port, proc in ((case_port, procs[0]), (render_port, procs[1])):
-            wait_healthy(f"http://127.0.0.1:{port}", proc)
-        yield f"http://127.0.0.1:{case_port}", f"http://127.0.0.1:{render_port}", procs[1].pid
-    finally:
-        for p in procs:
-            p.terminate()
-            p.wait(timeout=20)
-
-
-@pytest.fixture(scope="module")
-def services(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[tuple[str, str]]:
-    """The two services with their default settings."""
-    with service_stack(tmp_path_factory.mktemp("snap"), redis_url) as (case_url, render_url, _):
-        yield case_url, render_url
-
-
-def marker_case(case_url: str, tmp: Path) -> str:
-    """A case whose one MR volume (LPS-ordered, 2 mm) has a bright block on the patient's left, anterior and up."""
-    auth = {"Authorization": f"Bearer {ADMIN}"}
-    case = httpx.post(f"{case_url}/api/v1/cases", json={"label": "marker"}, headers=auth).json()
-    data = np.zeros((40, 40, 40), np.int16)
-    affine = np.diag([-2.0, -2.0, 2.0, 1.0])  # LPS voxel axes
-    affine[:3, 3] = [39.0, 39.0, -39.0]
-    inv = np.linalg.inv(affine)
-    lo = np.rint(inv[:3, :3] @ [-30, 10, 10] + inv[:3, 3]).astype(int)
-    hi = np.rint(inv[:3, :3] @ [-10, 30, 30] + inv[:3, 3]).astype(int)
-    sl = tuple(slice(min(a, b), max(a, b) + 1) for a, b in zip(lo, hi, strict=True))
-    data[sl] = 1000
-    img = nib.Nifti1Image(data, affine)
-    img.header.set_sform(affine, 1)
-    path = tmp / "marker.nii"
-    nib.save(img, path)
-    r = httpx.post(f"{case_url}/api/v1/cases/{case['id']}/volumes", files={"file": ("m.nii", path.read_bytes())},
-                   data={"modality": "MR"}, headers=auth)  # fmt: skip
-    assert r.status_code == 201, r.text
-    return str(case["id"])
+from stack import ADMIN, add_shaft, marker_case
 
 
 def snapshot(render_url: str, case_id: str, token: str = ADMIN, **params: object) -> httpx.Response:
@@ -163,27 +98,6 @@ def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -
     assert full[..., 0].max() > 128, "the marker (patient left, x < 0) shows uncropped"
     assert cut[..., 0].max() < 20, "cropping to x >= 0 removes it"
     assert snapshot(render_url, "nope", width=32, height=32).status_code == 404
-
-
-def add_shaft(case_url: str, case_id: str, tmp: Path, burst: bool = False, size: float = 50.0) -> None:
-    """Eight contacts LA1…LA8 on the patient's left (z = 0, running posterior); with ``burst``, LA1–LA4 carry a
-    200 µV 100 Hz (high-gamma) burst from 7 s to 8.5 s (rare, so its robust z-score is high)."""
-    from ieeggen import SFREQ, sine
-
-    auth = {"Authorization": f"Bearer {ADMIN}"}
-    volume_id = httpx.get(f"{case_url}/api/v1/cases/{case_id}", headers=auth).json()["volumes"][0]["id"]
-    signals = {f"LA{i}": noise(10 if burst else 2, i) for i in range(1, 9)}
-    if burst:
-        for i in range(1, 5):
-            signals[f"LA{i}"][int(7 * SFREQ) : int(8.5 * SFREQ)] += sine(1.5, 100.0, 200.0)
-    rec = Recording(electrodes=shaft("LA", (-25.0, 25.0, 0.0), (0, -1, 0), 8), signals=signals)
-    for e in rec.electrodes:
-        e["size"] = size  # mm² (50: 2 mm radius spheres, easy to see)
-    paths = rec.write(tmp / "ieeg")
-    files = [("files", (p.name, p.read_bytes())) for p in paths.values()]
-    r = httpx.post(f"{case_url}/api/v1/cases/{case_id}/ieeg", files=files, data={"space_volume_id": volume_id},
-                   headers=auth, timeout=60)  # fmt: skip
-    assert r.status_code == 201, r.text
 
 
 def image(r: httpx.Response) -> np.ndarray:

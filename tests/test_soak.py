@@ -15,10 +15,9 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from test_load import OUT, percentile, tree, usage
-from test_snapshot import ADMIN, marker_case, service_stack
+from stack import ADMIN, OUT, marker_case, percentile, service_stack, tree, usage
 
-from render_service import refclient
+from render_service.testing import refclient
 
 CYCLES = int(os.environ.get("STEREOTAX_CYCLES", "60"))
 SOAK_S = float(os.environ.get("STEREOTAX_SOAK_SECONDS", "60"))

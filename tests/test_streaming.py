@@ -10,9 +10,9 @@ from pathlib import Path
 
 import httpx
 import pytest
-from test_snapshot import ADMIN, add_shaft, marker_case, service_stack, services  # noqa: F401 - services is a fixture
+from stack import ADMIN, add_shaft, marker_case, service_stack
 
-from render_service import refclient
+from render_service.testing import refclient
 
 
 def auth(token: str = ADMIN) -> dict[str, str]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import importlib.util
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,3 +94,28 @@ def sine(seconds: float, freq: float, amp: float, sfreq: float = SFREQ) -> npt.N
 def post(client: Any, case_id: str, paths: dict[str, Path], **form: str) -> Any:
     files = [("files", (p.name, p.read_bytes())) for p in paths.values()]
     return client.post(f"/api/v1/cases/{case_id}/ieeg", files=files, data=form)
+
+
+# The real BIDS iEEG recording py-neuromodulation ships (installed as data only).
+PY_NEUROMOD = (
+    Path(importlib.util.find_spec("mne").origin).parents[1]
+    / "py_neuromodulation"
+    / "data"
+    / "sub-testsub"
+    / "ses-EphysMedOff"
+    / "ieeg"
+)
+
+
+def basic(seconds: float = 20.0) -> Recording:
+    elecs = shaft("LA", (-20.0, -5.0, -15.0), (-1, 0, 0.1), 4) + shaft("LH", (-25.0, -20.0, -12.0), (-1, 0.1, 0), 3)
+    elecs.append({"name": "REF", "x": "n/a", "y": "n/a", "z": "n/a", "size": "n/a", "group": "n/a"})
+    names = ["LA1", "LA2", "LA3", "LA4", "LH1", "LH2", "LH3", "REF"]
+    sigs = {n: noise(seconds, i) for i, n in enumerate(names)}
+    rows = [
+        {"name": n, "type": "SEEG" if n != "REF" else "MISC", "units": "µV", "status": "bad" if n == "LH3" else "good"}
+        for n in names
+    ]
+    return Recording(
+        electrodes=elecs, signals=sigs, channel_rows=rows, events=[(5.0, 3.0, "seizure onset"), (1.0, 0.0, "eyes open")]
+    )

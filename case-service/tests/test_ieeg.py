@@ -14,13 +14,11 @@ import numpy as np
 import pytest
 import redis
 from fastapi.testclient import TestClient
-from ieeggen import Recording, noise, post, shaft, sine
+from ieeggen import PY_NEUROMOD, basic, noise, post, sine
 from nifti_helpers import imported
 from niftigen import COLIN27, make, to_bytes
 
 from case_service.settings import Settings
-
-PY_NEUROMOD = Path(mne.__file__).parents[1] / "py_neuromodulation" / "data" / "sub-testsub" / "ses-EphysMedOff" / "ieeg"
 
 
 @pytest.fixture
@@ -30,20 +28,6 @@ def t1(client: TestClient, case_id: str) -> dict[str, Any]:
     affine[:3, 3] = [-75.0, -90.0, -75.0]
     img = make(np.full((101, 121, 101), 80, np.uint8), affine)
     return imported(client, case_id, to_bytes(img, gz=True), "sub-01_T1w.nii.gz")
-
-
-def basic(seconds: float = 20.0) -> Recording:
-    elecs = shaft("LA", (-20.0, -5.0, -15.0), (-1, 0, 0.1), 4) + shaft("LH", (-25.0, -20.0, -12.0), (-1, 0.1, 0), 3)
-    elecs.append({"name": "REF", "x": "n/a", "y": "n/a", "z": "n/a", "size": "n/a", "group": "n/a"})
-    names = ["LA1", "LA2", "LA3", "LA4", "LH1", "LH2", "LH3", "REF"]
-    sigs = {n: noise(seconds, i) for i, n in enumerate(names)}
-    rows = [
-        {"name": n, "type": "SEEG" if n != "REF" else "MISC", "units": "µV", "status": "bad" if n == "LH3" else "good"}
-        for n in names
-    ]
-    return Recording(
-        electrodes=elecs, signals=sigs, channel_rows=rows, events=[(5.0, 3.0, "seizure onset"), (1.0, 0.0, "eyes open")]
-    )
 
 
 def test_import_places_and_matches(client: TestClient, case_id: str, t1: dict[str, Any], tmp_path: Path) -> None:

@@ -10,10 +10,9 @@ import edfio
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from ieeggen import noise, post
+from ieeggen import PY_NEUROMOD, basic, noise, post
 from nifti_helpers import imported
 from niftigen import make, to_bytes
-from test_ieeg import PY_NEUROMOD, basic
 
 from case_service.ieeg import signal
 from case_service.settings import Settings

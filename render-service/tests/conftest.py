@@ -7,7 +7,7 @@ from collections.abc import Iterator
 import moderngl
 import pytest
 
-from render_service.render.context import Renderer, create_context
+from render_service.gpu.context import Renderer, create_context
 
 
 @pytest.fixture(scope="session")

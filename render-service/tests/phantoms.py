@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from render_service import reference
-from render_service.camera import OrbitCamera
-from render_service.raymodel import Quality
-from render_service.scene import Layer
+from render_service.model.camera import OrbitCamera
+from render_service.model.raymodel import Quality
+from render_service.model.scene import Layer
+from render_service.testing import reference
 
 OUT = Path(__file__).parent / "out"
 EXACT = Quality(step_fraction=0.5, jitter=True, termination=1.0)

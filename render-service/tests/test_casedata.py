@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from render_service.casedata import CachedVolume, CaseData
+from render_service.worker.casedata import CachedVolume, CaseData
 
 LEVELS = [
     {"level": i, "shape": [256 >> i] * 3, "spacing_mm": [float(1 << i)] * 3} for i in range(5)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from render_service import bricks
-from render_service.adaptive import AdaptiveResolution
-from render_service.camera import HeadPoseCamera, OrbitCamera, quaternion_matrix
-from render_service.colormaps import colour_of, table
-from render_service.scene import NO_VALUE_COLOUR, Contact, preset_window, shafts, with_values
+from render_service.model import bricks
+from render_service.model.camera import HeadPoseCamera, OrbitCamera, quaternion_matrix
+from render_service.model.colormaps import colour_of, table
+from render_service.model.scene import NO_VALUE_COLOUR, Contact, preset_window, shafts, with_values
+from render_service.stream.adaptive import AdaptiveResolution
 
 
 def yaw(deg: float) -> tuple[float, float, float, float]:

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from render_service.render.context import Renderer
-from render_service.render.mpr import MprRenderer
-from render_service.scene import Contact, Convention, Layer, PlaneFrame, View, axes, frame
+from render_service.gpu.context import Renderer
+from render_service.gpu.mpr import MprRenderer
+from render_service.model.scene import Contact, Convention, Layer, PlaneFrame, View, axes, frame
 
 OUT = Path(__file__).parent / "out"
 

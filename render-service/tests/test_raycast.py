@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from phantoms import CAMERA, EXACT, check, grid, sphere_layer
 
-from render_service import reference
-from render_service.camera import OrbitCamera
-from render_service.raymodel import Quality
-from render_service.render.context import Renderer
-from render_service.render.raycast import RayCaster
-from render_service.scene import Contact, Layer
+from render_service.gpu.context import Renderer
+from render_service.gpu.raycast import RayCaster
+from render_service.model.camera import OrbitCamera
+from render_service.model.raymodel import Quality
+from render_service.model.scene import Contact, Layer
+from render_service.testing import reference
 
 
 @pytest.fixture(scope="module")
@@ -192,7 +192,7 @@ def test_eye_on_a_face_plane_sees_the_volume(rc: RayCaster) -> None:
 
 def test_texture_cache_is_keyed_and_bounded(gl: tuple[moderngl.Context, Renderer]) -> None:
     """New Layer objects for the same (volume, level) reuse one texture; beyond the budget old ones are released."""
-    from render_service.render.volumes import TextureCache
+    from render_service.gpu.volumes import TextureCache
 
     cache = TextureCache(gl[0], max_bytes=3 * 32**3 * 2)
     data = np.zeros((32, 32, 32), np.int16, order="F")

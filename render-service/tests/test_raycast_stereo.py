@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from phantoms import CAMERA, EXACT, check, grid, sphere_layer
 
-from render_service import reference
-from render_service.camera import HeadPoseCamera, OrbitCamera
-from render_service.raymodel import Planes, Quality
-from render_service.render.context import Renderer
-from render_service.render.raycast import RayCaster
-from render_service.scene import Contact, Layer, Shaft, shafts, with_values
+from render_service.gpu.context import Renderer
+from render_service.gpu.raycast import RayCaster
+from render_service.model.camera import HeadPoseCamera, OrbitCamera
+from render_service.model.raymodel import Planes, Quality
+from render_service.model.scene import Contact, Layer, Shaft, shafts, with_values
+from render_service.testing import reference
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +173,7 @@ def test_many_ungrouped_and_tiny_groups_of_electrodes(rc: RayCaster) -> None:
     """256 contacts in 256 one-contact groups plus 255 cylinders: all drawn (chunks fall back to plain runs), as the
     reference draws them. 511 thin hard-edged objects alias at their silhouettes (float32 against float64 rays), so
     the comparison counts disagreeing pixels instead of PSNR: at most 1.5 % may differ by more than 10/255."""
-    from render_service.render.raycast import MAX_CHUNKS, electrode_chunks
+    from render_service.gpu.raycast import MAX_CHUNKS, electrode_chunks
 
     rng = np.random.default_rng(5)
     points = rng.uniform(-14, 14, (256, 3))

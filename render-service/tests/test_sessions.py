@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from redis.asyncio import Redis
 
-from render_service.camera import quaternion_matrix, relative_to
-from render_service.sessions import SessionStore, apply_control, check_size, default_controls
+from render_service.model.camera import quaternion_matrix, relative_to
+from render_service.stream.sessions import SessionStore, apply_control, check_size, default_controls
 from stereotax_proto import messages
 from stereotax_proto.auth import Principal, Role
 from stereotax_proto.errors import Forbidden, InvalidRequest, NotFound

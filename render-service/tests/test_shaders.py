@@ -5,8 +5,8 @@ from __future__ import annotations
 import moderngl
 import pytest
 
-from render_service.render import shaders
-from render_service.render.context import Renderer
+from render_service.gpu import shaders
+from render_service.gpu.context import Renderer
 
 
 def test_include_is_expanded() -> None:

@@ -10,10 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from .camera import HeadPoseCamera, OrbitCamera, relative_to
-from .casedata import CaseData
-from .raymodel import MAX_CONTACTS, Planes, Quality, style_3d
-from .scene import preset_window, shafts
+from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
+from render_service.model.raymodel import MAX_CONTACTS, Planes, Quality, style_3d
+from render_service.model.scene import preset_window, shafts
+from render_service.worker.casedata import CaseData
 
 CASE_MAX_AGE_S = 5.0  # a session's case record is re-read at most this often (new recordings show up)
 CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)

@@ -10,7 +10,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from .colormaps import colour_of
+from render_service.model.colormaps import colour_of
 
 View = Literal["axial", "coronal", "sagittal", "oblique"]
 Convention = Literal["radiological", "neurological"]

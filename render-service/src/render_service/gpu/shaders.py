@@ -29,7 +29,7 @@ def source(name: str) -> str:
 def _expand(name: str, stack: tuple[str, ...]) -> str:
     if name in stack:
         raise ShaderError(f"#include cycle: {' -> '.join((*stack, name))}")
-    path = resources.files("render_service.render") / "shaders" / name
+    path = resources.files("render_service.gpu") / "shaders" / name
     if not path.is_file():
         raise ShaderError(f"no shader named {name!r}")
     text = path.read_text(encoding="utf-8")

@@ -12,9 +12,12 @@ import moderngl
 import numpy as np
 import numpy.typing as npt
 
-from .. import bricks
-from ..camera import Camera, Eye
-from ..raymodel import (
+from render_service.gpu import shaders
+from render_service.gpu.shaders import uniform, write_array
+from render_service.gpu.volumes import MAX_LAYERS, FullscreenPass, TextureCache, layer_key, set_layers
+from render_service.model import bricks
+from render_service.model.camera import Camera, Eye
+from render_service.model.raymodel import (
     MAX_CONTACTS,
     REFERENCE_MM,
     SHAFT_COLOUR,
@@ -25,10 +28,7 @@ from ..raymodel import (
     finest_voxel_mm,
     tf3d_table,
 )
-from ..scene import Contact, Layer, Shaft
-from . import shaders
-from .shaders import uniform, write_array
-from .volumes import MAX_LAYERS, FullscreenPass, TextureCache, layer_key, set_layers
+from render_service.model.scene import Contact, Layer, Shaft
 
 MODES: tuple[Mode, ...] = ("composite", "mip", "iso")  # raycast.frag.glsl's MODE values
 ESS_MAX_OCCUPIED = 0.5  # empty-space skipping only while every layer has at most this fraction of bricks visible

@@ -9,13 +9,12 @@ from typing import Any, Literal
 from fastapi import APIRouter, Depends, Header, Request, Response
 from pydantic import BaseModel, Field
 
+from render_service.api.deps import principal
+from render_service.stream.peer import StreamSession
+from render_service.stream.sessions import SessionStore, check_size
+from render_service.worker.casedata import CaseData
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Conflict, InvalidRequest, NotFound
-
-from ..casedata import CaseData
-from ..deps import principal
-from ..sessions import SessionStore, check_size
-from ..streaming import StreamSession
 
 router = APIRouter(prefix="/api/v1/sessions", tags=["sessions"])
 

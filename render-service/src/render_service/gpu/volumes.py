@@ -9,10 +9,10 @@ import moderngl
 import numpy as np
 import numpy.typing as npt
 
-from ..colormaps import colormap
-from ..scene import Layer
-from . import shaders
-from .shaders import uniform, write_array
+from render_service.gpu import shaders
+from render_service.gpu.shaders import uniform, write_array
+from render_service.model.colormaps import colormap
+from render_service.model.scene import Layer
 
 MAX_LAYERS = 4
 

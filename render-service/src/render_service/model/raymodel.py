@@ -9,9 +9,9 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from .camera import Camera, Eye
-from .colormaps import table
-from .scene import Layer
+from render_service.model.camera import Camera, Eye
+from render_service.model.colormaps import table
+from render_service.model.scene import Layer
 
 Mode = Literal["composite", "mip", "iso"]
 MAX_CONTACTS = 256  # and as many shaft segments

@@ -9,9 +9,9 @@ import moderngl
 import numpy as np
 import numpy.typing as npt
 
-from ..scene import Contact, Convention, Layer, PlaneFrame, View, frame
-from .shaders import uniform
-from .volumes import FullscreenPass, TextureCache, draw_fullscreen, set_layers
+from render_service.gpu.shaders import uniform
+from render_service.gpu.volumes import FullscreenPass, TextureCache, draw_fullscreen, set_layers
+from render_service.model.scene import Contact, Convention, Layer, PlaneFrame, View, frame
 
 MAX_CONTACTS = 256  # as mpr.frag.glsl's MAX_CONTACTS
 MIN_CONTACT_PX = 3.0  # a contact is never drawn smaller, so it stays visible zoomed out
@@ -43,7 +43,7 @@ class MprRenderer(FullscreenPass):
     ) -> tuple[npt.NDArray[np.uint8], PlaneFrame]:
         """The image of the plane through ``cursor`` and where its pixels lie in the world.
 
-        ``normal`` and ``up_hint`` orient an ``"oblique"`` plane (see :func:`render_service.scene.axes`).
+        ``normal`` and ``up_hint`` orient an ``"oblique"`` plane (see :func:`render_service.model.scene.axes`).
         Every contact at most ``slab_mm`` from the plane is drawn over the image as a filled circle of its colour
         with a 1 px dark outline, radius ``max(radius_mm in pixels, 3 px)``; the nearest to the plane is on top.
         At most MAX_CONTACTS contacts (ValueError beyond). ``crosshair`` draws the cursor's row and column in

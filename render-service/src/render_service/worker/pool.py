@@ -37,12 +37,12 @@ def _png(img: np.ndarray) -> bytes:
 def worker_main(conn: Connection, case_url: str, token: str, device_index: int | None, max_texture_bytes: int,
                 fetch_timeout_s: float = 60.0) -> None:  # fmt: skip
     """The worker process: create the context, say which renderer it got, then serve requests until None."""
-    from .casedata import CaseData
-    from .render.context import create_context
-    from .render.mpr import MprRenderer
-    from .render.raycast import RayCaster
-    from .render.volumes import TextureCache
-    from .streamframes import SessionFrames
+    from render_service.gpu.context import create_context
+    from render_service.gpu.mpr import MprRenderer
+    from render_service.gpu.raycast import RayCaster
+    from render_service.gpu.volumes import TextureCache
+    from render_service.worker.casedata import CaseData
+    from render_service.worker.frames import SessionFrames
 
     ctx, renderer = create_context(device_index)
     conn.send({"ready": renderer.public()})
@@ -76,9 +76,9 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
 
 def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[str, Any]:
     """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
-    from .camera import OrbitCamera
-    from .raymodel import MAX_CONTACTS, Planes, style_3d
-    from .scene import shafts
+    from render_service.model.camera import OrbitCamera
+    from render_service.model.raymodel import MAX_CONTACTS, Planes, style_3d
+    from render_service.model.scene import shafts
 
     case = cases.case(request["case_id"])
     lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view

@@ -11,9 +11,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from render_service.model.scene import PRESETS, Contact, Layer, grid_corners, preset_window, with_values
 from stereotax_proto.errors import InvalidRequest, NotFound, StereotaxError
-
-from .scene import PRESETS, Contact, Layer, grid_corners, preset_window, with_values
 
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)

@@ -8,10 +8,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
-from .camera import Camera
-from .colormaps import colormap
-from .raymodel import REFERENCE_MM, Mode, Planes, finest_voxel_mm, tf3d_table
-from .scene import Contact, Layer, Shaft
+from render_service.model.camera import Camera
+from render_service.model.colormaps import colormap
+from render_service.model.raymodel import REFERENCE_MM, Mode, Planes, finest_voxel_mm, tf3d_table
+from render_service.model.scene import Contact, Layer, Shaft
 
 
 def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:

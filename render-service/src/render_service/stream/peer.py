@@ -24,12 +24,11 @@ from aiortc import RTCConfiguration, RTCIceServer, RTCPeerConnection, RTCSession
 from aiortc.mediastreams import MediaStreamError, MediaStreamTrack
 from aiortc.rtcdatachannel import RTCDataChannel
 
+from render_service.metrics import Metrics
+from render_service.stream.adaptive import AdaptiveResolution
+from render_service.stream.sessions import Session, SessionStore, apply_control
+from render_service.worker.pool import WorkerPool
 from stereotax_proto import messages
-
-from .adaptive import AdaptiveResolution
-from .metrics import Metrics
-from .sessions import Session, SessionStore, apply_control
-from .worker import WorkerPool
 
 log = logging.getLogger(__name__)
 VIDEO_CLOCK = 90_000  # RTP video timestamps

@@ -2,7 +2,7 @@
 WebRTC, sends a scripted head motion at 60 Hz, decodes the video and reports received fps and the latency from each
 pose being sampled to the frame rendered with it being decoded, using the frame metadata.
 
-    python -m render_service.refclient --url http://127.0.0.1:8100 --token … --case c_… [--seconds 10]
+    python -m render_service.testing.refclient --url http://127.0.0.1:8100 --token … --case c_… [--seconds 10]
 """
 
 from __future__ import annotations

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request, Response
 
+from render_service.api.deps import principal
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import UpstreamUnavailable
-
-from ..deps import principal
 
 router = APIRouter(prefix="/api/v1/cases", tags=["cases (forwarded)"])
 PASSED_HEADERS = ("content-type", "etag", "cache-control")

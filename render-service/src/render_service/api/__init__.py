@@ -1,0 +1,1 @@
+"""The HTTP side (main process): the app, its dependencies and routers."""

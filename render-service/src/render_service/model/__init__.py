@@ -1,0 +1,1 @@
+"""The scene model without OpenGL: layers, cameras, colormaps, bricks, ray-casting parameters."""

@@ -1,0 +1,1 @@
+"""WebRTC streaming (main process): sessions, peer connections, encoders, pacing."""

@@ -1,0 +1,1 @@
+"""Render worker processes: the pool the main process talks to, and what runs inside a worker."""
