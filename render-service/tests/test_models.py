@@ -10,9 +10,11 @@ from scipy import ndimage
 
 from render_service.model import bricks
 from render_service.model.camera import HeadPoseCamera, OrbitCamera, quaternion_matrix
-from render_service.model.colormaps import colour_of, table
-from render_service.model.scene import NO_VALUE_COLOUR, Contact, preset_window, shafts, with_values
+from render_service.model.colormaps import NAMES, colormap, colour_of, table
+from render_service.model.raymodel import finest_voxel_mm, tf3d_table
+from render_service.model.scene import NO_VALUE_COLOUR, Contact, Layer, preset_window, shafts, with_values
 from render_service.stream.adaptive import AdaptiveResolution
+from render_service.testing import reference
 
 
 def yaw(deg: float) -> tuple[float, float, float, float]:
@@ -139,6 +141,34 @@ def test_occupancy_follows_the_transfer_function() -> None:
     assert iso.tolist() == [[[0, 1]]]
     flipped = bricks.occupancy((-hi, -lo), -1.0, 0.0, (600.0, 2800.0), ramp, "composite")  # negative slope
     assert flipped.tolist() == [[[0, 1]]]
+
+
+def test_given_brick_ranges_are_checked_against_the_grid() -> None:
+    """Ranges computed ahead (the case service's, stored in the volume's dtype) come back as float64 when they are
+    the volume's brick grid; any other shape is refused, naming both shapes."""
+    data = np.random.default_rng(4).integers(-1000, 3000, size=(37, 20, 9)).astype(np.int16)
+    lo, hi = bricks.value_ranges(data)
+    given = bricks.given_ranges(lo.astype(np.int16), hi.astype(np.int16), data.shape)
+    assert given[0].dtype == np.float64 and bricks.grid(data.shape) == (5, 3, 2)
+    np.testing.assert_array_equal(given[0], lo)
+    np.testing.assert_array_equal(given[1], hi)
+    with pytest.raises(ValueError, match=r"\(3, 2, 1\).*\(37, 20, 9\) volume.*\(5, 3, 2\)"):
+        bricks.given_ranges(lo[:3, :2, :1], hi[:3, :2, :1], data.shape)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_reference_tables_are_computed_independently_and_agree(name: str) -> None:
+    """The oracle's own float64 tables (colormap, 8-bit texture, transfer function) equal the renderer's, which it
+    no longer imports: a bug in either shows here instead of hiding in both."""
+    np.testing.assert_allclose(reference._colour_table(name), table(name), atol=1e-12)
+    # Entries a hair from a rounding boundary may round the other way: one step of 8 bits at most.
+    np.testing.assert_allclose(reference._byte_table(name), colormap(name) / 255.0, atol=1 / 255 + 1e-12)
+    data = np.zeros((4, 4, 4), np.int16)
+    for points in (None, ((0.0, 0.0), (0.2, 0.0), (1.0, 1.0)), ((0.1, 1.5), (0.6, -0.2), (0.9, 0.4))):
+        layer = Layer(data=data, affine=np.diag([0.7, 1.0, 2.0, 1.0]), colormap=name, opacity_points=points,
+                      tf_opacity=0.3)  # fmt: skip
+        np.testing.assert_allclose(reference._transfer_table(layer), tf3d_table(layer), atol=1e-12)
+        assert reference._finest_mm([layer]) == pytest.approx(finest_voxel_mm([layer]))
 
 
 def test_adaptive_resolution_holds_the_target_while_moving_and_refines_at_rest() -> None:

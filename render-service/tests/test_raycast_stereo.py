@@ -4,6 +4,7 @@ resolution scaling, each against the float64 reference renderer or the analytic 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import moderngl
 import numpy as np
@@ -12,6 +13,7 @@ from phantoms import CAMERA, EXACT, check, grid, sphere_layer
 
 from render_service.gpu.context import Renderer
 from render_service.gpu.raycast import RayCaster
+from render_service.model import bricks
 from render_service.model.camera import HeadPoseCamera, OrbitCamera
 from render_service.model.raymodel import Planes, Quality
 from render_service.model.scene import Contact, Layer, Shaft, shafts, with_values
@@ -137,6 +139,23 @@ def test_empty_space_skipping_changes_no_pixel(rc: RayCaster, mode: str) -> None
         diff = np.abs(a.pixels.astype(int) - b).max()
         assert diff <= 1, f"{mode}, window {window}: ESS changed pixels by {diff}"
     assert b.mean() > 5
+
+
+def test_brick_ranges_given_on_the_layer_are_used(gl: tuple[moderngl.Context, Renderer]) -> None:
+    """Ranges computed ahead (as the case service would store them: the volume's dtype) give the same frame as the
+    renderer's own, and they are what skipping reads: ranges saying every brick is air make an empty frame. Ranges
+    of another grid are refused."""
+    cam = OrbitCamera((0.0, 0.0, 0.0), 35, 20, 160)
+    layer = big_empty_scene()
+    layer.window = (800.0, 400.0)
+    own = RayCaster(gl[0]).render([layer], cam, 48, 48)
+    lo, hi = bricks.value_ranges(layer.data)
+    given = replace(layer, brick_ranges=(lo.astype(layer.data.dtype), hi.astype(layer.data.dtype)))
+    np.testing.assert_array_equal(RayCaster(gl[0]).render([given], cam, 48, 48), own)
+    air = np.full(lo.shape, layer.data.min())
+    assert RayCaster(gl[0]).render([replace(layer, brick_ranges=(air, air))], cam, 48, 48).max() == 0
+    with pytest.raises(ValueError, match="brick grid"):
+        RayCaster(gl[0]).render([replace(layer, brick_ranges=(lo[1:], hi[1:]))], cam, 48, 48)
 
 
 def test_ess_is_left_off_when_most_bricks_are_visible(rc: RayCaster) -> None:

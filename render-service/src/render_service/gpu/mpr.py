@@ -9,11 +9,11 @@ import moderngl
 import numpy as np
 import numpy.typing as npt
 
-from render_service.gpu.shaders import uniform
+from render_service.gpu.shaders import uniform, write_array
 from render_service.gpu.volumes import FullscreenPass, TextureCache, draw_fullscreen, set_layers
+from render_service.model.limits import MAX_CONTACTS as MAX_CONTACTS  # re-exported
 from render_service.model.scene import Contact, Convention, Layer, PlaneFrame, View, frame
 
-MAX_CONTACTS = 256  # as mpr.frag.glsl's MAX_CONTACTS
 MIN_CONTACT_PX = 3.0  # a contact is never drawn smaller, so it stays visible zoomed out
 CROSSHAIR_GAP_PX = 8.0  # the crosshair's lines stop this far from the cursor, which stays visible
 CROSSHAIR_RGBA = (1.0, 0.9, 0.0, 0.6)  # semi-transparent yellow: clear on grey scale and on the colormaps
@@ -93,8 +93,8 @@ class MprRenderer(FullscreenPass):
             circles[i] = (x, y, max(c.radius_mm / plane.mm_per_pixel, MIN_CONTACT_PX), 0.0)
             colours[i] = c.colour
         uniform(self.prog, "n_contacts").value = len(near)
-        uniform(self.prog, "contact_px").write(circles.tobytes())
-        uniform(self.prog, "contact_colour").write(colours.tobytes())
+        write_array(self.prog, "contact_px", circles)
+        write_array(self.prog, "contact_colour", colours)
 
 
 def window_xy(plane: PlaneFrame, world: npt.NDArray[np.float64]) -> tuple[float, float]:

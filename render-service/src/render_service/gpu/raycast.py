@@ -14,11 +14,13 @@ import numpy.typing as npt
 
 from render_service.gpu import shaders
 from render_service.gpu.shaders import uniform, write_array
-from render_service.gpu.volumes import MAX_LAYERS, FullscreenPass, TextureCache, layer_key, set_layers
+from render_service.gpu.volumes import FullscreenPass, TextureCache, layer_key, set_layers
 from render_service.model import bricks
 from render_service.model.camera import Camera, Eye
+from render_service.model.limits import CHUNK as CHUNK  # re-exported with MAX_CHUNKS: tests import them from here
+from render_service.model.limits import MAX_CHUNKS as MAX_CHUNKS
+from render_service.model.limits import MAX_CONTACTS, MAX_LAYERS, TABLE_SIZE
 from render_service.model.raymodel import (
-    MAX_CONTACTS,
     REFERENCE_MM,
     SHAFT_COLOUR,
     Mode,
@@ -32,7 +34,6 @@ from render_service.model.scene import Contact, Layer, Shaft
 
 MODES: tuple[Mode, ...] = ("composite", "mip", "iso")  # raycast.frag.glsl's MODE values
 ESS_MAX_OCCUPIED = 0.5  # empty-space skipping only while every layer has at most this fraction of bricks visible
-MAX_CHUNKS, CHUNK = 64, 16  # raycast.frag.glsl's electrode chunks
 TF_UNIT, OCCUPANCY_UNIT = MAX_LAYERS + 1, MAX_LAYERS + 2  # texture units after the volumes and colormaps
 
 
@@ -60,6 +61,31 @@ def electrode_chunks(contacts: Sequence[Contact], shafts: Sequence[Shaft]) -> li
         chunks = [(list(contacts[i : i + CHUNK]), []) for i in range(0, len(contacts), CHUNK)]
         chunks += [([], list(shafts[i : i + CHUNK])) for i in range(0, len(shafts), CHUNK)]
     return chunks
+
+
+def _check_request(contacts: Sequence[Contact], shafts: Sequence[Shaft], quality: Quality) -> None:
+    if len(contacts) > MAX_CONTACTS or len(shafts) > MAX_CONTACTS:
+        raise ValueError(
+            f"{len(contacts)} contacts and {len(shafts)} shaft segments; at most {MAX_CONTACTS} of each are drawn"
+        )
+    if not 0.05 <= quality.resolution_scale <= 1.0:
+        raise ValueError(f"resolution_scale {quality.resolution_scale} is outside 0.05…1")
+
+
+def transfer_tables(visible: list[Layer], step_mm: float) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """Per layer (MAX_LAYERS rows), the transfer function with each entry's opacity corrected to one step of
+    ``step_mm``, and the uncorrected opacities (where the function is not transparent, for empty-space skipping)."""
+    table_ = np.zeros((MAX_LAYERS, TABLE_SIZE, 4), np.float32)
+    for i, layer in enumerate(visible):
+        table_[i] = tf3d_table(layer)
+    support = table_[:, :, 3].copy()
+    for i, layer in enumerate(visible):
+        # Opacity correction per entry, once per frame, instead of a pow() per sample: the table gives the
+        # opacity of one step of step_mm (a linear blend of corrected entries; the reference corrects after
+        # blending, a difference far below 8 bits for smooth functions).
+        a = np.clip(table_[i, :, 3] * layer.opacity, 0.0, 0.999999)
+        table_[i, :, 3] = 1.0 - (1.0 - a) ** (step_mm / REFERENCE_MM)
+    return table_, support
 
 
 class RayCaster(FullscreenPass):
@@ -91,51 +117,61 @@ class RayCaster(FullscreenPass):
         """One frame. ``crop`` is a world box (min corner, max corner); ``clip`` a plane (point, normal) whose
         normal side is kept; both cut the volumes and planes, never the electrodes."""
         started = time.perf_counter()
-        if len(contacts) > MAX_CONTACTS or len(shafts) > MAX_CONTACTS:
-            raise ValueError(
-                f"{len(contacts)} contacts and {len(shafts)} shaft segments; at most {MAX_CONTACTS} of each are drawn"
-            )
-        if not 0.05 <= quality.resolution_scale <= 1.0:
-            raise ValueError(f"resolution_scale {quality.resolution_scale} is outside 0.05…1")
+        _check_request(contacts, shafts, quality)
         reference = np.asarray(camera.focus, dtype=np.float64)  # shader coordinates stay small
         visible = [layer for layer in layers if layer.visible][:MAX_LAYERS]
-        table_ = np.zeros((MAX_LAYERS, 256, 4), np.float32)
         finest = finest_voxel_mm(layers)
         step_mm = quality.step_fraction * finest
-        for i, layer in enumerate(visible):
-            table_[i] = tf3d_table(layer)
-        support = table_[:, :, 3].copy()  # where the function is not transparent (for empty-space skipping)
-        for i, layer in enumerate(visible):
-            # Opacity correction per entry, once per frame, instead of a pow() per sample: the table gives the
-            # opacity of one step of step_mm (a linear blend of corrected entries; the reference corrects after
-            # blending, a difference far below 8 bits for smooth functions).
-            a = np.clip(table_[i, :, 3] * layer.opacity, 0.0, 0.999999)
-            table_[i, :, 3] = 1.0 - (1.0 - a) ** (step_mm / REFERENCE_MM)
+        table_, support = transfer_tables(visible, step_mm)
         occupancy = [self._occupancy_texture(layer, mode, support[i]) for i, layer in enumerate(visible)]
         # Skipping pays only where every layer is empty: with one layer visible in most of its bricks it walks
         # bricks for little gain (the demo's MR haze, 63 % of bricks: 0.8–1.0× on llvmpipe), so it is left off.
         ess = quality.ess and mode != "mip" and bool(visible) and max(f for _, f in occupancy) <= ESS_MAX_OCCUPIED
         self.prog, self.vao = self._variant(max(1, len(visible)), mode, ess)
         maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
-        tf = self.ctx.texture((256, MAX_LAYERS), 4, table_.tobytes(), dtype="f4")
+        tf = self._transfer_texture(table_)
+        self._set_occupancy(visible, [tex for tex, _ in occupancy] if ess else [])
+        self._set_march(visible, quality, step_mm, finest)
+        self._set_electrodes(contacts, shafts, reference)
+        self._set_cuts(crop, clip, planes, reference)
+        eyes = camera.eyes(width, height)
+        try:
+            pixels = self._draw(eyes, width, height, quality.resolution_scale, reference)
+        finally:
+            maps.release()
+            tf.release()
+        return RenderedFrame(pixels, camera, eyes, quality, (time.perf_counter() - started) * 1e3, {"ess": ess})
+
+    def _u(self, name: str) -> moderngl.Uniform | shaders.Unused:
+        return uniform(self.prog, name, optional=True)
+
+    def _transfer_texture(self, table_: npt.NDArray[np.float32]) -> moderngl.Texture:
+        """The frame's transfer functions, one row per layer, bound to TF_UNIT (the caller releases it)."""
+        tf = self.ctx.texture((TABLE_SIZE, MAX_LAYERS), 4, table_.tobytes(), dtype="f4")
         tf.filter = (moderngl.LINEAR, moderngl.NEAREST)
         tf.repeat_x = tf.repeat_y = False
         tf.use(location=TF_UNIT)
+        self._u("tf3d").value = TF_UNIT
+        return tf
+
+    def _set_occupancy(self, visible: list[Layer], textures: list[moderngl.Texture3D]) -> None:
+        """Bind each layer's occupancy texture (``textures`` empty: no skipping) and its grid and brick-grid sizes."""
         texels = np.ones((MAX_LAYERS, 3), "f4")
         brick_grid = np.ones((MAX_LAYERS, 3), "i4")
         for i in range(MAX_LAYERS):  # every sampler needs a texture of its type, even when unused
-            occ = occupancy[i][0] if ess and i < len(visible) else self._no_occupancy
+            occ = textures[i] if i < len(textures) else self._no_occupancy
             occ.use(location=OCCUPANCY_UNIT + i)
-            if ess and i < len(visible):
+            if i < len(textures):
                 texels[i], brick_grid[i] = visible[i].data.shape[:3], occ.size
         write_array(self.prog, "texels", texels)
         write_array(self.prog, "bricks", brick_grid)
-        u = lambda name: uniform(self.prog, name, optional=True)  # noqa: E731 - local shorthand
-        u("tf3d").value = TF_UNIT
         write_array(self.prog, "occupancy", OCCUPANCY_UNIT + np.arange(MAX_LAYERS, dtype="i4"))
-        u("step_mm").value = step_mm
-        u("jitter").value = 1.0 if quality.jitter else 0.0
-        u("termination").value = quality.termination
+
+    def _set_march(self, visible: list[Layer], quality: Quality, step_mm: float, finest: float) -> None:
+        """The sample lattice, early termination and the isosurfaces."""
+        self._u("step_mm").value = step_mm
+        self._u("jitter").value = 1.0 if quality.jitter else 0.0
+        self._u("termination").value = quality.termination
         iso_level = np.zeros(MAX_LAYERS, "f4")
         iso_use = np.zeros(MAX_LAYERS, "i4")
         for i, layer in enumerate(visible):
@@ -143,8 +179,13 @@ class RayCaster(FullscreenPass):
                 iso_level[i], iso_use[i] = layer.iso_value, 1
         write_array(self.prog, "iso_level", iso_level)
         write_array(self.prog, "iso_use", iso_use)
-        u("gradient_mm").value = 0.5 * finest
-        self._set_electrodes(contacts, shafts, reference)
+        self._u("gradient_mm").value = 0.5 * finest
+
+    def _set_cuts(self, crop: tuple[Sequence[float], Sequence[float]] | None,
+                  clip: tuple[Sequence[float], Sequence[float]] | None, planes: Planes | None,
+                  reference: npt.NDArray[np.float64]) -> None:  # fmt: skip
+        """The crop box, the clip plane and the cursor's planes, in the local frame."""
+        u = self._u
         u("use_crop").value = 0 if crop is None else 1
         if crop is not None:
             u("crop_min").value = tuple(np.asarray(crop[0], dtype=np.float64) - reference)
@@ -158,13 +199,6 @@ class RayCaster(FullscreenPass):
         u("cursor_local").value = tuple(
             np.asarray(planes.cursor if planes is not None else reference, dtype=np.float64) - reference
         )
-        eyes = camera.eyes(width, height)
-        try:
-            pixels = self._draw(eyes, width, height, quality.resolution_scale, reference)
-        finally:
-            maps.release()
-            tf.release()
-        return RenderedFrame(pixels, camera, eyes, quality, (time.perf_counter() - started) * 1e3, {"ess": ess})
 
     def _variant(self, n_layers: int, mode: Mode, ess: bool) -> tuple[moderngl.Program, moderngl.VertexArray]:
         """The ray-casting program compiled for this layer count, mode and skipping: its layer loops unroll (every
@@ -233,7 +267,7 @@ class RayCaster(FullscreenPass):
             for eye, x_small in zip(eyes, offsets[:-1], strict=True):
                 x0, w = eye.viewport
                 rect = (int(x_small), 0, max(1, round(w * scale)), small_h) if scaled else (x0, 0, w, height)
-                u = lambda name: uniform(self.prog, name, optional=True)  # noqa: E731 - local shorthand
+                u = self._u
                 u("eye_local").value = tuple(eye.position - reference)
                 u("cam_right").value, u("cam_up").value = tuple(eye.right), tuple(eye.up)
                 u("cam_forward").value = tuple(eye.forward)
@@ -264,20 +298,28 @@ class RayCaster(FullscreenPass):
         pixels = np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3)
         return np.ascontiguousarray(pixels[::-1])  # GL rows run bottom-up
 
+    def _brick_ranges(self, layer: Layer, key: Any) -> bricks.Ranges:
+        """The layer's brick ranges: those it brings (computed ahead, checked against its grid), else computed once
+        and cached by its key."""
+        if key in self._ranges:
+            self._ranges.move_to_end(key)
+            return self._ranges[key][1]
+        if layer.brick_ranges is not None:
+            ranges = bricks.given_ranges(*layer.brick_ranges, layer.data.shape[:3])
+        else:
+            ranges = bricks.value_ranges(layer.data)
+        self._ranges[key] = (layer, ranges)  # the layer is kept so an id() key stays unique
+        while len(self._ranges) > 16:
+            self._ranges.popitem(last=False)
+        return ranges
+
     def _occupancy_texture(
         self, layer: Layer, mode: Mode, alpha: npt.NDArray[np.float32]
     ) -> tuple[moderngl.Texture3D, float]:
         """The layer's brick occupancy under this transfer function (rebuilt only when the function changes), and
         the fraction of its bricks that are occupied."""
         key = layer_key(layer)
-        if key in self._ranges:
-            self._ranges.move_to_end(key)
-            ranges = self._ranges[key][1]
-        else:
-            ranges = bricks.value_ranges(layer.data)
-            self._ranges[key] = (layer, ranges)  # the layer is kept so an id() key stays unique
-            while len(self._ranges) > 16:
-                self._ranges.popitem(last=False)
+        ranges = self._brick_ranges(layer, key)
         iso = layer.iso_value if mode == "iso" else None
         tf_key = (key, mode, layer.slope, layer.inter, layer.window, iso, (alpha * layer.opacity > 0).tobytes())
         if tf_key in self._occupancy:

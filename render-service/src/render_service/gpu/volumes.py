@@ -12,9 +12,9 @@ import numpy.typing as npt
 from render_service.gpu import shaders
 from render_service.gpu.shaders import uniform, write_array
 from render_service.model.colormaps import colormap
+from render_service.model.limits import MAX_LAYERS as MAX_LAYERS  # re-exported: callers import it from here
+from render_service.model.limits import TABLE_SIZE
 from render_service.model.scene import Layer
-
-MAX_LAYERS = 4
 
 
 def upload(ctx: moderngl.Context, layer: Layer) -> tuple[moderngl.Texture3D, tuple[float, float]]:
@@ -96,7 +96,7 @@ def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer
     value_map = np.zeros((MAX_LAYERS, 2), "f4")
     windows = np.tile(np.array([0.0, 1.0], "f4"), (MAX_LAYERS, 1))
     opacity = np.zeros(MAX_LAYERS, "f4")
-    lut = np.zeros((MAX_LAYERS, 256, 4), np.uint8)
+    lut = np.zeros((MAX_LAYERS, TABLE_SIZE, 4), np.uint8)
     for i, layer in enumerate(visible):
         tex, (a, b) = cache.get(layer)
         tex.use(location=i)
@@ -111,7 +111,7 @@ def set_layers(prog: moderngl.Program, ctx: moderngl.Context, layers: list[Layer
     write_array(prog, "value_map", value_map)
     write_array(prog, "window_lo_width", windows)
     write_array(prog, "opacity", opacity)
-    maps = ctx.texture((256, MAX_LAYERS), 4, lut.tobytes())
+    maps = ctx.texture((TABLE_SIZE, MAX_LAYERS), 4, lut.tobytes())
     maps.filter = (moderngl.LINEAR, moderngl.NEAREST)
     maps.repeat_x = maps.repeat_y = False
     maps.use(location=MAX_LAYERS)

@@ -9,7 +9,8 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-BRICK = 8  # voxels per brick edge (raycast.frag.glsl's BRICK)
+from render_service.model.limits import BRICK as BRICK  # re-exported
+from render_service.model.limits import TABLE_SIZE
 
 
 def _reduce_axis(x: npt.NDArray[Any], axis: int, fn: np.ufunc) -> npt.NDArray[Any]:
@@ -32,7 +33,10 @@ def _reduce_axis(x: npt.NDArray[Any], axis: int, fn: np.ufunc) -> npt.NDArray[An
     return blocks
 
 
-def value_ranges(data: npt.NDArray[Any]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+Ranges = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]  # per-brick (min, max) of stored values
+
+
+def value_ranges(data: npt.NDArray[Any]) -> Ranges:
     """Per-brick (min, max) of the stored values, NaN ignored (a brick of NaN only gives NaN)."""
     lo: npt.NDArray[Any] = np.asarray(data)
     hi: npt.NDArray[Any] = lo
@@ -42,12 +46,30 @@ def value_ranges(data: npt.NDArray[Any]) -> tuple[npt.NDArray[np.float64], npt.N
     return lo.astype(np.float64), hi.astype(np.float64)
 
 
-def occupancy(ranges: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]], slope: float, inter: float,
+def grid(shape: tuple[int, ...]) -> tuple[int, int, int]:
+    """The brick grid of a volume of this shape: ceil(n / BRICK) bricks along each axis."""
+    return (-(-shape[0] // BRICK), -(-shape[1] // BRICK), -(-shape[2] // BRICK))
+
+
+def given_ranges(lo: npt.ArrayLike, hi: npt.ArrayLike, shape: tuple[int, ...]) -> Ranges:
+    """Ranges computed elsewhere (the case service stores ``value_ranges`` of every level at import) as float64, after
+    checking they are this volume's brick grid; a ValueError names both shapes otherwise."""
+    lo_, hi_ = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    expected = grid(shape)
+    if lo_.shape != expected or hi_.shape != expected:
+        raise ValueError(
+            f"brick ranges of shape {lo_.shape} and {hi_.shape} do not fit a {tuple(shape[:3])} volume: "
+            f"its {BRICK}³ brick grid is {expected}"
+        )
+    return lo_, hi_
+
+
+def occupancy(ranges: Ranges, slope: float, inter: float,
               window: tuple[float, float], alpha: npt.ArrayLike, mode: Literal["composite", "iso"],
               iso_value: float | None = None) -> npt.NDArray[np.uint8]:  # fmt: skip
     """1 for bricks that can contribute, 0 for bricks that cannot.
 
-    ``alpha`` is the transfer function's 256 opacities over the window (zero entries are transparent; the
+    ``alpha`` is the transfer function's TABLE_SIZE opacities over the window (zero entries are transparent; the
     GPU interpolates linearly between entries, so a brick is empty only if every entry its range touches is 0).
     In ``iso`` mode a brick is occupied when its maximum reaches the surface value."""
     a, b = slope * ranges[0] + inter, slope * ranges[1] + inter
@@ -60,8 +82,8 @@ def occupancy(ranges: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]], s
     centre, width = window
     lo_g = np.clip((np.nan_to_num(vmin) - (centre - width / 2)) / max(width, 1e-12), 0.0, 1.0)
     hi_g = np.clip((np.nan_to_num(vmax) - (centre - width / 2)) / max(width, 1e-12), 0.0, 1.0)
-    first = np.floor(lo_g * 255).astype(np.intp)
-    last = np.ceil(hi_g * 255).astype(np.intp)
+    first = np.floor(lo_g * (TABLE_SIZE - 1)).astype(np.intp)
+    last = np.ceil(hi_g * (TABLE_SIZE - 1)).astype(np.intp)
     count = np.concatenate([[0], np.cumsum(np.asarray(alpha) > 0)])  # visible entries before each index
     out: npt.NDArray[np.uint8] = (valid & (count[last + 1] - count[first] > 0)).astype(np.uint8)
     return out

@@ -1,12 +1,14 @@
-"""Colormaps as 256-entry RGBA tables (no OpenGL): volume display and electrode values share them."""
+"""Colormaps as TABLE_SIZE-entry RGBA tables (no OpenGL): volume display and electrode values share them."""
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
 
+from render_service.model.limits import TABLE_SIZE
+
 # Control points (position, r, g, b, a) interpolated linearly; alpha is the colormap's own fade-in.
-_POINTS: dict[str, list[tuple[float, float, float, float, float]]] = {
+CONTROL_POINTS: dict[str, list[tuple[float, float, float, float, float]]] = {
     "grey": [(0.0, 0, 0, 0, 1), (1.0, 1, 1, 1, 1)],
     # For bone and metal over an MR: transparent at the bottom of the window, white-hot at the top.
     "hot": [(0.0, 0, 0, 0, 0), (1 / 3, 1, 0, 0, 1 / 3), (2 / 3, 1, 1, 0, 2 / 3), (1.0, 1, 1, 1, 1)],
@@ -23,21 +25,21 @@ _POINTS: dict[str, list[tuple[float, float, float, float, float]]] = {
         (1.0, 0.99, 0.91, 0.14, 1),
     ],
 }
-NAMES = tuple(_POINTS)
+NAMES = tuple(CONTROL_POINTS)
 
 
 def table(name: str) -> npt.NDArray[np.float64]:
-    """256 RGBA rows in [0, 1]."""
+    """TABLE_SIZE RGBA rows in [0, 1]."""
     try:
-        points = np.asarray(_POINTS[name], dtype=np.float64)
+        points = np.asarray(CONTROL_POINTS[name], dtype=np.float64)
     except KeyError:
         raise ValueError(f"unknown colormap {name!r}; known: {', '.join(NAMES)}") from None
-    g = np.linspace(0.0, 1.0, 256)
+    g = np.linspace(0.0, 1.0, TABLE_SIZE)
     return np.stack([np.interp(g, points[:, 0], points[:, k]) for k in range(1, 5)], axis=1)
 
 
 def colormap(name: str) -> npt.NDArray[np.uint8]:
-    """256 RGBA entries as bytes (the texture the GPU filters)."""
+    """TABLE_SIZE RGBA entries as bytes (the texture the GPU filters)."""
     return np.asarray(np.rint(table(name) * 255), dtype=np.uint8)
 
 
@@ -45,8 +47,8 @@ def colour_of(value: float, name: str, lo: float, hi: float) -> tuple[float, flo
     """The colour of ``value`` on a colormap spanning [lo, hi] (clamped), linear between entries."""
     g = 0.0 if hi <= lo else float(np.clip((value - lo) / (hi - lo), 0.0, 1.0))
     rgba = table(name)
-    x = g * 255
-    i = min(int(x), 254)
+    x = g * (TABLE_SIZE - 1)
+    i = min(int(x), TABLE_SIZE - 2)
     f = x - i
     c = rgba[i, :3] * (1 - f) + rgba[i + 1, :3] * f
     return float(c[0]), float(c[1]), float(c[2])

@@ -11,10 +11,11 @@ import numpy.typing as npt
 
 from render_service.model.camera import Camera, Eye
 from render_service.model.colormaps import table
+from render_service.model.limits import MAX_CONTACTS as MAX_CONTACTS  # re-exported: the worker imports it here
+from render_service.model.limits import TABLE_SIZE
 from render_service.model.scene import Layer
 
 Mode = Literal["composite", "mip", "iso"]
-MAX_CONTACTS = 256  # and as many shaft segments
 REFERENCE_MM = 1.0  # transfer-function opacity is per millimetre of ray, so a grid's resolution never changes it
 SHAFT_COLOUR = (0.75, 0.75, 0.78)
 
@@ -55,12 +56,12 @@ class RenderedFrame:
 
 
 def tf3d_table(layer: Layer) -> npt.NDArray[np.float64]:
-    """256 RGBA entries: the layer's colormap, opacity from its curve (default: rising linearly over the window).
+    """TABLE_SIZE RGBA entries: the layer's colormap, opacity from its curve (default: rising linearly over the window).
 
     The opacity is per REFERENCE_MM of ray; opacity correction keeps the image the same whatever the step
     and whatever the voxel size."""
     rgba = table(layer.colormap)
-    g = np.linspace(0.0, 1.0, 256)
+    g = np.linspace(0.0, 1.0, TABLE_SIZE)
     if layer.opacity_points is None:
         curve = g
     else:

@@ -131,6 +131,9 @@ class Layer:
     opacity_points: tuple[tuple[float, float], ...] | None = None
     iso_value: float | None = None  # 3D isosurface mode: the world value of this layer's surface (e.g. 400 HU bone)
     key: tuple[str, int] | None = None  # (volume id, level): what the GPU texture cache is keyed on
+    # Empty-space skipping: per-brick (min, max) of the stored values as model.bricks.value_ranges gives them, when
+    # computed ahead (the case service at import); None: the ray caster computes them when the layer is first drawn.
+    brick_ranges: tuple[npt.NDArray[Any], npt.NDArray[Any]] | None = None
 
     def corners(self) -> Vec:
         """World positions of the 8 outer corners of the voxel grid (half a voxel beyond the centres)."""

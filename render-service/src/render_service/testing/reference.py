@@ -9,26 +9,73 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from render_service.model.camera import Camera
-from render_service.model.colormaps import colormap
-from render_service.model.raymodel import REFERENCE_MM, Mode, Planes, finest_voxel_mm, tf3d_table
+from render_service.model.colormaps import CONTROL_POINTS
+from render_service.model.limits import BISECTION_STEPS, SURFACE_G, TABLE_SIZE
+from render_service.model.raymodel import REFERENCE_MM, Mode, Planes
 from render_service.model.scene import Contact, Layer, Shaft
 
+# The oracle shares the renderer's parameters (limits, colormap control points, layer settings) but none of its
+# computations: tables, step sizes and sampling are written again here, in float64, so a bug in one is not in both.
+Cut = tuple[Sequence[float], Sequence[float]]
+Vec = npt.NDArray[np.float64]
 
-def _lookup(table: npt.NDArray[np.float64], g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    """Linear interpolation between the 256 entries, as a filtered texture reads them."""
-    x = g * 255.0
-    i0 = np.clip(np.floor(x).astype(int), 0, 255)
-    i1 = np.clip(i0 + 1, 0, 255)
+
+def _colour_table(name: str) -> Vec:
+    """TABLE_SIZE RGBA rows in [0, 1]: the colormap's control points joined by straight segments."""
+    points = sorted(CONTROL_POINTS[name])
+    out = np.empty((TABLE_SIZE, 4))
+    for k in range(TABLE_SIZE):
+        g = k / (TABLE_SIZE - 1)
+        j = max(i for i, p in enumerate(points) if p[0] <= g or i == 0)
+        lo, hi = points[j], points[min(j + 1, len(points) - 1)]
+        f = 0.0 if hi[0] <= lo[0] else min(max((g - lo[0]) / (hi[0] - lo[0]), 0.0), 1.0)
+        out[k] = [lo[c] + f * (hi[c] - lo[c]) for c in range(1, 5)]
+    return out
+
+
+def _byte_table(name: str) -> Vec:
+    """The colormap as the GPU's 8-bit texture holds it, in [0, 1]."""
+    return np.rint(_colour_table(name) * 255.0) / 255.0
+
+
+def _transfer_table(layer: Layer) -> Vec:
+    """The layer's colormap with opacity per REFERENCE_MM from its curve (default: the ramp over the window)."""
+    rgba = _colour_table(layer.colormap)
+    given = sorted(layer.opacity_points) if layer.opacity_points is not None else [(0.0, 0.0), (1.0, 1.0)]
+    points = [(x, min(max(y, 0.0), 1.0)) for x, y in given]
+    for k in range(TABLE_SIZE):
+        g = k / (TABLE_SIZE - 1)
+        if g <= points[0][0]:
+            curve = points[0][1]
+        elif g >= points[-1][0]:
+            curve = points[-1][1]
+        else:
+            j = max(i for i, p in enumerate(points) if p[0] <= g)
+            (x0, y0), (x1, y1) = points[j], points[j + 1]
+            curve = y0 if x1 <= x0 else y0 + (g - x0) / (x1 - x0) * (y1 - y0)
+        rgba[k, 3] = curve * layer.tf_opacity
+    return rgba
+
+
+def _finest_mm(layers: list[Layer]) -> float:
+    """The smallest voxel edge (mm) of the visible layers."""
+    return min(float(np.sqrt((np.asarray(layer.affine)[:3, k] ** 2).sum())) for layer in layers for k in range(3))
+
+
+def _lookup(table: Vec, g: Vec) -> Vec:
+    """Linear interpolation between the TABLE_SIZE entries, as a filtered texture reads them."""
+    x = g * (TABLE_SIZE - 1.0)
+    i0 = np.clip(np.floor(x).astype(int), 0, TABLE_SIZE - 1)
+    i1 = np.clip(i0 + 1, 0, TABLE_SIZE - 1)
     f = (x - i0)[..., None]
-    out: npt.NDArray[np.float64] = table[i0] * (1 - f) + table[i1] * f
+    out: Vec = table[i0] * (1 - f) + table[i1] * f
     return out
 
 
 def render(layers: list[Layer], camera: Camera, width: int, height: int, mode: Mode = "composite",
-           step_fraction: float = 0.05, contacts: Sequence[Contact] = (),
-           crop: tuple[Sequence[float], Sequence[float]] | None = None,
-           clip: tuple[Sequence[float], Sequence[float]] | None = None, shafts: Sequence[Shaft] = (),
-           planes: Planes | None = None, termination: float = 1.0) -> npt.NDArray[np.float64]:  # fmt: skip
+           step_fraction: float = 0.05, contacts: Sequence[Contact] = (), crop: Cut | None = None,
+           clip: Cut | None = None, shafts: Sequence[Shaft] = (), planes: Planes | None = None,
+           termination: float = 1.0) -> Vec:  # fmt: skip
     """RGB in [0, 1] (height, width, 3): the same compositing equations as the shader, without jitter or
     empty-space skipping, sampled every ``step_fraction`` of the finest voxel; every eye of the camera into its own
     viewport. ``termination`` < 1 stops a ray at that opacity (1 − termination bounds the change, for benchmarks)."""
@@ -41,19 +88,43 @@ def render(layers: list[Layer], camera: Camera, width: int, height: int, mode: M
     return out
 
 
-def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], mode: Mode,
-                 step_fraction: float, contacts: Sequence[Contact],
-                 crop: tuple[Sequence[float], Sequence[float]] | None,
-                 clip: tuple[Sequence[float], Sequence[float]] | None, shafts: Sequence[Shaft],
-                 planes: Planes | None, termination: float = 1.0) -> npt.NDArray[np.float64]:  # fmt: skip
+def _render_rays(layers: list[Layer], eye: Vec, d: Vec, mode: Mode, step_fraction: float,
+                 contacts: Sequence[Contact], crop: Cut | None, clip: Cut | None, shafts: Sequence[Shaft],
+                 planes: Planes | None, termination: float = 1.0) -> Vec:  # fmt: skip
     """Colours (n, 3) of rays from ``eye`` along the unit directions ``d`` (n, 3)."""
     layers = [layer for layer in layers if layer.visible]
-    finest = finest_voxel_mm(layers)
+    finest = _finest_mm(layers)
     step = step_fraction * finest
+    t0, t1 = _entry_exit(layers, eye, d)
+    t0, t1 = _cut(eye, d, np.maximum(t0, 0.0), t1, crop, clip)
+    t_hit, surface = _hit_electrodes(eye, d, contacts, shafts)
+    if planes is not None:
+        t_plane, plane_colour = _hit_planes(layers, eye, d, t0, np.where(t_hit >= 0, np.minimum(t1, t_hit), t1), planes)
+        nearer = t_plane >= 0
+        t_hit, surface[nearer] = np.where(nearer, t_plane, t_hit), plane_colour[nearer]
+    hit = t_hit >= 0
+    t1 = np.where(hit, np.minimum(t1, t_hit), t1)
+    if mode == "iso":
+        return _iso(layers, eye, d, t0, t1, step, finest, hit, surface)
+    tables = [_transfer_table(layer) for layer in layers]
+    colour, alpha, peak = _march(layers, tables, eye, d, t0, t1, step, mode, termination)
+    if mode == "mip":
+        for li, (layer, table) in enumerate(zip(layers, tables, strict=True)):
+            seen = peak[li] >= 0
+            c = _lookup(table, np.clip(peak[li][seen], 0, 1))[:, :3]
+            colour[seen] = colour[seen] * (1 - layer.opacity) + c * layer.opacity
+        colour[hit] = surface[hit]
+    else:
+        colour[hit] += (1.0 - alpha[hit])[:, None] * surface[hit]
+    return colour
+
+
+def _entry_exit(layers: list[Layer], eye: Vec, d: Vec) -> tuple[Vec, Vec]:
+    """Per ray, where it enters the first grid and leaves the last (the outer faces of the voxels); inf/−inf: none."""
     t0 = np.full(len(d), np.inf)
     t1 = np.full(len(d), -np.inf)
-    inv_affines = [np.linalg.inv(layer.affine) for layer in layers]
-    for layer, inv in zip(layers, inv_affines, strict=True):
+    for layer in layers:
+        inv = np.linalg.inv(layer.affine)
         shape = np.array(layer.data.shape[:3], dtype=np.float64)
         o = inv[:3, :3] @ eye + inv[:3, 3]
         v = d @ inv[:3, :3].T
@@ -63,7 +134,11 @@ def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArr
         hit = lo <= hi
         t0[hit] = np.minimum(t0[hit], lo[hit])
         t1[hit] = np.maximum(t1[hit], hi[hit])
-    t0 = np.maximum(t0, 0.0)
+    return t0, t1
+
+
+def _cut(eye: Vec, d: Vec, t0: Vec, t1: Vec, crop: Cut | None, clip: Cut | None) -> tuple[Vec, Vec]:
+    """The ray spans inside the crop box and on the normal side of the clip plane."""
     if crop is not None:
         with np.errstate(divide="ignore", invalid="ignore"):
             a = (np.asarray(crop[0]) - eye) / d
@@ -79,19 +154,15 @@ def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArr
         t0 = np.where(dn > 0, np.maximum(t0, tc), t0)
         t1 = np.where(dn < 0, np.minimum(t1, tc), t1)
         t1 = np.where((dn == 0) & (side < 0), -1.0, t1)
-    t_hit, surface = _hit_electrodes(eye, d, contacts, shafts)
-    if planes is not None:
-        t_plane, plane_colour = _hit_planes(layers, eye, d, t0, np.where(t_hit >= 0, np.minimum(t1, t_hit), t1), planes)
-        nearer = t_plane >= 0
-        t_hit, surface[nearer] = np.where(nearer, t_plane, t_hit), plane_colour[nearer]
-    hit = t_hit >= 0
-    t1 = np.where(hit, np.minimum(t1, t_hit), t1)
-    if mode == "iso":
-        return _iso(layers, eye, d, t0, t1, step, finest, hit, surface)
+    return t0, t1
+
+
+def _march(layers: list[Layer], tables: list[Vec], eye: Vec, d: Vec, t0: Vec, t1: Vec, step: float, mode: Mode,
+           termination: float) -> tuple[Vec, Vec, Vec]:  # fmt: skip
+    """Front-to-back compositing (colour, alpha) or, for MIP, each layer's brightest windowed value (peak, −1: none)."""
     colour = np.zeros((len(d), 3))
     alpha = np.zeros(len(d))
     peak = np.full((len(layers), len(d)), -1.0)
-    tables = [tf3d_table(layer) for layer in layers]
     active = t0 < t1
     n_steps = int(np.ceil(np.max(np.where(active, t1 - t0, 0.0)) / step)) + 1 if active.any() else 0
     for n in range(n_steps):
@@ -100,16 +171,11 @@ def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArr
         if not live.any():
             break
         p = eye + t[live, None] * d[live]
-        for li, (layer, inv, table) in enumerate(zip(layers, inv_affines, tables, strict=True)):
-            vox = p @ inv[:3, :3].T + inv[:3, 3]
-            shape = np.array(layer.data.shape[:3])
-            inside = np.all((vox >= -0.5) & (vox <= shape - 0.5), axis=1)
-            raw = ndimage.map_coordinates(layer.data, vox.T, order=1, mode="nearest", output=np.float64)
-            value = layer.slope * raw + layer.inter
+        for li, (layer, table) in enumerate(zip(layers, tables, strict=True)):
+            value, ok = _value(layer, p)
             centre, width_w = layer.window
-            g = np.clip((value - (centre - width_w / 2)) / width_w, 0.0, 1.0)
-            idx = np.flatnonzero(live)[inside & ~np.isnan(raw)]
-            g = g[inside & ~np.isnan(raw)]
+            g = np.clip((value - (centre - width_w / 2)) / width_w, 0.0, 1.0)[ok]
+            idx = np.flatnonzero(live)[ok]
             if mode == "mip":
                 peak[li, idx] = np.maximum(peak[li, idx], g)
                 continue
@@ -117,18 +183,7 @@ def _render_rays(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArr
             a = 1.0 - (1.0 - np.clip(s[:, 3] * layer.opacity, 0.0, 0.999999)) ** (step / REFERENCE_MM)
             colour[idx] += ((1.0 - alpha[idx]) * a)[:, None] * s[:, :3]
             alpha[idx] += (1.0 - alpha[idx]) * a
-    if mode == "mip":
-        for li, (layer, table) in enumerate(zip(layers, tables, strict=True)):
-            seen = peak[li] >= 0
-            c = _lookup(table, np.clip(peak[li][seen], 0, 1))[:, :3]
-            colour[seen] = colour[seen] * (1 - layer.opacity) + c * layer.opacity
-        colour[hit] = surface[hit]
-    else:
-        colour[hit] += (1.0 - alpha[hit])[:, None] * surface[hit]
-    return colour
-
-
-SURFACE_G = 0.75  # surfaces take their colour from the upper part of the colormap (as the shader)
+    return colour, alpha, peak
 
 
 def _value(layer: Layer, p: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
@@ -165,7 +220,7 @@ def _iso(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.fl
             hit = ok & (v >= layer.iso_value) & below[li, live] & (found_layer[live] < 0)
             rays = live[hit]
             lo, hi = prev_t[rays].copy(), t[rays].copy()
-            for _ in range(12):
+            for _ in range(BISECTION_STEPS):
                 mid = (lo + hi) / 2
                 vm, okm = _value(layer, eye + mid[:, None] * d[rays])
                 up = okm & (vm >= layer.iso_value)
@@ -194,7 +249,7 @@ def _iso(layers: list[Layer], eye: npt.NDArray[np.float64], d: npt.NDArray[np.fl
         centre, width_w = layer.window
         g = np.clip((c - (centre - width_w / 2)) / width_w, 0.0, 1.0)
         light = 0.25 + 0.75 * np.abs(np.einsum("ij,ij->i", normal, d[rays]))
-        out[rays] = _lookup(tf3d_table(layer), np.maximum(g, SURFACE_G))[:, :3] * light[:, None]
+        out[rays] = _lookup(_transfer_table(layer), np.maximum(g, SURFACE_G))[:, :3] * light[:, None]
     show_surface = (found_layer < 0) & hit
     out[show_surface] = surface[show_surface]
     return out
@@ -278,7 +333,7 @@ def _mpr_colour(layers: list[Layer], p: npt.NDArray[np.float64]) -> npt.NDArray[
         value, ok = _value(layer, p)
         centre, width_w = layer.window
         g = np.clip((value - (centre - width_w / 2)) / max(width_w, 1e-12), 0.0, 1.0)
-        c = _lookup(colormap(layer.colormap).astype(np.float64) / 255.0, np.where(ok, g, 0.0))
+        c = _lookup(_byte_table(layer.colormap), np.where(ok, g, 0.0))
         a = np.where(ok, c[:, 3] * layer.opacity, 0.0)[:, None]
         colour = colour * (1 - a) + c[:, :3] * a
     return colour

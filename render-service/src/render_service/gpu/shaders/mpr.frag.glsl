@@ -2,7 +2,6 @@
 // A planar (MPR) image: each pixel is a world point on the plane; all layers are sampled trilinearly there.
 // Electrode contacts near the plane and the cursor's crosshair are drawn over the image (no depth test).
 #include "layers.glsl"
-#define MAX_CONTACTS 256
 
 uniform vec3 origin_local;  // centre of the bottom-left pixel, in the local frame
 uniform vec3 step_right;    // world step one pixel right

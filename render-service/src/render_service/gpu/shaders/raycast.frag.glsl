@@ -22,14 +22,12 @@ uniform float termination;    // stop when accumulated opacity reaches this (ear
 uniform float iso_level[MAX_LAYERS];  // isosurface: the world value of each layer's surface
 uniform int iso_use[MAX_LAYERS];      // isosurface: 1 when the layer has a surface
 uniform float gradient_mm;            // isosurface: central-difference distance for normals
-#define SURFACE_G 0.75
-uniform sampler2D tf3d;       // 256 × MAX_LAYERS RGBA: colour, and opacity per step (corrected from per reference_mm)
+uniform sampler2D tf3d;       // TABLE_SIZE × MAX_LAYERS RGBA: colour, and opacity per step (corrected from per reference_mm)
 uniform int use_crop;         // 1: keep only the world box [crop_min, crop_max] (local frame)
 uniform vec3 crop_min;
 uniform vec3 crop_max;
 uniform int use_clip;         // 1: keep only the half-space dot(clip.xyz, p) + clip.w >= 0 (local frame)
 uniform vec4 clip;
-#define MAX_CONTACTS 256
 uniform vec4 contact[MAX_CONTACTS];         // centre (local frame) and radius, mm
 uniform vec3 contact_colour[MAX_CONTACTS];
 uniform vec4 shaft_start[MAX_CONTACTS];     // cylinder axis start (local frame) and radius, mm
@@ -37,14 +35,13 @@ uniform vec3 shaft_end[MAX_CONTACTS];
 uniform vec3 shaft_colour;
 // Electrodes come in chunks of up to CHUNK (contacts of one shaft, then its cylinders): a ray tests a chunk's
 // bounding sphere first, so it pays for the few electrodes near it, not for all of them.
-#define MAX_CHUNKS 64
 uniform int n_chunks;
 uniform vec4 chunk_bound[MAX_CHUNKS];       // centre (local frame) and radius, mm
 uniform ivec4 chunk_range[MAX_CHUNKS];      // first contact, contact count, first cylinder, cylinder count
 uniform sampler3D occupancy[MAX_LAYERS];    // per layer: 1 where a brick can contribute, 0 where it cannot
 uniform vec3 texels[MAX_LAYERS];            // each layer's grid size (uniforms: textureSize() in a loop misread on llvmpipe)
 uniform ivec3 bricks[MAX_LAYERS];           // each layer's brick-grid size
-#define BRICK 8.0
+const float BRICK_VOXELS = float(BRICK);    // voxels per brick edge
 uniform int use_planes;                     // bit k: show the MPR plane through the cursor normal to axis k
 uniform vec3 cursor_local;
 out vec4 frag;
@@ -141,12 +138,12 @@ float world_value(int i, vec3 p, out bool valid) {
     return value_map[i].x * raw + value_map[i].y;
 }
 
-// Empty-space skipping. Brick (i, j, k) of a layer covers texels [8i, 8i+8) × …; its occupancy was computed over
+// Empty-space skipping. Brick (i, j, k) of a layer covers texels [BRICK·i, BRICK·(i+1)) × …; its occupancy was computed over
 // the voxels a trilinear sample there can touch (one voxel beyond each side), under the current transfer function.
 vec2 layer_span[MAX_LAYERS];  // each layer's (t_enter, t_exit) along the current ray
 
 bool occupied_brick(int i, vec3 t) {
-    ivec3 b = ivec3(floor(t * texels[i] / BRICK));
+    ivec3 b = ivec3(floor(t * texels[i] / BRICK_VOXELS));
     return texelFetch(occupancy[i], clamp(b, ivec3(0), bricks[i] - 1), 0).r > 0.5;
 }
 
@@ -163,9 +160,9 @@ void set_texture_rays(vec3 o, vec3 d) {
 // The ray parameter where the ray leaves the brick of layer i that holds the point at t.
 float brick_exit(int i, float t) {
     vec3 xo = tex_o[i] * texels[i], xd = tex_d[i] * texels[i];
-    vec3 lo = floor((xo + t * xd) / BRICK) * BRICK;
+    vec3 lo = floor((xo + t * xd) / BRICK_VOXELS) * BRICK_VOXELS;
     vec3 inv = safe_inverse(xd);
-    vec3 e = max((lo - xo) * inv, (lo + BRICK - xo) * inv);
+    vec3 e = max((lo - xo) * inv, (lo + BRICK_VOXELS - xo) * inv);
     return min(min(e.x, e.y), e.z);
 }
 
@@ -213,7 +210,7 @@ float first_surface(vec3 o, vec3 d, float ta, float tb, out int layer_hit) {
     for (int i = 0; i < MAX_LAYERS; ++i) below[i] = true;
     float t_prev = ta;
     float check_at = -1e30;  // occupancy is looked up again only from here (the end of the current bricks)
-    for (int n = 0; n < 100000; ++n) {
+    for (int n = 0; n < MAX_SAMPLES; ++n) {
         float t = ta + float(n) * step_mm;
         if (t > tb) break;
         if (ESS == 1 && skip_empty(n, ta, t, check_at)) continue;  // no brick below a surface holds a crossing
@@ -224,7 +221,7 @@ float first_surface(vec3 o, vec3 d, float ta, float tb, out int layer_hit) {
             float v = world_value(i, o + t * d, valid);
             if (valid && v >= iso_level[i] && below[i]) {
                 float lo = t_prev, hi = t;
-                for (int k = 0; k < 12; ++k) {  // bisection to 1/4096 of a step
+                for (int k = 0; k < BISECTION_STEPS; ++k) {  // bisection to 1/2^BISECTION_STEPS of a step
                     float mid = 0.5 * (lo + hi);
                     bool ok;
                     float vm = world_value(i, o + mid * d, ok);
@@ -255,7 +252,7 @@ vec3 surface_normal(int i, vec3 p) {
 }
 
 vec4 transfer(int i, float g) {
-    return texture(tf3d, vec2(g * (255.0 / 256.0) + 0.5 / 256.0, (float(i) + 0.5) / float(MAX_LAYERS)));
+    return texture(tf3d, table_coord(g, i));
 }
 
 // The nearest point of the cursor's planes (bits of use_planes: normal x, y, z) in [ta, tb] inside a layer,
@@ -344,7 +341,7 @@ void main() {
     if (t0 < t1) {
         float start = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
         float check_at = -1e30;  // occupancy is looked up again only from here (the end of the current bricks)
-        for (int n = 0; n < 1000000; ++n) {
+        for (int n = 0; n < MAX_SAMPLES; ++n) {  // a bound for the compiler; rays end at t1
             float t = start + float(n) * step_mm;  // on a lattice: skipping changes no sample position
             if (t > t1) break;
             if (ESS == 1 && MODE == 0 && skip_empty(n, start, t, check_at)) continue;
