@@ -4,11 +4,12 @@ GLSL sources name these constants and never spell their numbers."""
 
 from __future__ import annotations
 
+from stereotax_proto.bricks import BRICK  # empty-space skipping: voxels per brick edge (shared with the case service)
+
 MAX_LAYERS = 4  # volume layers drawn together (sampler and uniform arrays in layers.glsl)
 MAX_CONTACTS = 256  # contacts drawn, in 3D and in each planar view; the ray caster takes as many shaft segments
 MAX_CHUNKS = 64  # ray caster: electrode chunks, each with a bounding sphere
 CHUNK = 16  # ray caster: contacts (and cylinders) per chunk
-BRICK = 8  # empty-space skipping: voxels per brick edge
 TABLE_SIZE = 256  # entries of every colormap and transfer-function table
 SURFACE_G = 0.75  # isosurfaces take their colour from at least this windowed value of the colormap
 BISECTION_STEPS = 12  # isosurface refinement: a crossing is found to 1 / 2**12 of a step
