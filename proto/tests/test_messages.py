@@ -108,3 +108,55 @@ def test_mutated_messages_are_accepted_or_refused_cleanly(base: Path, key: str, 
 def test_arbitrary_bytes_never_crash_the_parser(data: bytes) -> None:
     with contextlib.suppress(messages.BadMessage):
         messages.check(messages.parse(data))
+
+
+def test_committed_schemas_are_generated_from_the_models() -> None:
+    """The JSON Schemas are written by the generator: edit the models, then regenerate."""
+    from stereotax_proto import schemas_gen
+
+    assert not schemas_gen.stale(), (
+        f"schemas {schemas_gen.stale()} differ from the models: run "
+        "`.venv/bin/python -m stereotax_proto.schemas_gen` and commit proto/src/stereotax_proto/schemas/"
+    )
+
+
+def test_read_gives_typed_models_that_dump_to_the_same_json() -> None:
+    from stereotax_proto.models import messages as models
+
+    for path in VALID:
+        model = messages.read(path.read_bytes())
+        assert model.type == kind_of(path)
+        again = messages.dump(model)
+        assert messages.check(again) is again
+    orbit = messages.read(b'{"type": "control", "seq": 3, "op": "orbit", "azimuth_deg": 10, "elevation_deg": 5}')
+    assert isinstance(orbit, models.Orbit) and orbit.azimuth_deg == 10.0
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b'{"type": "control", "seq": 1, "op": "crop", "box_mm": [10, 0, 0, 0, 5, 5]}', "control.box_mm"),
+        (b'{"type": "control", "seq": 1, "op": "cursor", "position_mm": [0, 0]}', "control.position_mm"),
+        (b'{"type": "control", "seq": 1, "op": "layer", "index": 0, "window": [1, 0]}', "control.window.1"),
+        (b'{"type": "control", "seq": 1, "op": "render"}', "control: "),
+    ],
+)
+def test_control_reasons_name_the_field_of_their_op(data: bytes, reason: str) -> None:
+    with pytest.raises(messages.BadMessage) as caught:
+        messages.read(data)
+    assert caught.value.message.startswith(reason), caught.value.message
+
+
+def test_controls_serialise_as_the_session_stores_them() -> None:
+    from stereotax_proto.models.sessions import Controls, LayerStyle
+
+    controls = Controls(layers={"0": LayerStyle(window=(40.0, 80.0))})
+    body = controls.model_dump(mode="json")
+    assert body["layers"] == {"0": {"window": [40.0, 80.0]}}
+    assert body == {
+        "azimuth_deg": 0.0, "elevation_deg": 0.0, "distance_scale": 1.0, "pan_mm": [0.0, 0.0], "cursor_mm": None,
+        "mode": "composite", "quality": "auto", "planes": False, "layers": {"0": {"window": [40.0, 80.0]}},
+        "crop_mm": None, "time_s": None, "playing": False, "speed": 1.0, "feature": "hg_power",
+        "convention": "radiological", "recenter": [1.0, 0.0, 0.0, 0.0], "layout": None,
+    }  # fmt: skip
+    assert Controls.model_validate(body) == controls

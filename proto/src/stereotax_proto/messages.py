@@ -1,6 +1,7 @@
-"""The data-channel messages between clients and the render service: one JSON Schema per message type
-(``schemas/<type>.json``, shared with the JavaScript clients), and a parser that turns any bad message into a
-clear error naming the field and the bad value."""
+"""The data-channel messages between clients and the render service: typed models (``models.messages``), one
+JSON Schema per message type generated from them (``schemas/<type>.json``, shared with the JavaScript clients;
+``python -m stereotax_proto.schemas_gen`` rewrites them), and a parser that turns any bad message into a clear
+error naming the field and the bad value."""
 
 from __future__ import annotations
 
@@ -11,8 +12,11 @@ from typing import Any
 
 from jsonschema import Draft202012Validator
 from jsonschema.exceptions import ValidationError
+from pydantic import TypeAdapter
+from pydantic import ValidationError as ModelError
 
 from .errors import InvalidRequest
+from .models import messages as models
 
 TYPES = ("pose", "control", "frame", "state", "error")
 MAX_MESSAGE_BYTES = 16 * 1024  # no valid message comes near this; larger ones are refused unread
@@ -37,11 +41,20 @@ def _validator(kind: str) -> Draft202012Validator:
     return Draft202012Validator(schema(kind))
 
 
+def _branch(errors: list[ValidationError]) -> list[ValidationError]:
+    """The errors of the oneOf branch the message meant: a branch failing on a constant (``op``) is another op's."""
+    branches: dict[Any, list[ValidationError]] = {}
+    for e in errors:
+        branches.setdefault(e.relative_schema_path[0] if e.relative_schema_path else None, []).append(e)
+    meant = [b for b in branches.values() if not any(e.validator == "const" for e in b)]
+    return [e for b in meant for e in b] or errors
+
+
 def _describe(kind: str, error: ValidationError) -> str:
     """The deepest, most specific reason, named by its path: 'control.elevation_deg: 95 is greater than …'."""
     best = error
     while best.context:  # oneOf: pick the branch whose failure went deepest
-        best = max(best.context, key=lambda e: (len(e.absolute_path), -len(e.context or ())))
+        best = max(_branch(list(best.context)), key=lambda e: (len(e.absolute_path), -len(e.context or ())))
     path = ".".join(str(p) for p in best.absolute_path)
     return f"{kind}{'.' + path if path else ''}: {best.message}"
 
@@ -52,7 +65,37 @@ def _no_constants(name: str) -> Any:
 
 
 def parse(data: str | bytes, allowed: tuple[str, ...] = TYPES) -> dict[str, Any]:
-    """One message, checked against its schema; raises BadMessage (code ``bad_message``) otherwise."""
+    """One message as JSON, checked against its schema and its model; raises BadMessage (code ``bad_message``)."""
+    return _parse(data, allowed)[0]
+
+
+def read(data: str | bytes, allowed: tuple[str, ...] = TYPES) -> models.Message:
+    """One message as its typed model (Pose, a control op, Frame, State, Error); raises BadMessage."""
+    return _parse(data, allowed)[1]
+
+
+MODELS: dict[str, Any] = {"pose": models.Pose, "control": models.Control, "frame": models.Frame,
+                          "state": models.State, "error": models.Error}  # fmt: skip
+
+
+@functools.cache
+def _adapter(kind: str) -> TypeAdapter[Any]:
+    return TypeAdapter(MODELS[kind])
+
+
+def _model(kind: str, message: dict[str, Any]) -> models.Message:
+    """The typed message; checks the schema cannot express (a crop box's order) fail here, named by field."""
+    try:
+        out: models.Message = _adapter(kind).validate_python(message)
+    except ModelError as exc:
+        first = exc.errors()[0]
+        loc = [str(p) for p in first["loc"]][1 if kind == "control" else 0 :]  # a control's first loc is its op
+        reason = first["msg"].removeprefix("Value error, ")
+        raise BadMessage("bad_message", f"{kind}{'.' + '.'.join(loc) if loc else ''}: {reason}") from None
+    return out
+
+
+def _parse(data: str | bytes, allowed: tuple[str, ...]) -> tuple[dict[str, Any], models.Message]:
     if len(data) > MAX_MESSAGE_BYTES:
         raise BadMessage("bad_message", f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
     try:
@@ -69,7 +112,13 @@ def parse(data: str | bytes, allowed: tuple[str, ...] = TYPES) -> dict[str, Any]
     errors = sorted(_validator(kind).iter_errors(message), key=lambda e: len(e.absolute_path), reverse=True)
     if errors:
         raise BadMessage("bad_message", _describe(kind, errors[0]))
-    return message
+    return message, _model(kind, message)
+
+
+def dump(message: models.Message) -> dict[str, Any]:
+    """A model as its wire JSON: the fields it was given (nulls included), and a state's whole controls."""
+    out: dict[str, Any] = message.model_dump(mode="json", exclude_unset=not isinstance(message, models.State))
+    return out
 
 
 def check(message: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,240 @@
+"""The data-channel messages: ``pose`` and ``control`` from clients, ``frame``, ``state`` and ``error`` from the
+server. The JSON Schemas in ``schemas/`` (shared with the JavaScript clients) are generated from these models
+(``python -m stereotax_proto.schemas_gen``)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import ConfigDict, Field, model_validator
+from pydantic.json_schema import SkipJsonSchema
+
+from .base import Model
+from .sessions import (
+    Azimuth,
+    Client,
+    Controls,
+    Convention,
+    DistanceScale,
+    Elevation,
+    Feature,
+    LayoutView,
+    Mode,
+    OrderedBox,
+    PanMm,
+    Preset,
+    RenderQuality,
+    Sparse,
+    Speed,
+    Vec3World,
+    Window,
+)
+
+Seq = Annotated[int, Field(ge=0, le=9007199254740991)]
+Unit = Annotated[float, Field(ge=-1.0001, le=1.0001)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class Pose(Model):
+    """Client → server on the 'pose' data channel (unordered, no retransmits), every animation frame: the head
+    orientation as a unit quaternion (w, x, y, z) from the head frame (x right, y up, z backwards) to the viewing
+    frame, where the identity faces the patient from the front. The server keeps only the newest pose (highest seq).
+    """
+
+    type: Literal["pose"]
+    seq: Seq = Field(description="increases with every pose the client sends")
+    t_ms: float = Field(
+        ge=0, description="client clock (performance.now()) when the pose was sampled, echoed in frame messages"
+    )
+    orientation: Annotated[list[Unit], Field(min_length=4, max_length=4)] = Field(
+        description="unit quaternion w, x, y, z (normalised by the server; all zero is refused)"
+    )
+    position_mm: (
+        Annotated[list[Annotated[float, Field(ge=-2000, le=2000)]], Field(min_length=3, max_length=3)]
+        | SkipJsonSchema[None]
+    ) = Field(
+        None,
+        description="head offset from the viewing position in the viewing frame (6-DoF viewers); 3-DoF Cardboard "
+        "omits it",
+    )
+
+
+class _Control(Model):
+    type: Literal["control"]
+    seq: Seq
+
+
+class Orbit(_Control):
+    """Workstation: the 3D camera around the case."""
+
+    op: Literal["orbit"]
+    azimuth_deg: Azimuth
+    elevation_deg: Elevation
+    distance_scale: DistanceScale | SkipJsonSchema[None] = None
+    pan_mm: PanMm | SkipJsonSchema[None] = None
+
+
+class Cursor(_Control):
+    """The cursor the slice views go through (RAS mm)."""
+
+    op: Literal["cursor"]
+    position_mm: Vec3World
+
+
+class Render(_Control):
+    """The 3D look: at least one of mode, quality, planes."""
+
+    model_config = ConfigDict(json_schema_extra={"minProperties": 4})
+    op: Literal["render"]
+    mode: Mode | SkipJsonSchema[None] = None
+    quality: RenderQuality | SkipJsonSchema[None] = None
+    planes: bool | SkipJsonSchema[None] = None
+
+    @model_validator(mode="after")
+    def _some(self) -> Render:
+        if self.mode is None and self.quality is None and self.planes is None:
+            raise ValueError("give at least one of mode, quality, planes")
+        return self
+
+
+class Layer(_Control):
+    """One layer's visibility, opacity, window or preset: at least one of them."""
+
+    model_config = ConfigDict(json_schema_extra={"minProperties": 5})
+    op: Literal["layer"]
+    index: int = Field(ge=0, le=3)
+    visible: bool | SkipJsonSchema[None] = None
+    opacity: Annotated[float, Field(ge=0, le=1)] | SkipJsonSchema[None] = None
+    window: Window | SkipJsonSchema[None] = None
+    preset: Preset | SkipJsonSchema[None] = None
+
+    @model_validator(mode="after")
+    def _some(self) -> Layer:
+        if self.visible is None and self.opacity is None and self.window is None and self.preset is None:
+            raise ValueError("give at least one of visible, opacity, window, preset")
+        return self
+
+
+class Crop(_Control):
+    """A world crop box, or null for none."""
+
+    op: Literal["crop"]
+    box_mm: OrderedBox | None = Field(description="x0, y0, z0, x1, y1, z1 (RAS mm), or null for no crop")
+
+
+class Time(_Control):
+    """The iEEG time cursor and its playback."""
+
+    op: Literal["time"]
+    t_s: Annotated[float, Field(ge=0, le=172800)] | None = Field(description="null: no time cursor")
+    playing: bool | SkipJsonSchema[None] = None
+    speed: Speed | SkipJsonSchema[None] = None
+    feature: Feature | SkipJsonSchema[None] = None
+
+
+class ConventionOp(_Control):
+    op: Literal["convention"]
+    value: Convention
+
+
+class Layout(_Control):
+    op: Literal["layout"]
+    view: LayoutView | None = Field(description="workstation: one view filling the frame, or null for the 2×2 layout")
+
+
+class Recenter(_Control):
+    """Cardboard: the current head pose becomes straight ahead."""
+
+    op: Literal["recenter"]
+
+
+class Keyframe(_Control):
+    """The stream sends a keyframe (changes no state)."""
+
+    op: Literal["keyframe"]
+
+
+Control = Annotated[
+    Orbit | Cursor | Render | Layer | Crop | Time | ConventionOp | Layout | Recenter | Keyframe,
+    Field(discriminator="op"),
+]
+
+
+class FrameView(Sparse):
+    """Where one view lies in the frame; planar views add their pixel geometry, 3D views their eye frustum."""
+
+    view: Literal["left-eye", "right-eye", "3d", "axial", "coronal", "sagittal"]
+    x: int = Field(ge=0)
+    y: int = Field(ge=0)
+    width: int = Field(ge=1)
+    height: int = Field(ge=1)
+    edge_labels: dict[str, Annotated[str, Field(max_length=2)]] | SkipJsonSchema[None] = None
+    tan_left_right_bottom_top: Annotated[list[float], Field(min_length=4, max_length=4)] | SkipJsonSchema[None] = None
+    mm_per_pixel: Annotated[float, Field(gt=0)] | SkipJsonSchema[None] = None
+    top_left_mm: Vec3 | SkipJsonSchema[None] = Field(
+        None, description="planar views: world (RAS mm) centre of the view's top-left pixel"
+    )
+    right_mm: Vec3 | SkipJsonSchema[None] = Field(None, description="planar views: world step of one pixel right")
+    up_mm: Vec3 | SkipJsonSchema[None] = Field(None, description="planar views: world step of one pixel up")
+
+
+class Frame(Model):
+    """Server → client on the 'pose' data channel, one per video frame sent: what the frame was rendered with (the
+    pose sequence number and the client's own timestamp for it, for motion-to-photon latency and reprojection),
+    server timestamps (ms, server clock) and the layout of the views in the frame."""
+
+    type: Literal["frame"]
+    frame: int = Field(ge=0, description="video frame counter of this session (its RTP timestamp order)")
+    pose_seq: int = Field(ge=-1, description="seq of the pose rendered (-1: none received yet)")
+    pose_t_ms: float = Field(description="the client's t_ms of that pose (echoed)")
+    orientation: Annotated[list[float], Field(min_length=4, max_length=4)]
+    received_ms: float = Field(description="server clock: the pose arrived")
+    rendered_ms: float = Field(description="server clock: the frame was read back")
+    sent_ms: float = Field(description="server clock: the encoded frame went to the sender")
+    render_ms: float = Field(ge=0)
+    encode_ms: float = Field(ge=0)
+    width: int = Field(ge=16, le=8192)
+    height: int = Field(ge=16, le=8192)
+    scale: Annotated[float, Field(gt=0, le=1)] | SkipJsonSchema[None] = Field(
+        None, description="adaptive resolution of the 3D views"
+    )
+    keyframe: bool | SkipJsonSchema[None] = None
+    time_s: float | None = Field(
+        None, description="the iEEG time the contacts were coloured at (advances while playing)"
+    )
+    pts: Annotated[int, Field(ge=0)] | SkipJsonSchema[None] = Field(
+        None,
+        description="the video frame's presentation time (90 kHz); its RTP timestamp is this plus the stream's fixed "
+        "random offset, modulo 2^32, which lets a browser match a displayed frame (requestVideoFrameCallback's "
+        "rtpTimestamp) to this message",
+    )
+    ack: Annotated[int, Field(ge=-1)] | SkipJsonSchema[None] = Field(
+        None, description="seq of the last control message applied when the frame was rendered"
+    )
+    views: list[FrameView] = Field(min_length=1, max_length=4)
+
+
+class State(Model):
+    """Server → client on the 'control' channel: the session's whole state, sent when the channel opens and after
+    every accepted control message (ack = its seq). Clients take their control state from it."""
+
+    type: Literal["state"]
+    session_id: str = Field(pattern="^[A-Za-z0-9_-]{8,64}$")
+    case_id: str = Field(min_length=1, max_length=64)
+    client: Client
+    ack: int = Field(ge=-1, description="seq of the last control message applied (-1: none)")
+    controls: Controls
+
+
+class Error(Sparse):
+    """Server → client on the 'control' channel: a refused message (the session state is unchanged)."""
+
+    type: Literal["error"]
+    code: str = Field(pattern="^[a-z_]{2,64}$")
+    message: str = Field(min_length=1, max_length=2000)
+    seq: Annotated[int, Field(ge=0)] | SkipJsonSchema[None] = Field(
+        None, description="seq of the refused control message, when it had one"
+    )
+
+
+Message = Pose | Control | Frame | State | Error
