@@ -14,7 +14,7 @@ from ieeggen import PY_NEUROMOD, basic, noise, post
 from nifti_helpers import imported
 from niftigen import make, to_bytes
 
-from case_service.ieeg import signal
+from case_service.ieeg import signal, traces
 from case_service.settings import Settings
 
 
@@ -172,7 +172,7 @@ def test_decimation_shows_no_extreme_from_outside_the_window() -> None:
         blocks = data[: len(data) // f * f].reshape(-1, f, 1)
         levels[f] = np.stack([blocks.min(axis=1), blocks.max(axis=1)], axis=-1)
     for max_points in (10, 100, 1000, 5000):
-        out = signal.decimate(data, levels, sfreq, [0], 10.0, 100.0, max_points)
+        out = traces.decimate(data, levels, sfreq, [0], 10.0, 100.0, max_points)
         assert max(out["max"][0]) == 7.0, (max_points, out["source_factor"])
         assert min(out["min"][0]) == 0.0
         assert len(out["max"][0]) == max_points

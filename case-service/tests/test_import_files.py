@@ -215,7 +215,7 @@ def test_gzip_bomb_reads_only_the_declared_voxels(settings: Settings, tmp_path: 
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert rec["shape"] == [32, 32, 32] and "trailing_data" in [c["code"] for c in rec["checks"]]
+    assert rec.shape == (32, 32, 32) and "trailing_data" in [c.code for c in rec.checks]
     assert peak < 16 * 1024 * 1024, f"import allocated {peak / 1e6:.1f} MB"
 
 

@@ -15,6 +15,7 @@ from case_service.catalogue import Catalogue
 from case_service.settings import DEV_ADMIN_TOKEN, Settings
 from case_service.store import STALE_S, DataStore
 from stereotax_proto.errors import Conflict
+from stereotax_proto.models.volumes import StoredVolume
 
 
 def test_admin_token_is_required_outside_dev_mode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -63,9 +64,9 @@ def test_record_added_to_a_deleted_case_is_refused(redis_url: str) -> None:
         r = Redis.from_url(redis_url)
         cat = Catalogue(r, f"t{os.getpid()}-{time.time_ns()}")
         case = await cat.create_case("x", "t")
-        await cat.delete_case(case["id"])
+        await cat.delete_case(case.id)
         with pytest.raises(Conflict):
-            await cat.add_record(case["id"], "volumes", {"id": "v", "created_at": 0})
+            await cat.add_record(case.id, "volumes", StoredVolume.model_construct(id="v", created_at=0.0))
         assert await cat.record_ids() == {}
         await r.aclose()
 

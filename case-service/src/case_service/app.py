@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
 import anyio
 from fastapi import FastAPI
@@ -16,6 +15,7 @@ from redis.asyncio import Redis
 from stereotax_proto import http as errors
 from stereotax_proto.audit import AuditLog
 from stereotax_proto.auth import TokenStore
+from stereotax_proto.models.health import Health
 
 from . import __version__
 from .catalogue import Catalogue
@@ -61,11 +61,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for r in (cases.router, volumes.router, ieeg.router, tokens.router, audit.router):
         app.include_router(r)
 
-    @app.get("/healthz", tags=["ops"])
-    async def healthz() -> dict[str, Any]:
+    @app.get("/healthz", tags=["ops"], response_model=Health)
+    async def healthz() -> Health:
         st: State = app.state.stx
         await st.redis.ping()
-        return {"status": "ok", "service": "case-service", "version": __version__}
+        return Health(status="ok", service="case-service", version=__version__)
 
     @app.get("/metrics", tags=["ops"], response_class=Response)
     async def metrics() -> Response:

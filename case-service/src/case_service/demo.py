@@ -15,9 +15,9 @@ import httpx
 
 from stereotax_proto.redis_server import RedisServer
 
-from .cli import Client, console, import_folder
 from .demo_case import COLIN27, build_demo_subject
 from .settings import DEV_ADMIN_TOKEN
+from .uploader import Client, console, import_folder
 
 DEMO_MRI = COLIN27  # Colin27 T1 with skull (Debian mricron-data)
 DEMO_LABEL = "Demo: real T1 (Colin27) with synthetic CT and synthetic sEEG seizure"

@@ -12,10 +12,12 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from stereotax_proto.models.volumes import StoredLevel, StoredVolume
+
 from . import precompute
+from .checks import Report, warning
 from .nifti import geometry, reader, writer
-from .nifti.checks import Report, warning
-from .nifti.header import Limits, open_stream, parse_header, skip
+from .nifti.header import Limits, ParsedHeader, open_stream, parse_header, skip
 from .settings import Settings
 
 MODALITIES = ("CT", "MR", "PET", "OTHER")
@@ -63,10 +65,125 @@ def import_nifti(
     created_by: str,
     image: BinaryIO | None = None,
     filename: str | None = None,
-) -> dict[str, Any]:
+) -> StoredVolume:
     """Read ``raw`` (a .nii/.nii.gz, or a .hdr with ``image`` its .img) into ``staged``; returns the record."""
     report = Report()
     modality = check_modality(request.modality, report)
+    v = _decode(raw, image, request, settings, report)
+    data, affine, slope, inter = v.data, v.affine, v.slope, v.inter
+    # The three passes read the same array and release the GIL in numpy: run them side by side.
+    with ThreadPoolExecutor(max_workers=3, thread_name_prefix="precompute") as pool:
+        stats_job = pool.submit(precompute.statistics, data, slope, inter)
+        levels_job = pool.submit(precompute.pyramid, data, affine)
+        bricks_job = pool.submit(precompute.bricks, data)
+        stats, levels, (bmin, bmax) = stats_job.result(), levels_job.result(), bricks_job.result()
+    if stats["count"] == 0:
+        report.refuse("no_data", "every voxel is NaN or Inf: the volume holds no image")
+    if not all(np.isfinite(stats[k]) for k in ("min", "max", "mean", "std")):
+        report.refuse(
+            "values_out_of_range", f"voxel values reach {stats['max']:.3g}: too large to compute statistics or display"
+        )
+    if modality == "CT":
+        report.add(_ct_units(stats))
+
+    np.save(staged / "level0.npy", data)
+    for n, level in enumerate(levels, start=1):
+        np.save(staged / f"level{n}.npy", level.data)
+    np.save(staged / "bricks_min.npy", bmin)
+    np.save(staged / "bricks_max.npy", bmax)
+    window = (stats["percentiles"]["1"], stats["percentiles"]["99"])
+    header = writer.stored_header(data.shape, data.dtype, affine, v.geo.code, slope, inter, window)
+    (staged / "nifti_header.bin").write_bytes(header)
+    bids_name = filename if filename and BIDS_NAME.match(filename) else None
+    if bids_name is None:
+        report.drop("original file name (not stored)")
+
+    record = {
+        "id": volume_id,
+        "case_id": case_id,
+        "label": (request.label or "").strip()[:200] or modality,
+        "modality": modality,
+        "shape": list(data.shape),
+        "spacing_mm": _spacing(affine),
+        "affine": affine.tolist(),
+        "dtype": data.dtype.name,
+        "scale": {"slope": slope, "inter": inter},
+        "stats": stats,
+        "nonfinite": {"nan": v.nans, "inf": v.infs},
+        "geometry_source": v.geo.source,
+        "space": v.geo.space,
+        "warnings": report.warnings,
+        "checks": report.public_checks,
+        "deidentification": {"dropped": report.dropped},
+        "source": _source(v, bids_name),
+        "levels": _levels(data, affine, levels),
+        "bricks": {"size": precompute.BRICK, "shape": list(bmin.shape)},
+        "format": FORMAT,
+        "header_bytes": len(header),
+        "created_at": time.time(),
+        "created_by": created_by,
+    }
+    return StoredVolume.model_validate(record)
+
+
+def _source(v: _Decoded, bids_name: str | None) -> dict[str, Any]:
+    """What the uploaded file was: format, compression, byte order, original axes, frames."""
+    p = v.parsed
+    return {
+        "format": f"NIfTI-{p.version}",
+        "compressed": p.compressed,
+        "big_endian": p.header.endianness == ">",
+        "axcodes": v.axcodes,
+        "frames": p.n_frames,
+        "frame": p.frame,
+        "bids_name": bids_name,
+    }
+
+
+def _levels(data: Any, affine: Any, levels: list[precompute.Level]) -> list[StoredLevel]:
+    """Level 0 (the stored volume) and the coarser levels of the pyramid, with their files."""
+    level_list = [
+        {
+            "level": 0,
+            "shape": list(data.shape),
+            "affine": affine.tolist(),
+            "spacing_mm": _spacing(affine),
+            "file": "level0.npy",
+        }
+    ]
+    level_list += [
+        {
+            "level": n,
+            "shape": list(lv.data.shape),
+            "affine": lv.affine.tolist(),
+            "spacing_mm": _spacing(lv.affine),
+            "factors": list(lv.factors),
+            "file": f"level{n}.npy",
+        }
+        for n, lv in enumerate(levels, start=1)
+    ]
+    return [StoredLevel.model_validate(lv) for lv in level_list]
+
+
+@dataclass(frozen=True)
+class _Decoded:
+    """A checked header and its voxels, in RAS order, with scaling, non-finite counts and chosen geometry."""
+
+    parsed: ParsedHeader
+    data: Any
+    affine: Any
+    axcodes: str
+    slope: float
+    inter: float
+    nans: int
+    infs: int
+    geo: geometry.Geometry
+
+
+def _decode(
+    raw: BinaryIO, image: BinaryIO | None, request: VolumeRequest, settings: Settings, report: Report
+) -> _Decoded:
+    """Header checks, the chosen frame's voxels, scaling, non-finite voxels, geometry; voxels reordered to RAS."""
     stream, compressed = open_stream(raw)
     p = parse_header(
         stream,
@@ -95,86 +212,7 @@ def import_nifti(
     nans, infs = reader.mask_nonfinite(data, report)
     geo = geometry.choose(p.header, p.shape, report, settings.geometry_tolerance_mm)
     data, affine, axcodes = reader.to_canonical(data, geo.affine, report)
-    # The three passes read the same array and release the GIL in numpy: run them side by side.
-    with ThreadPoolExecutor(max_workers=3, thread_name_prefix="precompute") as pool:
-        stats_job = pool.submit(precompute.statistics, data, slope, inter)
-        levels_job = pool.submit(precompute.pyramid, data, affine)
-        bricks_job = pool.submit(precompute.bricks, data)
-        stats, levels, (bmin, bmax) = stats_job.result(), levels_job.result(), bricks_job.result()
-    if stats["count"] == 0:
-        report.refuse("no_data", "every voxel is NaN or Inf: the volume holds no image")
-    if not all(np.isfinite(stats[k]) for k in ("min", "max", "mean", "std")):
-        report.refuse(
-            "values_out_of_range", f"voxel values reach {stats['max']:.3g}: too large to compute statistics or display"
-        )
-    if modality == "CT":
-        report.add(_ct_units(stats))
-
-    np.save(staged / "level0.npy", data)
-    for n, level in enumerate(levels, start=1):
-        np.save(staged / f"level{n}.npy", level.data)
-    np.save(staged / "bricks_min.npy", bmin)
-    np.save(staged / "bricks_max.npy", bmax)
-    window = (stats["percentiles"]["1"], stats["percentiles"]["99"])
-    header = writer.stored_header(data.shape, data.dtype, affine, geo.code, slope, inter, window)
-    (staged / "nifti_header.bin").write_bytes(header)
-    bids_name = filename if filename and BIDS_NAME.match(filename) else None
-    if bids_name is None:
-        report.drop("original file name (not stored)")
-
-    level_list = [
-        {
-            "level": 0,
-            "shape": list(data.shape),
-            "affine": affine.tolist(),
-            "spacing_mm": _spacing(affine),
-            "file": "level0.npy",
-        }
-    ]
-    level_list += [
-        {
-            "level": n,
-            "shape": list(lv.data.shape),
-            "affine": lv.affine.tolist(),
-            "spacing_mm": _spacing(lv.affine),
-            "factors": list(lv.factors),
-            "file": f"level{n}.npy",
-        }
-        for n, lv in enumerate(levels, start=1)
-    ]
-    return {
-        "id": volume_id,
-        "case_id": case_id,
-        "label": (request.label or "").strip()[:200] or modality,
-        "modality": modality,
-        "shape": list(data.shape),
-        "spacing_mm": _spacing(affine),
-        "affine": affine.tolist(),
-        "dtype": data.dtype.name,
-        "scale": {"slope": slope, "inter": inter},
-        "stats": stats,
-        "nonfinite": {"nan": nans, "inf": infs},
-        "geometry_source": geo.source,
-        "space": geo.space,
-        "warnings": report.warnings,
-        "checks": [c.public() for c in report.checks],
-        "deidentification": {"dropped": report.dropped},
-        "source": {
-            "format": f"NIfTI-{p.version}",
-            "compressed": p.compressed,
-            "big_endian": p.header.endianness == ">",
-            "axcodes": axcodes,
-            "frames": p.n_frames,
-            "frame": p.frame,
-            "bids_name": bids_name,
-        },
-        "levels": level_list,
-        "bricks": {"size": precompute.BRICK, "shape": list(bmin.shape)},
-        "format": FORMAT,
-        "header_bytes": len(header),
-        "created_at": time.time(),
-        "created_by": created_by,
-    }
+    return _Decoded(p, data, affine, axcodes, slope, inter, nans, infs, geo)
 
 
 def _ct_units(stats: dict[str, Any]) -> Any:

@@ -7,7 +7,7 @@ import json
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from .nifti.checks import human_bytes
+from .checks import human_bytes
 
 
 class BodyTooLarge(StarletteHTTPException):

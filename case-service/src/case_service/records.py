@@ -6,21 +6,19 @@ import time
 from asyncio import CancelledError
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import anyio
 
 from stereotax_proto.auth import Principal, Role
 from stereotax_proto.errors import StereotaxError
 
+from .catalogue import Kind, R
 from .deps import State
 from .store import write_json
 from .trim import release_memory
 
 
-async def import_record(
-    st: State, case_id: str, kind: str, record_id: str, work: Callable[[Path], dict[str, Any]]
-) -> dict[str, Any]:
+async def import_record(st: State, case_id: str, kind: Kind, record_id: str, work: Callable[[Path], R]) -> R:
     """Run ``work(staged_dir)`` in a worker thread, commit its folder atomically, then register the record.
 
     Any failure removes what was written, so a refused or interrupted import leaves nothing behind.
@@ -33,7 +31,7 @@ async def import_record(
                 record = await anyio.to_thread.run_sync(work, staged)
         finally:
             await anyio.to_thread.run_sync(release_memory)
-        await anyio.to_thread.run_sync(write_json, staged / "record.json", record)
+        await anyio.to_thread.run_sync(write_json, staged / "record.json", record.model_dump(mode="json"))
         final = await anyio.to_thread.run_sync(st.store.commit, staged, case_id, kind, record_id)
     except BaseException as exc:
         await anyio.to_thread.run_sync(st.store.discard, staged)
@@ -54,21 +52,22 @@ async def import_record(
     return record
 
 
-async def visible_record(st: State, who: Principal, case_id: str, kind: str, record_id: str) -> dict[str, Any]:
+async def visible_record(st: State, who: Principal, case_id: str, kind: Kind, record_id: str, model: type[R]) -> R:
     """The record, or not-found when it does not exist or the caller may not see its case."""
     who.require_read(case_id)
-    return await st.catalogue.record(case_id, kind, record_id)
+    return await st.catalogue.record(case_id, kind, record_id, model)
 
 
-async def delete_record(st: State, who: Principal, case_id: str, kind: str, record_id: str) -> None:
+async def delete_record(st: State, who: Principal, case_id: str, kind: Kind, record_id: str) -> None:
     """Admins only: unregister first (readers stop seeing it), then remove the files."""
-    await visible_record(st, who, case_id, kind, record_id)
+    who.require_read(case_id)
+    await st.catalogue.raw_record(case_id, kind, record_id)
     who.require_role(Role.ADMIN)
     await st.catalogue.remove_record(case_id, kind, record_id)
     await anyio.to_thread.run_sync(st.store.discard, st.store.record_dir(case_id, kind, record_id))
 
 
-async def list_records(st: State, who: Principal, case_id: str, kind: str) -> list[dict[str, Any]]:
+async def list_records(st: State, who: Principal, case_id: str, kind: Kind, model: type[R]) -> list[R]:
     who.require_read(case_id)
     await st.catalogue.case(case_id)
-    return await st.catalogue.records(case_id, kind)
+    return await st.catalogue.records(case_id, kind, model)

@@ -75,7 +75,7 @@ from .anatomy import (
     _tissue_hu,
     _write_ct,
 )
-from .bidsio import _write_json, _write_tsv
+from .bidsio import _write_json
 from .electrodes import (
     CONTACT_AREA_MM2,
     CONTACT_DIAMETER_MM,
@@ -87,16 +87,18 @@ from .electrodes import (
     Mask,
     Shaft,
     Vec,
+    _Placed,
 )
 from .recording import (
     BAD_CHANNEL,
     HIGHPASS_HZ,
     LINE_FREQUENCY_HZ,
     ONSET_CONTACTS,
-    _onset_label,
     _synth_ieeg,
+    _Timeline,
     _write_edf,
 )
+from .sidecars import write_channels, write_electrodes, write_events
 
 __all__ = [
     "BAD_CHANNEL",
@@ -153,19 +155,60 @@ class DemoSubject:
 
 def build_demo_subject(out_dir: Path, *, duration_s: float = 180.0, sfreq: float = 512.0, seed: int = 7) -> DemoSubject:
     """Write the demo BIDS dataset (subject 'demo') into out_dir and say what was written and where it came from."""
+    _check_arguments(duration_s, sfreq)
+    started = time.perf_counter()
+    root = Path(out_dir)
+    paths = _paths(root)
+    rng_ct, rng_ieeg = np.random.default_rng(seed).spawn(2)
+    with np.errstate(under="ignore"):  # Gaussian tails underflowing to 0 are intended
+        placed, ct_shape = _write_anatomy(paths, rng_ct)
+        data, tl = _synth_ieeg(placed, duration_s, sfreq, rng_ieeg)
+
+    names = [name for p in placed for name in p.shaft.contact_names()]
+    limit = _write_edf(paths["edf"], names, data, sfreq, tl)
+    del data
+    write_electrodes(paths["electrodes"], placed)
+    _write_coordsystem(paths["coordsystem"])
+    lowpass = round(0.4 * sfreq, 3)
+    write_channels(paths["channels"], names, sfreq, lowpass)
+    write_events(paths["events"], tl)
+    _write_ieeg_json(paths["ieeg_json"], placed, len(names), sfreq, lowpass, duration_s)
+    provenance = _provenance(ct_shape, placed, len(names), tl, limit, (duration_s, sfreq, seed))
+    _write_dataset_description(paths["dataset_description"], provenance)
+    provenance["seconds"] = f"{time.perf_counter() - started:.1f}"
+    return DemoSubject(
+        root=root,
+        dataset_description=paths["dataset_description"],
+        t1w=paths["t1w"],
+        ct=paths["ct"],
+        electrodes=paths["electrodes"],
+        coordsystem=paths["coordsystem"],
+        edf=paths["edf"],
+        ieeg_json=paths["ieeg_json"],
+        channels=paths["channels"],
+        events=paths["events"],
+        seizure_onset_s=tl.onset,
+        seizure_end_s=tl.end,
+        bad_channel=BAD_CHANNEL,
+        provenance=provenance,
+    )
+
+
+def _check_arguments(duration_s: float, sfreq: float) -> None:
     if not COLIN27.exists():
         raise FileNotFoundError(f"{COLIN27} is missing: install Debian's mricron-data")
     if duration_s < 10.0 or abs(duration_s - round(duration_s)) > 1e-9:
         raise ValueError("duration_s must be a whole number of seconds, at least 10 (EDF records are 1 s)")
     if sfreq < 300.0 or abs(sfreq - round(sfreq)) > 1e-9:
         raise ValueError("sfreq must be a whole number of Hz, at least 300 (the onset activity reaches 120 Hz)")
-    started = time.perf_counter()
-    root = Path(out_dir)
+
+
+def _paths(root: Path) -> dict[str, Path]:
+    """Where each file of the dataset goes (the anat and ieeg folders are made)."""
     anat = root / f"sub-{SUBJECT}" / "anat"
     ieeg = root / f"sub-{SUBJECT}" / "ieeg"
     anat.mkdir(parents=True, exist_ok=True)
     ieeg.mkdir(parents=True, exist_ok=True)
-    rng_ct, rng_ieeg = np.random.default_rng(seed).spawn(2)
     stem = f"sub-{SUBJECT}_task-{TASK}"
     paths = {
         "dataset_description": root / "dataset_description.json",
@@ -179,47 +222,32 @@ def build_demo_subject(out_dir: Path, *, duration_s: float = 180.0, sfreq: float
         "events": ieeg / f"{stem}_events.tsv",
     }
 
-    with np.errstate(under="ignore"):  # Gaussian tails underflowing to 0 are intended
-        shutil.copyfile(COLIN27, paths["t1w"])
-        t1_img = _load_nifti(COLIN27)
-        t1_affine = np.asarray(t1_img.affine, dtype=np.float64)
-        if not np.allclose(t1_img.header.get_zooms()[:3], 1.0):
-            raise RuntimeError(f"{COLIN27}: expected 1 mm voxels")
-        t1 = np.asarray(t1_img.dataobj, dtype=np.float32)
-        seg = _segment(t1)
-        placed = _place(seg, t1_affine)
-        hu = _tissue_hu(t1, seg)
-        del t1, seg
-        raw, ct_affine = _render_ct(hu, t1_affine, placed, rng_ct)
-        del hu
-        _write_ct(raw, ct_affine, paths["ct"])
-        ct_shape = raw.shape
-        del raw
-        data, tl = _synth_ieeg(placed, duration_s, sfreq, rng_ieeg)
+    return paths
 
-    names = [name for p in placed for name in p.shaft.contact_names()]
-    limit = _write_edf(paths["edf"], names, data, sfreq, tl)
-    del data
-    _write_tsv(
-        paths["electrodes"],
-        ["name", "x", "y", "z", "size", "type", "group", "hemisphere"],
-        [
-            [
-                name,
-                f"{c[0]:.2f}",
-                f"{c[1]:.2f}",
-                f"{c[2]:.2f}",
-                CONTACT_AREA_MM2,
-                "depth",
-                p.shaft.name,
-                p.shaft.hemisphere,
-            ]
-            for p in placed
-            for name, c in zip(p.shaft.contact_names(), p.contacts, strict=True)
-        ],
-    )
+
+def _write_anatomy(paths: dict[str, Path], rng: np.random.Generator) -> tuple[list[_Placed], tuple[int, ...]]:
+    """Copy the real T1, plan the shafts in it, and write the synthetic CT; returns the shafts and the CT's shape."""
+    shutil.copyfile(COLIN27, paths["t1w"])
+    t1_img = _load_nifti(COLIN27)
+    t1_affine = np.asarray(t1_img.affine, dtype=np.float64)
+    if not np.allclose(t1_img.header.get_zooms()[:3], 1.0):
+        raise RuntimeError(f"{COLIN27}: expected 1 mm voxels")
+    t1 = np.asarray(t1_img.dataobj, dtype=np.float32)
+    seg = _segment(t1)
+    placed = _place(seg, t1_affine)
+    hu = _tissue_hu(t1, seg)
+    del t1, seg
+    raw, ct_affine = _render_ct(hu, t1_affine, placed, rng)
+    del hu
+    _write_ct(raw, ct_affine, paths["ct"])
+    ct_shape = raw.shape
+    del raw
+    return placed, ct_shape
+
+
+def _write_coordsystem(path: Path) -> None:
     _write_json(
-        paths["coordsystem"],
+        path,
         {
             "iEEGCoordinateSystem": "ScanRAS",
             "iEEGCoordinateUnits": "mm",
@@ -231,44 +259,13 @@ def build_demo_subject(out_dir: Path, *, duration_s: float = 180.0, sfreq: float
             "IntendedFor": f"bids::sub-{SUBJECT}/anat/sub-{SUBJECT}_T1w.nii.gz",
         },
     )
-    lowpass = round(0.4 * sfreq, 3)
-    _write_tsv(
-        paths["channels"],
-        [
-            "name",
-            "type",
-            "units",
-            "low_cutoff",
-            "high_cutoff",
-            "sampling_frequency",
-            "status",
-            "status_description",
-        ],
-        [
-            [
-                name,
-                "SEEG",
-                "µV",
-                HIGHPASS_HZ,
-                lowpass,
-                float(sfreq),
-                "bad" if name == BAD_CHANNEL else "good",
-                "line noise" if name == BAD_CHANNEL else None,
-            ]
-            for name in names
-        ],
-    )
-    _write_tsv(
-        paths["events"],
-        ["onset", "duration", "trial_type"],
-        [
-            [str(round(tl.onset, 3)), str(round(tl.end - tl.onset, 3)), _onset_label()],
-            [str(round(tl.end, 3)), "0.0", "seizure end"],
-        ],
-    )
+
+
+def _write_ieeg_json(path: Path, placed: list[_Placed], n_contacts: int, sfreq: float, lowpass: float,
+                     duration_s: float) -> None:  # fmt: skip
     placement = "; ".join(f"{p.shaft.name}: {p.shaft.region}, {p.shaft.n_contacts} contacts" for p in placed)
     _write_json(
-        paths["ieeg_json"],
+        path,
         {
             "TaskName": TASK,
             "TaskDescription": (
@@ -285,7 +282,7 @@ def build_demo_subject(out_dir: Path, *, duration_s: float = 180.0, sfreq: float
             "iEEGReference": "common reference (synthetic signals, no physical reference modelled)",
             "iEEGPlacementScheme": placement,
             "ElectrodeManufacturer": "n/a (synthetic)",
-            "SEEGChannelCount": len(names),
+            "SEEGChannelCount": n_contacts,
             "ECOGChannelCount": 0,
             "EEGChannelCount": 0,
             "EOGChannelCount": 0,
@@ -298,6 +295,12 @@ def build_demo_subject(out_dir: Path, *, duration_s: float = 180.0, sfreq: float
             "ElectricalStimulation": False,
         },
     )
+
+
+def _provenance(ct_shape: tuple[int, ...], placed: list[_Placed], n_contacts: int, tl: _Timeline, limit: float,
+                args: tuple[float, float, int]) -> dict[str, str]:  # fmt: skip
+    """Where each part came from (real or synthetic, and how it was made)."""
+    duration_s, sfreq, seed = args
     provenance = {
         "T1w": f"real: Colin27 T1 with skull (Holmes et al. 1998), copied from {COLIN27} (Debian mricron-data)",
         "ct": (
@@ -306,7 +309,7 @@ def build_demo_subject(out_dir: Path, *, duration_s: float = 180.0, sfreq: float
             f"({'x'.join(map(str, ct_shape))} voxels), electrode metal, streaks and 8 HU noise added; "
             "int16, raw = HU + 1024"
         ),
-        "electrodes": f"synthetic: {len(placed)} depth shafts, {len(names)} contacts, planned at MNI targets",
+        "electrodes": f"synthetic: {len(placed)} depth shafts, {n_contacts} contacts, planned at MNI targets",
         "ieeg": (
             f"synthetic: 1/f background, seizure onset {tl.onset:g} s in LH1-LH4, end {tl.end:g} s, "
             f"{BAD_CHANNEL} with 50 Hz line noise; EDF ±{limit:g} µV"
@@ -315,8 +318,12 @@ def build_demo_subject(out_dir: Path, *, duration_s: float = 180.0, sfreq: float
             f"case_service.demo_case.build_demo_subject(duration_s={duration_s:g}, sfreq={sfreq:g}, seed={seed})"
         ),
     }
+    return provenance
+
+
+def _write_dataset_description(path: Path, provenance: Mapping[str, str]) -> None:
     _write_json(
-        paths["dataset_description"],
+        path,
         {
             "Name": "Stereotax demo",
             "BIDSVersion": BIDS_VERSION,
@@ -335,21 +342,4 @@ def build_demo_subject(out_dir: Path, *, duration_s: float = 180.0, sfreq: float
                 "registration for signal averaging. J Comput Assist Tomogr 22(2):324-333."
             ],
         },
-    )
-    provenance["seconds"] = f"{time.perf_counter() - started:.1f}"
-    return DemoSubject(
-        root=root,
-        dataset_description=paths["dataset_description"],
-        t1w=paths["t1w"],
-        ct=paths["ct"],
-        electrodes=paths["electrodes"],
-        coordsystem=paths["coordsystem"],
-        edf=paths["edf"],
-        ieeg_json=paths["ieeg_json"],
-        channels=paths["channels"],
-        events=paths["events"],
-        seizure_onset_s=tl.onset,
-        seizure_end_s=tl.end,
-        bad_channel=BAD_CHANNEL,
-        provenance=provenance,
     )

@@ -117,24 +117,10 @@ def _band_limit(x: F64, sfreq: float) -> F64:
     return np.asarray(np.fft.irfft(np.fft.rfft(x, axis=-1) * gain, n=x.shape[-1], axis=-1), dtype=np.float64)
 
 
-def _synth_ieeg(
-    placed: Sequence[_Placed], duration: float, sfreq: float, rng: np.random.Generator
-) -> tuple[F32, _Timeline]:
-    """All contacts' signals in µV, (n_contacts, n_samples) float32, and the seizure timeline."""
-    n = round(duration * sfreq)
-    t = np.arange(n, dtype=np.float64) / sfreq
-    tl = _timeline(duration)
-    k = min(duration, 180.0) / 180.0
-    f = _frequencies(n, sfreq)
-    gain = _response(f, sfreq)
-    pink = np.zeros_like(f)
-    pink[1:] = gain[1:] / np.sqrt(f[1:] * (1.0 + (f[1:] / 20.0) ** 2))  # power 1/f, 1/f³ above a 20 Hz knee
-    positions = np.concatenate([p.contacts for p in placed])
-    names = [name for p in placed for name in p.shaft.contact_names()]
-    rows = {name: i for i, name in enumerate(names)}
-
-    # Background: 1/f noise (30-50 µV RMS) and a faint 8-10 Hz rhythm (3-6 µV RMS), partly shared within a shaft.
-    data = np.empty((len(names), n), dtype=np.float32)
+def _background(placed: Sequence[_Placed], rng: np.random.Generator, n: int, f: F64, gain: F64, pink: F64) -> F32:
+    """Every contact's background, (n_contacts, n) float32 µV: 1/f noise (30-50 µV RMS) and a faint 8-10 Hz rhythm
+    (3-6 µV RMS), partly shared within a shaft."""
+    data = np.empty((sum(len(p.contacts) for p in placed), n), dtype=np.float32)
     row = 0
     for p in placed:
         m = len(p.contacts)
@@ -144,14 +130,21 @@ def _synth_ieeg(
         alpha = _spectral_noise(rng, m, n, bump, shared=0.7) * rng.uniform(3.0, 6.0, (m, 1)).astype(np.float32)
         data[row : row + m] = noise + alpha
         row += m
+    return data
 
+
+def _seizure(rng: np.random.Generator, t: F64, tl: _Timeline, sfreq: float, k: float, positions: F64,
+             rows: dict[str, int]) -> tuple[dict[int, F64], F64, list[tuple[F64, F64]]]:  # fmt: skip
+    """The seizure and interictal spikes before it: unfiltered ictal signal per involved contact, each contact's
+    involvement (0-1), and the background dips (contact weights, time mask) while the fast activity lasts."""
+    n = len(t)
     # Seizure: a generator per involved shaft, reaching each contact with a weight falling off with distance
     # (4 mm for the rhythm, 2 mm for the fast activity); the background dips while the fast activity lasts.
     core = {"LH": 4, "LA": 4, "LTP": 4, "LI": 3, "LOF": 3}
     strength = {"LH": 1.0, "LA": 0.8, "LTP": 0.7, "LI": 0.55, "LOF": 0.45}
     rhythm = _ictal_rhythm(rng, t, tl.onset + tl.fast, tl.end)
     ictal: dict[int, F64] = {}
-    involvement = np.zeros(len(names))
+    involvement = np.zeros(len(rows))
     dips: list[tuple[F64, F64]] = []
     for shaft, onset in tl.spread.items():
         sources = positions[[rows[f"{shaft}{i}"] for i in range(1, core[shaft] + 1)]]
@@ -178,6 +171,26 @@ def _synth_ieeg(
     spikes = _interictal_spikes(rng, t, tl.onset)
     for c in np.nonzero(spike_w > 0.01)[0]:
         ictal.setdefault(int(c), np.zeros(n))[:] += spike_w[c] * spikes
+    return ictal, involvement, dips
+
+
+def _synth_ieeg(
+    placed: Sequence[_Placed], duration: float, sfreq: float, rng: np.random.Generator
+) -> tuple[F32, _Timeline]:
+    """All contacts' signals in µV, (n_contacts, n_samples) float32, and the seizure timeline."""
+    n = round(duration * sfreq)
+    t = np.arange(n, dtype=np.float64) / sfreq
+    tl = _timeline(duration)
+    k = min(duration, 180.0) / 180.0
+    f = _frequencies(n, sfreq)
+    gain = _response(f, sfreq)
+    pink = np.zeros_like(f)
+    pink[1:] = gain[1:] / np.sqrt(f[1:] * (1.0 + (f[1:] / 20.0) ** 2))  # power 1/f, 1/f³ above a 20 Hz knee
+    positions = np.concatenate([p.contacts for p in placed])
+    names = [name for p in placed for name in p.shaft.contact_names()]
+    rows = {name: i for i, name in enumerate(names)}
+    data = _background(placed, rng, n, f, gain, pink)
+    ictal, involvement, dips = _seizure(rng, t, tl, sfreq, k, positions, rows)
 
     # Post-ictal suppression, deepest where the seizure was, recovering over its last third.
     u = (t - tl.end) / max(tl.post, 1e-6)

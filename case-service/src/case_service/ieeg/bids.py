@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from ..nifti.checks import Report, warning
+from ..checks import Report, warning
 
 NA = {"", "n/a", "na", "nan"}
 

@@ -10,7 +10,10 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from ..nifti.checks import Report, info, warning
+from stereotax_proto.models.ieeg import Channel, Electrode, IeegRecord
+from stereotax_proto.models.volumes import StoredVolume
+
+from ..checks import Report, info, warning
 from . import bids, names, placement, signal
 
 # Upload pieces, recognised by how their file name ends (BIDS suffixes).
@@ -120,8 +123,8 @@ def _copy(src: BinaryIO, dst: Path) -> Path:
     return dst
 
 
-def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volumes: list[dict[str, Any]], staged: Path, *,
-                ieeg_id: str, case_id: str, created_by: str) -> dict[str, Any]:  # fmt: skip
+def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volumes: list[StoredVolume], staged: Path, *,
+                ieeg_id: str, case_id: str, created_by: str) -> IeegRecord:  # fmt: skip
     """Check the sidecars, place the electrodes, stream the signal into ``staged``; returns the record."""
     report = Report()
     found = classify(uploads, report)
@@ -155,39 +158,46 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
     if len(events) > MAX_ROWS:
         report.refuse("too_many_rows", f"events.tsv lists {len(events):,} events; at most {MAX_ROWS:,} are accepted")
     channel_records, electrode_records = _match(stored, chans, elecs, positions, report)
-    return {
-        "id": ieeg_id,
-        "case_id": case_id,
-        "label": (request.label or "").strip()[:200] or "iEEG recording",
-        "signal_format": "EDF" if "edf" in paths else "BrainVision",
-        "coordinate_system": {
-            "name": coordsys.get("iEEGCoordinateSystem"),
-            "units": coordsys.get("iEEGCoordinateUnits"),
-            "description": str(coordsys.get("iEEGCoordinateSystemDescription") or "")[:1000] or None,
-            "intended_for": placement.intended_names(coordsys),
-            "converted_to": "mm, in the world (RAS) of space_volume_id",
-        },
-        "space_volume_id": target["id"],
-        "electrodes": electrode_records,
-        "channels": channel_records,
-        "sampling_rate_hz": stored.sfreq,
-        "n_samples": stored.n_samples,
-        "duration_s": duration,
-        "events": events,
-        "features": {
-            "rate_hz": signal.DISPLAY_RATE,
-            "names": stored.features,
-            "description": {k: signal.FEATURE_DOC[k] for k in stored.features},
-            "normalisation": stored.feature_stats,
-            "dtype": "float16",
-            "layout": "channels × frames (row i is channels[i]; frame k covers k/rate_hz to (k+1)/rate_hz s)",
-        },
-        "warnings": report.warnings,
-        "checks": [c.public() for c in report.checks],
-        "deidentification": {"dropped": report.dropped},
-        "created_at": time.time(),
-        "created_by": created_by,
-    }
+    return IeegRecord.model_validate(
+        {
+            "id": ieeg_id,
+            "case_id": case_id,
+            "label": (request.label or "").strip()[:200] or "iEEG recording",
+            "signal_format": "EDF" if "edf" in paths else "BrainVision",
+            "coordinate_system": {
+                "name": _text(coordsys.get("iEEGCoordinateSystem")),
+                "units": _text(coordsys.get("iEEGCoordinateUnits")),
+                "description": str(coordsys.get("iEEGCoordinateSystemDescription") or "")[:1000] or None,
+                "intended_for": placement.intended_names(coordsys),
+                "converted_to": "mm, in the world (RAS) of space_volume_id",
+            },
+            "space_volume_id": target.id,
+            "electrodes": electrode_records,
+            "channels": channel_records,
+            "sampling_rate_hz": stored.sfreq,
+            "n_samples": stored.n_samples,
+            "duration_s": duration,
+            "events": events,
+            "features": {
+                "rate_hz": signal.DISPLAY_RATE,
+                "names": stored.features,
+                "description": {k: signal.FEATURE_DOC[k] for k in stored.features},
+                "normalisation": stored.feature_stats,
+                "dtype": "float16",
+                "layout": "channels × frames (row i is channels[i]; frame k covers k/rate_hz to (k+1)/rate_hz s)",
+            },
+            "warnings": report.warnings,
+            "checks": report.public_checks,
+            "deidentification": {"dropped": report.dropped},
+            "created_at": time.time(),
+            "created_by": created_by,
+        }
+    )
+
+
+def _text(value: object) -> str | None:
+    """A coordsystem.json value as text (the checks before read it with str() too)."""
+    return None if value is None else value if isinstance(value, str) else str(value)
 
 
 def _space_name_check(filename: str, coordsys: dict[str, Any], report: Report) -> None:
@@ -220,46 +230,76 @@ def _drop_identifying(raw: Any, edf: bool, report: Report) -> None:
 
 
 def _match(stored: signal.Stored, chans: list[bids.Channel], elecs: list[bids.Electrode],
-           positions: dict[str, tuple[float, float, float]], report: Report) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
+           positions: dict[str, tuple[float, float, float]], report: Report) -> tuple[list[Channel], list[Electrode]]:  # fmt: skip
     """Channel records in signal order, electrode records, and the links between them by name."""
     by_name = {c.name.strip().lower(): c for c in chans}
     electrode_keys = {names.canonical(e.name): e.name for e in elecs}
     linked: dict[str, list[str]] = {e.name: [] for e in elecs}
-    channel_records: list[dict[str, Any]] = []
+    channel_records: list[Channel] = []
     unmatched_tsv = set(by_name)
     no_electrode = []
     for index, name in enumerate(stored.names):
         tsv = by_name.get(name.strip().lower())
         if tsv is not None:
             unmatched_tsv.discard(name.strip().lower())
-            if tsv.sampling_frequency and abs(tsv.sampling_frequency - stored.sfreq) > 1e-6:
-                report.add(
-                    warning(
-                        "sampling_rate_mismatch",
-                        f"channels.tsv gives {tsv.sampling_frequency:g} Hz for {name}, the signal file {stored.sfreq:g} Hz; the signal file was followed",
-                    )
-                )
+            _check_rate(tsv, name, stored.sfreq, report)
         contacts = names.contacts(name, electrode_keys)
         for c in contacts:
             linked[c].append(name)
-        ctype = tsv.type if tsv else "UNKNOWN"
-        if not contacts and ctype in IEEG_TYPES:
+        record = _channel(index, name, tsv, contacts, stored)
+        if not contacts and record.type in IEEG_TYPES:
             no_electrode.append(name)
-        channel_records.append({
-            "index": index,
-            "name": name,
-            "type": ctype,
-            "units": tsv.units if tsv else "µV",
-            "status": tsv.status if tsv else "good",
-            "status_description": tsv.status_description if tsv else None,
-            "sampling_rate_hz": stored.resampled_from.get(name, stored.sfreq),
-            "resampled_to_hz": stored.sfreq if name in stored.resampled_from else None,
-            "low_cutoff_hz": tsv.low_cutoff if tsv else None,
-            "high_cutoff_hz": tsv.high_cutoff if tsv else None,
-            "electrodes": contacts,
-            "bipolar": len(contacts) == 2,
-        })  # fmt: skip
-    missing_tsv = [r["name"] for r in channel_records if r["name"].strip().lower() not in by_name]
+        channel_records.append(record)
+    missing_tsv = [r.name for r in channel_records if r.name.strip().lower() not in by_name]
+    _channel_findings(channel_records, missing_tsv, sorted(unmatched_tsv), no_electrode, stored, report)
+    return channel_records, [_electrode(e, positions.get(e.name), linked[e.name]) for e in elecs]
+
+
+def _check_rate(tsv: bids.Channel, name: str, sfreq: float, report: Report) -> None:
+    if tsv.sampling_frequency and abs(tsv.sampling_frequency - sfreq) > 1e-6:
+        report.add(
+            warning(
+                "sampling_rate_mismatch",
+                f"channels.tsv gives {tsv.sampling_frequency:g} Hz for {name}, the signal file {sfreq:g} Hz; the signal file was followed",
+            )
+        )
+
+
+def _channel(index: int, name: str, tsv: bids.Channel | None, contacts: list[str], stored: signal.Stored) -> Channel:
+    """One signal channel's record: channels.tsv's description (when it lists the channel) and its contacts."""
+    return Channel.model_validate({
+        "index": index,
+        "name": name,
+        "type": tsv.type if tsv else "UNKNOWN",
+        "units": tsv.units if tsv else "µV",
+        "status": tsv.status if tsv else "good",
+        "status_description": tsv.status_description if tsv else None,
+        "sampling_rate_hz": stored.resampled_from.get(name, stored.sfreq),
+        "resampled_to_hz": stored.sfreq if name in stored.resampled_from else None,
+        "low_cutoff_hz": tsv.low_cutoff if tsv else None,
+        "high_cutoff_hz": tsv.high_cutoff if tsv else None,
+        "electrodes": contacts,
+        "bipolar": len(contacts) == 2,
+    })  # fmt: skip
+
+
+def _electrode(e: bids.Electrode, pos: tuple[float, float, float] | None, channels: list[str]) -> Electrode:
+    return Electrode.model_validate({
+        "name": e.name,
+        "group": e.group or names.shaft(e.name),
+        "group_source": "electrodes.tsv" if e.group else "name",
+        "position_mm": [round(v, 4) for v in pos] if pos is not None else None,
+        "placed": pos is not None,
+        "size": e.size,
+        "type": e.type,
+        "hemisphere": e.hemisphere,
+        "channels": channels,
+    })  # fmt: skip
+
+
+def _channel_findings(channel_records: list[Channel], missing_tsv: list[str], unmatched_tsv: list[str],
+                      no_electrode: list[str], stored: signal.Stored, report: Report) -> None:  # fmt: skip
+    """Warnings about channels the sidecars and the signal file do not agree on, implausible amplitudes, bad ones."""
     if missing_tsv:
         report.add(
             warning(
@@ -271,7 +311,7 @@ def _match(stored: signal.Stored, chans: list[bids.Channel], elecs: list[bids.El
         report.add(
             warning(
                 "channels_without_signal",
-                f"{len(unmatched_tsv)} channel(s) of channels.tsv are not in the signal file: {', '.join(sorted(unmatched_tsv)[:8])}",
+                f"{len(unmatched_tsv)} channel(s) of channels.tsv are not in the signal file: {', '.join(unmatched_tsv[:8])}",
             )
         )
     if no_electrode:
@@ -282,9 +322,9 @@ def _match(stored: signal.Stored, chans: list[bids.Channel], elecs: list[bids.El
             )
         )
     implausible = [
-        (r["name"], stored.max_abs_uv[r["index"]])
+        (r.name, stored.max_abs_uv[r.index])
         for r in channel_records
-        if r["type"] in IEEG_TYPES and stored.max_abs_uv[r["index"]] > MAX_PLAUSIBLE_UV
+        if r.type in IEEG_TYPES and stored.max_abs_uv[r.index] > MAX_PLAUSIBLE_UV
     ]
     if implausible:
         worst = max(v for _, v in implausible)
@@ -294,7 +334,7 @@ def _match(stored: signal.Stored, chans: list[bids.Channel], elecs: list[bids.El
             "the file's units or scaling are probably wrong",
             "check the physical dimension / resolution the recording system wrote",
         ))  # fmt: skip
-    bad = [r["name"] for r in channel_records if r["status"] == "bad"]
+    bad = [r.name for r in channel_records if r.status == "bad"]
     if bad:
         report.add(
             info(
@@ -302,21 +342,6 @@ def _match(stored: signal.Stored, chans: list[bids.Channel], elecs: list[bids.El
                 f"{len(bad)} channel(s) marked bad in channels.tsv, kept and flagged: {', '.join(bad[:8])}",
             )
         )
-    electrode_records = []
-    for e in elecs:
-        pos = positions.get(e.name)
-        electrode_records.append({
-            "name": e.name,
-            "group": e.group or names.shaft(e.name),
-            "group_source": "electrodes.tsv" if e.group else "name",
-            "position_mm": [round(v, 4) for v in pos] if pos is not None else None,
-            "placed": pos is not None,
-            "size": e.size,
-            "type": e.type,
-            "hemisphere": e.hemisphere,
-            "channels": linked[e.name],
-        })  # fmt: skip
-    return channel_records, electrode_records
 
 
 def feature_path(folder: Path, feature: str) -> Path:

@@ -7,7 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from ..nifti.checks import Report, warning
+from stereotax_proto.models.volumes import StoredVolume
+
+from ..checks import Report, warning
 from .bids import Electrode
 
 UNIT_TO_MM = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
@@ -40,12 +42,12 @@ def intended_names(coordsystem: dict[str, Any]) -> list[str]:
 
 
 def choose_volume(
-    coordsystem: dict[str, Any], volumes: list[dict[str, Any]], explicit: str | None, report: Report
-) -> dict[str, Any]:
+    coordsystem: dict[str, Any], volumes: list[StoredVolume], explicit: str | None, report: Report
+) -> StoredVolume:
     """The volume whose world the positions live in, by the coordinate system's rules (never a guess)."""
     system = str(coordsystem.get("iEEGCoordinateSystem", "")).strip()
     key = system.lower()
-    by_id = {v["id"]: v for v in volumes}
+    by_id = {v.id: v for v in volumes}
     if explicit is not None and explicit not in by_id:
         report.refuse("volume_not_found", f"space_volume_id {explicit!r} is not a volume of this case")
     if not system:
@@ -54,7 +56,7 @@ def choose_volume(
         if explicit is not None:
             return by_id[explicit]
         names = intended_names(coordsystem)
-        matches = [v for v in volumes if v.get("source", {}).get("bids_name") in names]
+        matches = [v for v in volumes if v.source.bids_name in names]
         if len(matches) == 1:
             return matches[0]
         if names and not matches:
@@ -74,13 +76,13 @@ def choose_volume(
             "unknown_coordinate_system",
             f"coordinate system {system!r} is neither subject-image based (ScanRAS, ACPC, Other) nor a known template",
         )
-    in_space = [v for v in volumes if v.get("space") == template]
+    in_space = [v for v in volumes if v.space == template]
     if explicit is not None:
         chosen = by_id[explicit]
-        if chosen.get("space") != template:
+        if chosen.space != template:
             report.refuse(
                 "volume_space_mismatch",
-                f"positions are in {system}, but volume {explicit!r} is in {chosen.get('space')!r} space, not {template}",
+                f"positions are in {system}, but volume {explicit!r} is in {chosen.space!r} space, not {template}",
             )
         return chosen
     if not in_space:
@@ -93,14 +95,14 @@ def choose_volume(
         report.add(
             warning(
                 "several_template_volumes",
-                f"{len(in_space)} volumes are in {template} space; positions placed in the first imported ({in_space[0]['id']})",
+                f"{len(in_space)} volumes are in {template} space; positions placed in the first imported ({in_space[0].id})",
             )
         )
     return in_space[0]
 
 
 def check_positions(
-    electrodes: list[Electrode], factor: float, volumes: list[dict[str, Any]], report: Report
+    electrodes: list[Electrode], factor: float, volumes: list[StoredVolume], report: Report
 ) -> dict[str, tuple[float, float, float]]:
     """Positions in mm, with warnings for suspicious units and for contacts outside every volume."""
     placed = {e.name: tuple(float(c) * factor for c in e.xyz) for e in electrodes if e.xyz is not None}
@@ -152,10 +154,10 @@ def check_positions(
     return placed  # type: ignore[return-value]
 
 
-def _distance_outside(pts: np.ndarray, volume: dict[str, Any]) -> np.ndarray:
+def _distance_outside(pts: np.ndarray, volume: StoredVolume) -> np.ndarray:
     """Distance in mm from each point to a volume's box of voxel centres (0 inside)."""
-    affine = np.asarray(volume["affine"], dtype=np.float64)
-    shape = np.asarray(volume["shape"], dtype=np.float64)
+    affine = np.asarray(volume.affine, dtype=np.float64)
+    shape = np.asarray(volume.shape, dtype=np.float64)
     inv = np.linalg.inv(affine)
     vox = (inv[:3, :3] @ pts.T).T + inv[:3, 3]
     below = np.clip(-0.5 - vox, 0, None)

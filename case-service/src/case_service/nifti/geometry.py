@@ -9,7 +9,7 @@ import nibabel as nib
 import numpy as np
 import numpy.typing as npt
 
-from .checks import Report, info, warning
+from ..checks import Report, info, warning
 
 XFORM_SPACES = {
     0: "unknown",

@@ -14,7 +14,7 @@ import nibabel as nib
 import numpy as np
 from isal import igzip, isal_zlib
 
-from .checks import Report, error, human_bytes, info, warning
+from ..checks import Report, error, human_bytes, info, warning
 
 GZIP_MAGIC = b"\x1f\x8b"
 # What a damaged or cut gzip stream raises while being read.
@@ -109,6 +109,24 @@ def parse_header(
     stream: BinaryIO, compressed: bool, report: Report, limits: Limits, frame: int | None, *, paired_image: bool = False
 ) -> ParsedHeader:
     """Read the header, run the header checks and return the voxel layout."""
+    hdr, version, sizeof = _read_header(stream, compressed, report, paired_image)
+    dims, n_frames = _dimensions(hdr, report)
+    dtype = _voxel_type(hdr, report)
+    chosen = _frame(n_frames, frame, report)
+    offset = float(hdr["vox_offset"])
+    if not math.isfinite(offset) or offset < 0 or offset != int(offset):
+        report.refuse("bad_vox_offset", f"header vox_offset {offset!r} is not a byte position")
+    parsed = ParsedHeader(
+        hdr, version, compressed, (dims[0], dims[1], dims[2]), n_frames, chosen, dtype, int(offset), sizeof
+    )
+    _check_sizes(parsed, report, limits, paired_image)
+    return parsed
+
+
+def _read_header(
+    stream: BinaryIO, compressed: bool, report: Report, paired_image: bool
+) -> tuple[nib.Nifti1Header, int, int]:
+    """The header block (NIfTI-1 or -2, either byte order), its version and size; refuses what is not NIfTI."""
     try:
         head = stream.read(4)
     except DECOMPRESS_ERRORS as exc:
@@ -154,6 +172,11 @@ def parse_header(
         )
     hdr = cls(binaryblock=block, check=False)
 
+    return hdr, version, sizeof
+
+
+def _dimensions(hdr: nib.Nifti1Header, report: Report) -> tuple[list[int], int]:
+    """The sizes (at least 3, each at least 1) and the number of volumes; refuses vector data."""
     dim = [int(d) for d in hdr["dim"]]
     ndim = dim[0]
     if not 1 <= ndim <= 7:
@@ -194,6 +217,11 @@ def parse_header(
     if ndim > 3 and all(d == 1 for d in dims[3:]):
         report.add(info("singleton_dims", f"trailing singleton dimensions dropped ({ndim}D header, 3D data)"))
 
+    return dims, n_frames
+
+
+def _voxel_type(hdr: nib.Nifti1Header, report: Report) -> np.dtype[np.generic]:
+    """The stored voxel type in the file's byte order; refuses types that cannot be shown as intensities."""
     code = int(hdr["datatype"])
     if code in REFUSED:
         what, fix = REFUSED[code]
@@ -209,6 +237,11 @@ def parse_header(
             )
         )
 
+    return dtype
+
+
+def _frame(n_frames: int, frame: int | None, report: Report) -> int:
+    """Which volume of a 4D file is imported (the first unless ``frame`` names one)."""
     chosen = 0 if frame is None else frame
     if n_frames > 1:
         if frame is None:
@@ -227,14 +260,7 @@ def parse_header(
             f"frame={chosen} is out of range: the file holds {n_frames} volume(s), numbered 0 to {n_frames - 1}",
         )
 
-    offset = float(hdr["vox_offset"])
-    if not math.isfinite(offset) or offset < 0 or offset != int(offset):
-        report.refuse("bad_vox_offset", f"header vox_offset {offset!r} is not a byte position")
-    parsed = ParsedHeader(
-        hdr, version, compressed, (dims[0], dims[1], dims[2]), n_frames, chosen, dtype, int(offset), sizeof
-    )
-    _check_sizes(parsed, report, limits, paired_image)
-    return parsed
+    return chosen
 
 
 def _check_sizes(p: ParsedHeader, report: Report, limits: Limits, paired: bool) -> None:

@@ -6,7 +6,7 @@ import nibabel as nib
 import numpy as np
 import numpy.typing as npt
 
-from .checks import Report
+from ..checks import Report
 from .header import ParsedHeader
 
 TEXT_FIELDS = ("descrip", "aux_file", "intent_name", "db_name", "data_type")

@@ -2,24 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, Depends, Query
 
 from stereotax_proto.auth import Principal
+from stereotax_proto.models.tokens import AuditEntry
 
 from ..deps import State, principal, state
 
 router = APIRouter(prefix="/api/v1/audit", tags=["audit"])
 
 
-@router.get("")
+@router.get("", response_model=list[AuditEntry])
 async def read_audit(
     case_id: str | None = Query(None, max_length=64, description="only this case's entries"),
     limit: int = Query(100, ge=1, le=10_000),
     who: Principal = Depends(principal),
     st: State = Depends(state),
-) -> list[dict[str, Any]]:
+) -> list[AuditEntry]:
     """The newest entries first, from both services (they write to the same Redis stream)."""
     who.require_unrestricted_admin()
-    return await st.audit.entries(case_id, limit)
+    return [AuditEntry.model_validate(e) for e in await st.audit.entries(case_id, limit)]

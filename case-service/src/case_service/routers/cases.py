@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import anyio
 from fastapi import APIRouter, Depends
-from pydantic import BaseModel, Field
 
 from stereotax_proto.auth import Principal, Role
+from stereotax_proto.models.cases import Case, CaseCreate, CaseListItem
+from stereotax_proto.models.ieeg import IeegRecord
+from stereotax_proto.models.volumes import StoredVolume
 
 from ..deps import State, principal, state
 from .volumes import public_volume
@@ -16,34 +16,29 @@ from .volumes import public_volume
 router = APIRouter(prefix="/api/v1/cases", tags=["cases"])
 
 
-class CaseIn(BaseModel):
-    label: str = Field(min_length=1, max_length=200)
-    description: str | None = Field(None, max_length=4000, description="free text, e.g. where each part came from")
-
-
-async def case_view(st: State, case_id: str) -> dict[str, Any]:
+async def case_view(st: State, case_id: str) -> Case:
     case = await st.catalogue.case(case_id)
-    volumes = await st.catalogue.records(case_id, "volumes")
-    ieeg = await st.catalogue.records(case_id, "ieeg")
-    return case | {"volumes": [public_volume(v) for v in volumes], "ieeg": ieeg}
+    volumes = await st.catalogue.records(case_id, "volumes", StoredVolume)
+    ieeg = await st.catalogue.records(case_id, "ieeg", IeegRecord)
+    return Case.model_validate(case.model_dump() | {"volumes": [public_volume(v) for v in volumes], "ieeg": ieeg})
 
 
-@router.post("", status_code=201)
-async def create_case(body: CaseIn, who: Principal = Depends(principal), st: State = Depends(state)) -> dict[str, Any]:
+@router.post("", status_code=201, response_model=Case)
+async def create_case(body: CaseCreate, who: Principal = Depends(principal), st: State = Depends(state)) -> Case:
     who.require_role(Role.ADMIN, Role.IMPORTER)
     case = await st.catalogue.create_case(body.label, created_by=who.name, description=body.description)
-    await st.tokens.grant_case(who, case["id"])
-    await st.audit.record(who, "case.create", case["id"])
-    return case | {"volumes": [], "ieeg": []}
+    await st.tokens.grant_case(who, case.id)
+    await st.audit.record(who, "case.create", case.id)
+    return Case.model_validate(case.model_dump() | {"volumes": [], "ieeg": []})
 
 
-@router.get("")
-async def list_cases(who: Principal = Depends(principal), st: State = Depends(state)) -> list[dict[str, Any]]:
+@router.get("", response_model=list[CaseListItem])
+async def list_cases(who: Principal = Depends(principal), st: State = Depends(state)) -> list[CaseListItem]:
     return await st.catalogue.list_cases(who)
 
 
-@router.get("/{case_id}")
-async def get_case(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> dict[str, Any]:
+@router.get("/{case_id}", response_model=Case)
+async def get_case(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> Case:
     who.require_read(case_id)
     view = await case_view(st, case_id)
     await st.audit.record(who, "case.open", case_id, once_per_s=60)

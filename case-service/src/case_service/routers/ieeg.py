@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import logging
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import BinaryIO
 
 import anyio
 import numpy as np
@@ -15,10 +15,12 @@ from starlette.datastructures import UploadFile
 
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest
+from stereotax_proto.models.ieeg import FeatureSeries, IeegRecord, Traces
+from stereotax_proto.models.volumes import StoredVolume
 
 from ..catalogue import new_id
 from ..deps import State, principal, state
-from ..ieeg import signal
+from ..ieeg import traces
 from ..ieeg.importer import IeegLimits, IeegRequest, feature_path, import_ieeg, load_levels
 from ..records import delete_record, import_record, list_records, visible_record
 from .volumes import IMMUTABLE, not_modified
@@ -31,10 +33,10 @@ MAX_NPY_VALUES = 200_000_000  # a windowed npy answer: 400 MB of float16 at most
 FRAME_SLAB = 1 << 16
 
 
-@router.post("", status_code=201)
+@router.post("", status_code=201, response_model=IeegRecord)
 async def import_recording(
     case_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
-) -> dict[str, Any]:
+) -> IeegRecord:
     """Multipart: every file of one BIDS iEEG recording (any field names), optional space_volume_id and label."""
     who.require_import(case_id)
     await st.catalogue.case(case_id)
@@ -50,14 +52,14 @@ async def import_recording(
         unknown = set(fields) - {"space_volume_id", "label"}
         if unknown:
             raise InvalidRequest("unknown_field", f"unknown form field(s): {', '.join(sorted(unknown))}")
-        volumes = await st.catalogue.records(case_id, "volumes")
+        volumes = await st.catalogue.records(case_id, "volumes", StoredVolume)
         limits = IeegLimits(st.settings.max_ieeg_channels, st.settings.max_ieeg_duration_s, st.settings.max_ieeg_values)
         req = IeegRequest(
             space_volume_id=fields.get("space_volume_id") or None, label=fields.get("label"), limits=limits
         )
         ieeg_id = new_id()
 
-        def work(staged: Path) -> dict[str, Any]:
+        def work(staged: Path) -> IeegRecord:
             return import_ieeg(uploads, req, volumes, staged, ieeg_id=ieeg_id, case_id=case_id, created_by=who.name)
 
         record = await import_record(st, case_id, "ieeg", ieeg_id, work)
@@ -68,21 +70,21 @@ async def import_recording(
     return record
 
 
-@router.get("")
+@router.get("", response_model=list[IeegRecord])
 async def list_recordings(
     case_id: str, who: Principal = Depends(principal), st: State = Depends(state)
-) -> list[dict[str, Any]]:
-    return await list_records(st, who, case_id, "ieeg")
+) -> list[IeegRecord]:
+    return await list_records(st, who, case_id, "ieeg", IeegRecord)
 
 
-async def _record(st: State, who: Principal, case_id: str, ieeg_id: str) -> dict[str, Any]:
-    return await visible_record(st, who, case_id, "ieeg", ieeg_id)
+async def _record(st: State, who: Principal, case_id: str, ieeg_id: str) -> IeegRecord:
+    return await visible_record(st, who, case_id, "ieeg", ieeg_id, IeegRecord)
 
 
-@router.get("/{ieeg_id}")
+@router.get("/{ieeg_id}", response_model=IeegRecord)
 async def get_recording(
     case_id: str, ieeg_id: str, who: Principal = Depends(principal), st: State = Depends(state)
-) -> dict[str, Any]:
+) -> IeegRecord:
     return await _record(st, who, case_id, ieeg_id)
 
 
@@ -93,15 +95,15 @@ async def delete_recording(
     await delete_record(st, who, case_id, "ieeg", ieeg_id)
 
 
-def _channels(record: dict[str, Any], spec: str | None) -> list[int]:
+def _channels(record: IeegRecord, spec: str | None) -> list[int]:
     if not spec:
-        cols = list(range(len(record["channels"])))
+        cols = list(range(len(record.channels)))
         if len(cols) > MAX_CHANNELS:
             raise InvalidRequest(
                 "too_many_channels", f"the recording has {len(cols)} channels: name at most {MAX_CHANNELS} in channels="
             )
         return cols
-    index = {c["name"].lower(): c["index"] for c in record["channels"]}
+    index = {c.name.lower(): c.index for c in record.channels}
     cols = []
     for name in (n.strip() for n in spec.split(",") if n.strip()):
         if name.lower() not in index:
@@ -112,17 +114,21 @@ def _channels(record: dict[str, Any], spec: str | None) -> list[int]:
     return cols
 
 
-def _window(record: dict[str, Any], t0: float | None, t1: float | None) -> tuple[float, float]:
+def _window(record: IeegRecord, t0: float | None, t1: float | None) -> tuple[float, float]:
     start = 0.0 if t0 is None else t0
-    end = record["duration_s"] if t1 is None else min(t1, record["duration_s"])
+    end = record.duration_s if t1 is None else min(t1, record.duration_s)
     if not 0 <= start < end:
         raise InvalidRequest(
-            "bad_window", f"t0={start:g} s and t1={end:g} s do not make a window inside 0–{record['duration_s']:g} s"
+            "bad_window", f"t0={start:g} s and t1={end:g} s do not make a window inside 0–{record.duration_s:g} s"
         )
     return start, end
 
 
-@router.get("/{ieeg_id}/features")
+@router.get(
+    "/{ieeg_id}/features",
+    response_model=FeatureSeries,
+    responses={200: {"content": {"application/x-npy": {}}, "description": "format=json: the series; npy: float16"}},
+)
 async def get_features(
     case_id: str,
     ieeg_id: str,
@@ -140,13 +146,13 @@ async def get_features(
 ) -> Response:
     """Feature series at the display rate for the time bar (json) or for render workers (npy)."""
     record = await _record(st, who, case_id, ieeg_id)
-    if feature not in record["features"]["names"]:
+    if feature not in record.features.names:
         raise InvalidRequest(
             "unknown_feature",
-            f"feature {feature!r} is not available; this recording has {', '.join(record['features']['names'])}",
+            f"feature {feature!r} is not available; this recording has {', '.join(record.features.names)}",
         )
     folder = st.store.record_dir(case_id, "ieeg", ieeg_id)
-    rate = record["features"]["rate_hz"]
+    rate = record.features.rate_hz
     if format == "npy" and t0 is None and t1 is None and channels is None:
         etag = f'"{ieeg_id}-{feature}"'
         if (cached := not_modified(request, etag)) is not None:
@@ -184,14 +190,14 @@ async def get_features(
             reduced[:, ids] = np.maximum(reduced[:, ids], np.maximum.reduceat(part, first, axis=1))
         return JSONResponse({
             "feature": feature, "rate_hz": rate, "start_s": f0 / rate, "step_s": n / len(edges) / rate if n else 0,
-            "reduce": "max", "channels": [record["channels"][c]["name"] for c in cols],
+            "reduce": "max", "channels": [record.channels[c].name for c in cols],
             "values": reduced.round(3).tolist(),
         })  # fmt: skip
 
     return await anyio.to_thread.run_sync(compute)
 
 
-@router.get("/{ieeg_id}/signal")
+@router.get("/{ieeg_id}/signal", response_model=Traces)
 async def get_signal(
     case_id: str,
     ieeg_id: str,
@@ -201,16 +207,18 @@ async def get_signal(
     max_points: int = Query(2000, ge=2, le=MAX_POINTS),
     who: Principal = Depends(principal),
     st: State = Depends(state),
-) -> dict[str, Any]:
+) -> Response:
     """Raw traces (µV) for the trace strip: every sample if they fit in max_points, else min/max per bucket."""
     record = await _record(st, who, case_id, ieeg_id)
     start, end = _window(record, t0, t1)
     cols = _channels(record, channels)
     folder = st.store.record_dir(case_id, "ieeg", ieeg_id)
 
-    def compute() -> dict[str, Any]:
+    def compute() -> Response:
         data = np.load(folder / "signal.npy", mmap_mode="r")
-        out = signal.decimate(data, load_levels(folder), record["sampling_rate_hz"], cols, start, end, max_points)
-        return {"channels": [record["channels"][c]["name"] for c in cols], "units": "µV", "t0": start, "t1": end} | out
+        out = traces.decimate(data, load_levels(folder), record.sampling_rate_hz, cols, start, end, max_points)
+        names = [record.channels[c].name for c in cols]
+        # Sent as built (up to 256 channels × 2 × 20 000 numbers): Traces documents it, validating it costs seconds.
+        return JSONResponse({"channels": names, "units": "µV", "t0": start, "t1": end} | out)
 
     return await anyio.to_thread.run_sync(compute)

@@ -2,28 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, Depends
-from pydantic import BaseModel, Field
 
-from stereotax_proto.auth import Principal, Role
+from stereotax_proto.auth import Principal
+from stereotax_proto.models.tokens import TokenCreate, TokenCreated, TokenInfo
 
 from ..deps import State, principal, state
 
 router = APIRouter(prefix="/api/v1/tokens", tags=["tokens"])
 
 
-class TokenIn(BaseModel):
-    name: str = Field(min_length=1, max_length=200, description="who or what uses the token")
-    role: Role
-    cases: list[str] | None = Field(None, description="cases the token may see; null means every case")
-
-
-@router.post("", status_code=201)
+@router.post("", status_code=201, response_model=TokenCreated)
 async def create_token(
-    body: TokenIn, who: Principal = Depends(principal), st: State = Depends(state)
-) -> dict[str, Any]:
+    body: TokenCreate, who: Principal = Depends(principal), st: State = Depends(state)
+) -> TokenCreated:
     """Create a token; its secret is in this response only."""
     who.require_unrestricted_admin()
     for case_id in body.cases or []:
@@ -31,13 +23,13 @@ async def create_token(
     secret, record = await st.tokens.create(body.name, body.role, body.cases, created_by=who.name)
     await st.audit.record(who, "token.create", None, token=record.id, role_given=body.role.value,
                           cases=",".join(body.cases) if body.cases is not None else "*")  # fmt: skip
-    return record.public() | {"token": secret}
+    return TokenCreated.model_validate(record.public() | {"token": secret})
 
 
-@router.get("")
-async def list_tokens(who: Principal = Depends(principal), st: State = Depends(state)) -> list[dict[str, Any]]:
+@router.get("", response_model=list[TokenInfo])
+async def list_tokens(who: Principal = Depends(principal), st: State = Depends(state)) -> list[TokenInfo]:
     who.require_unrestricted_admin()
-    return [r.public() for r in await st.tokens.all()]
+    return [TokenInfo.model_validate(r.public()) for r in await st.tokens.all()]
 
 
 @router.delete("/{token_id}", status_code=204)

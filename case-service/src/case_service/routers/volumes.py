@@ -14,6 +14,7 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest, NotFound
+from stereotax_proto.models.volumes import Manifest, StoredVolume, Volume
 
 from ..catalogue import new_id
 from ..deps import State, principal, state
@@ -23,19 +24,18 @@ from ..records import delete_record, import_record, list_records, visible_record
 router = APIRouter(prefix="/api/v1/cases/{case_id}/volumes", tags=["volumes"])
 log = logging.getLogger(__name__)
 
-INTERNAL = ("header_bytes", "levels")
 IMMUTABLE = "private, max-age=31536000, immutable"  # a volume id never changes content
+NPY: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"application/x-npy": {}}, "description": "a .npy array (little-endian, Fortran order)"}
+}
 
 
-def public_volume(record: dict[str, Any]) -> dict[str, Any]:
+def public_volume(record: StoredVolume) -> Volume:
     """The record as clients see it: storage details left out, links added."""
-    base = f"/api/v1/cases/{record['case_id']}/volumes/{record['id']}"
-    out = {k: v for k, v in record.items() if k not in INTERNAL}
-    out["levels"] = [{k: v for k, v in lv.items() if k != "file"} for lv in record["levels"]]
-    return out | {"nifti_url": f"{base}/nifti", "data_url": f"{base}/data"}
+    return Volume.of(record)
 
 
-@router.post("", status_code=201)
+@router.post("", status_code=201, response_model=Volume)
 async def import_volume(
     case_id: str,
     file: UploadFile = File(description="a .nii or .nii.gz file (NIfTI-1 or NIfTI-2)"),
@@ -45,13 +45,13 @@ async def import_volume(
     image: UploadFile | None = File(None, description="the .img file when `file` is the .hdr of a pair"),
     who: Principal = Depends(principal),
     st: State = Depends(state),
-) -> dict[str, Any]:
+) -> Volume:
     who.require_import(case_id)
     await st.catalogue.case(case_id)
     volume_id = new_id()
     request = VolumeRequest(modality=modality, label=label, frame=frame)
 
-    def work(staged: Path) -> dict[str, Any]:
+    def work(staged: Path) -> StoredVolume:
         return import_nifti(
             file.file,
             request,
@@ -65,26 +65,24 @@ async def import_volume(
         )
 
     record = await import_record(st, case_id, "volumes", volume_id, work)
-    log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record["modality"])
+    log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record.modality)
     await st.audit.record(who, "volume.import", case_id, record=volume_id)
     return public_volume(record)
 
 
-@router.get("")
-async def list_volumes(
-    case_id: str, who: Principal = Depends(principal), st: State = Depends(state)
-) -> list[dict[str, Any]]:
-    return [public_volume(v) for v in await list_records(st, who, case_id, "volumes")]
+@router.get("", response_model=list[Volume])
+async def list_volumes(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> list[Volume]:
+    return [public_volume(v) for v in await list_records(st, who, case_id, "volumes", StoredVolume)]
 
 
-async def _record(st: State, who: Principal, case_id: str, volume_id: str) -> dict[str, Any]:
-    return await visible_record(st, who, case_id, "volumes", volume_id)
+async def _record(st: State, who: Principal, case_id: str, volume_id: str) -> StoredVolume:
+    return await visible_record(st, who, case_id, "volumes", volume_id, StoredVolume)
 
 
-@router.get("/{volume_id}")
+@router.get("/{volume_id}", response_model=Volume)
 async def get_volume(
     case_id: str, volume_id: str, who: Principal = Depends(principal), st: State = Depends(state)
-) -> dict[str, Any]:
+) -> Volume:
     return public_volume(await _record(st, who, case_id, volume_id))
 
 
@@ -101,7 +99,11 @@ def not_modified(request: Request, etag: str) -> Response | None:
     return None
 
 
-@router.get("/{volume_id}/nifti")
+@router.get(
+    "/{volume_id}/nifti",
+    response_class=Response,
+    responses={200: {"content": {"application/octet-stream": {}}, "description": "a single-file NIfTI"}},
+)
 async def get_nifti(
     case_id: str, volume_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> Response:
@@ -128,7 +130,7 @@ async def get_nifti(
             while chunk := f.read(1 << 20):
                 yield chunk
 
-    name = f"{record['modality'].lower()}-{volume_id}.nii"
+    name = f"{record.modality.lower()}-{volume_id}.nii"
     return StreamingResponse(
         body(),
         media_type="application/octet-stream",
@@ -141,7 +143,7 @@ async def get_nifti(
     )
 
 
-@router.get("/{volume_id}/data")
+@router.get("/{volume_id}/data", response_model=Manifest)
 async def get_data(
     case_id: str, volume_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> Response:
@@ -153,21 +155,21 @@ async def get_data(
     base = f"/api/v1/cases/{case_id}/volumes/{volume_id}/data"
     folder = st.store.record_dir(case_id, "volumes", volume_id)
     levels = [
-        {k: v for k, v in lv.items() if k != "file"}
-        | {"url": f"{base}/levels/{lv['level']}", "bytes": (folder / lv["file"]).stat().st_size}
-        for lv in record["levels"]
+        lv.model_dump(exclude={"file"})
+        | {"url": f"{base}/levels/{lv.level}", "bytes": (folder / lv.file).stat().st_size}
+        for lv in record.levels
     ]
     manifest = {
         "format": FORMAT,
         "volume_id": volume_id,
-        "modality": record["modality"],
-        "dtype": record["dtype"],
+        "modality": record.modality,
+        "dtype": record.dtype,
         "encoding": "npy (little-endian, Fortran order: x varies fastest, as a 3D texture upload wants)",
-        "scale": record["scale"],
-        "nan_means_empty": record["nonfinite"]["nan"] + record["nonfinite"]["inf"] > 0,
-        "stats": record["stats"],
+        "scale": record.scale,
+        "nan_means_empty": record.nonfinite.nan + record.nonfinite.inf > 0,
+        "stats": record.stats,
         "levels": levels,
-        "bricks": record["bricks"]
+        "bricks": record.bricks.model_dump()
         | {
             "level": 0,
             "values": "raw (unscaled) voxel values",
@@ -175,10 +177,11 @@ async def get_data(
             "max_url": f"{base}/bricks/max",
         },
     }
-    return JSONResponse(manifest, headers={"ETag": etag, "Cache-Control": IMMUTABLE})
+    body = Manifest.model_validate(manifest).model_dump(mode="json")
+    return JSONResponse(body, headers={"ETag": etag, "Cache-Control": IMMUTABLE})
 
 
-@router.get("/{volume_id}/data/levels/{level}")
+@router.get("/{volume_id}/data/levels/{level}", response_class=Response, responses=NPY)
 async def get_level(
     case_id: str,
     volume_id: str,
@@ -188,10 +191,10 @@ async def get_level(
     st: State = Depends(state),
 ) -> Response:
     record = await _record(st, who, case_id, volume_id)
-    if not 0 <= level < len(record["levels"]):
+    if not 0 <= level < len(record.levels):
         raise NotFound(
             "level_not_found",
-            f"level {level} does not exist; this volume has levels 0 to {len(record['levels']) - 1}",
+            f"level {level} does not exist; this volume has levels 0 to {len(record.levels) - 1}",
         )
     return _npy(
         request,
@@ -200,7 +203,7 @@ async def get_level(
     )
 
 
-@router.get("/{volume_id}/data/bricks/{which}")
+@router.get("/{volume_id}/data/bricks/{which}", response_class=Response, responses=NPY)
 async def get_bricks(
     case_id: str,
     volume_id: str,

@@ -1,12 +1,15 @@
-"""The import check battery: each check yields a level, a code, a message and maybe a fix."""
+"""The import check battery shared by NIfTI and iEEG imports: each check yields a level, a code, a message and
+maybe a fix; the report collects them, refuses on the first error, and names what was not stored."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, NoReturn
+from typing import NoReturn
 
 from stereotax_proto.errors import ImportRefused, InputTooLarge
+from stereotax_proto.models.findings import Check as CheckModel
+from stereotax_proto.models.findings import Warning_
 
 
 class Level(StrEnum):
@@ -25,15 +28,9 @@ class Check:
     fix: str | None = None
     too_large: bool = False  # an ERROR that is a size limit (HTTP 413)
 
-    def public(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "level": self.level.value,
-            "code": self.code,
-            "message": self.message,
-        }
-        if self.fix:
-            out["fix"] = self.fix
-        return out
+    def public(self) -> CheckModel:
+        fields = {"level": self.level.value, "code": self.code, "message": self.message, "fix": self.fix or None}
+        return CheckModel.model_validate(fields)
 
 
 def info(code: str, message: str) -> Check:
@@ -73,8 +70,12 @@ class Report:
         self.dropped.append(what)
 
     @property
-    def warnings(self) -> list[dict[str, str]]:
-        return [{"code": c.code, "message": c.message} for c in self.checks if c.level is Level.WARNING]
+    def warnings(self) -> list[Warning_]:
+        return [Warning_(code=c.code, message=c.message) for c in self.checks if c.level is Level.WARNING]
+
+    @property
+    def public_checks(self) -> list[CheckModel]:
+        return [c.public() for c in self.checks]
 
 
 def human_bytes(n: float) -> str:

@@ -1,0 +1,190 @@
+"""Upload a folder to a running case service over HTTP: NIfTI files, then each BIDS iEEG recording with its
+sidecars, with progress on stderr. Used by the ``stereotax`` command and by ``stereotax demo``."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import httpx
+from rich.console import Console
+from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn, TransferSpeedColumn
+
+from .bidsfolder import RecordingFiles, find_recordings
+
+NIFTI_SUFFIXES = (".nii", ".nii.gz", ".hdr")
+console = Console(stderr=True, soft_wrap=True)  # long lines stay whole (logs, tests, copy-paste)
+
+
+@dataclass(frozen=True)
+class Upload:
+    """One volume to send: the file, and the .img of a .hdr/.img pair."""
+
+    path: Path
+    image: Path | None = None
+
+    @property
+    def size(self) -> int:
+        return self.path.stat().st_size + (self.image.stat().st_size if self.image else 0)
+
+
+def find_volumes(folder: Path) -> list[Upload]:
+    """NIfTI files under ``folder`` (recursively, sorted); a .hdr is paired with its .img."""
+    found = []
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        name = path.name.lower()
+        if name.endswith((".nii", ".nii.gz")):
+            found.append(Upload(path))
+        elif name.endswith(".hdr"):
+            img = next((c for c in (path.with_suffix(".img"), path.with_suffix(".IMG")) if c.exists()), None)
+            found.append(Upload(path, img))
+    return found
+
+
+def guess_modality(path: Path) -> str:
+    """BIDS suffixes and common words in the file name: _ct → CT, _pet → PET, else MR."""
+    stem = path.name.lower()
+    if re.search(r"(^|[_\-.])ct([_\-.]|$)", stem):
+        return "CT"
+    if re.search(r"(^|[_\-.])pet([_\-.]|$)", stem):
+        return "PET"
+    return "MR"
+
+
+class _Progressed:
+    """A read-only file that advances a progress bar as the HTTP client reads it."""
+
+    def __init__(self, f: IO[bytes], progress: Progress, task: Any) -> None:
+        self._f, self._progress, self._task = f, progress, task
+
+    def read(self, n: int = -1) -> bytes:
+        chunk = self._f.read(n)
+        self._progress.advance(self._task, len(chunk))
+        return chunk
+
+    def __iter__(self) -> Iterator[bytes]:
+        while chunk := self.read(1 << 20):
+            yield chunk
+
+
+class Client:
+    """Thin HTTP client for the case service API."""
+
+    def __init__(self, url: str, token: str) -> None:
+        self.http = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=600)
+
+    def call(self, method: str, path: str, **kw: Any) -> Any:
+        r = self.http.request(method, path, **kw)
+        if r.status_code >= 400:
+            detail = _detail(r)
+            raise CliError(f"{method} {path}: {r.status_code} {detail}")
+        return r.json() if r.content else None
+
+    def upload(
+        self, case_id: str, item: Upload, modality: str, progress: Progress, frame: int | None, label: str | None = None
+    ) -> httpx.Response:
+        task = progress.add_task(item.path.name, total=item.size)
+        with ExitStack() as stack:
+            files: dict[str, Any] = {
+                "file": (item.path.name, _Progressed(stack.enter_context(item.path.open("rb")), progress, task))
+            }
+            if item.image is not None:
+                files["image"] = (
+                    item.image.name,
+                    _Progressed(stack.enter_context(item.image.open("rb")), progress, task),
+                )
+            data = {"modality": modality} | ({"frame": str(frame)} if frame is not None else {})
+            data |= {"label": label} if label else {}
+            response = self.http.post(f"/api/v1/cases/{case_id}/volumes", files=files, data=data)
+        progress.update(task, completed=item.size)
+        return response
+
+    def upload_recording(
+        self, case_id: str, rec: RecordingFiles, progress: Progress, label: str | None = None
+    ) -> httpx.Response:
+        total = sum(p.stat().st_size for p in rec.files)
+        task = progress.add_task(rec.key, total=total)
+        with ExitStack() as stack:
+            files: list[tuple[str, Any]] = [
+                ("files", (p.name, _Progressed(stack.enter_context(p.open("rb")), progress, task))) for p in rec.files
+            ]
+            response = self.http.post(f"/api/v1/cases/{case_id}/ieeg", files=files, data={"label": label or rec.key})
+        progress.update(task, completed=total)
+        return response
+
+
+class CliError(Exception):
+    """A failure to report in one line and exit 1."""
+
+
+def _detail(r: httpx.Response) -> str:
+    try:
+        d = r.json()["detail"]
+        return f"{d['code']}: {d['message']}" if isinstance(d, dict) else str(d)
+    except (ValueError, KeyError, TypeError):
+        return r.text[:300]
+
+
+def import_folder(
+    client: Client,
+    folder: Path,
+    label: str | None,
+    modality: str | None,
+    frame: int | None = None,
+    description: str | None = None,
+    labels: dict[str, str] | None = None,
+) -> dict[str, Any]:
+    """Create a case from a folder: every NIfTI file, then every BIDS iEEG recording; returns a per-file report."""
+    if not folder.is_dir():
+        raise CliError(f"{folder} is not a folder")
+    items = find_volumes(folder)
+    recordings = find_recordings(folder)
+    if not items:
+        raise CliError(f"no NIfTI files (.nii, .nii.gz, .hdr/.img) found under {folder}")
+    body = {"label": label or folder.name} | ({"description": description} if description else {})
+    case = client.call("POST", "/api/v1/cases", json=body)
+    results = []
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        DownloadColumn(),
+        TransferSpeedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console, transient=False) as progress:
+        for item in items:
+            mod = modality or guess_modality(item.path)
+            rel = str(item.path.relative_to(folder))
+            r = client.upload(case["id"], item, mod, progress, frame, (labels or {}).get(rel))
+            if r.status_code == 201:
+                vol = r.json()
+                results.append(
+                    {
+                        "file": rel,
+                        "status": "imported",
+                        "volume_id": vol["id"],
+                        "modality": mod,
+                        "warnings": vol["warnings"],
+                    }
+                )
+                for w in vol["warnings"]:
+                    progress.console.print(f"  [yellow]warning[/] {rel}: {w['message']}")
+            else:
+                results.append({"file": rel, "status": "refused", "error": _detail(r)})
+                progress.console.print(f"  [red]refused[/] {rel}: {_detail(r)}")
+        for rec in recordings:
+            rel = str(rec.files[0].relative_to(folder))
+            r = client.upload_recording(case["id"], rec, progress, (labels or {}).get(rel))
+            if r.status_code == 201:
+                ieeg = r.json()
+                results.append({"file": rel, "status": "imported", "ieeg_id": ieeg["id"], "warnings": ieeg["warnings"]})
+                for w in ieeg["warnings"]:
+                    progress.console.print(f"  [yellow]warning[/] {rel}: {w['message']}")
+            else:
+                results.append({"file": rel, "status": "refused", "error": _detail(r)})
+                progress.console.print(f"  [red]refused[/] {rel}: {_detail(r)}")
+    return {"case": case, "files": results}

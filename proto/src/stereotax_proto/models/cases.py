@@ -1,0 +1,42 @@
+"""Cases: the stored case, the case with its records, the list item, and the creation body."""
+
+from __future__ import annotations
+
+from pydantic import ConfigDict, Field
+
+from .base import Model
+from .ieeg import IeegRecord
+from .volumes import Volume
+
+
+class CaseCreate(Model):
+    """``POST /cases``; unknown fields are ignored, as they always were."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    label: str = Field(min_length=1, max_length=200)
+    description: str | None = Field(None, max_length=4000, description="free text, e.g. where each part came from")
+
+
+class StoredCase(Model):
+    """What the catalogue keeps about a case."""
+
+    id: str
+    label: str
+    created_at: float
+    created_by: str
+    description: str | None
+
+
+class Case(StoredCase):
+    """``GET /cases/{id}`` (and the 201 of ``POST /cases``): the case with its public volume and iEEG records."""
+
+    volumes: list[Volume]
+    ieeg: list[IeegRecord]
+
+
+class CaseListItem(StoredCase):
+    """``GET /cases``: a case with how many records it holds."""
+
+    volume_count: int
+    ieeg_count: int
