@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
+from typing import Any
 
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
@@ -24,7 +26,7 @@ def route_paths(app: FastAPI) -> dict[str, set[str]]:
     out: dict[str, set[str]] = {}
     for path, operations in app.openapi()["paths"].items():
         out.setdefault(path, set()).update(m.upper() for m in operations)
-    for route in app.routes:
+    for route in _flat(app.routes):
         if isinstance(route, APIRoute):
             out.setdefault(route.path, set()).update(route.methods)
         elif isinstance(route, Mount):
@@ -32,6 +34,16 @@ def route_paths(app: FastAPI) -> dict[str, set[str]]:
         elif hasattr(route, "path"):
             out.setdefault(route.path, set()).update(getattr(route, "methods", None) or {"GET"})
     return out
+
+
+def _flat(routes: list[Any]) -> Iterator[Any]:
+    """Every route, those of included routers too (FastAPI keeps an included router as one entry holding its own)."""
+    for route in routes:
+        inner = getattr(route, "original_router", None)
+        if inner is not None:
+            yield from _flat(inner.routes)
+        else:
+            yield route
 
 
 def fill(path: str, values: dict[str, str]) -> str:

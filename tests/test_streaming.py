@@ -338,3 +338,47 @@ def test_floods_on_the_data_channels_are_cut_to_their_rates(services: tuple[str,
     assert applied >= 0 and len(limited) >= 100, f"{len(limited)} refused of 200 sent at once"
     assert refused_poses() - before > 0, "poses over 240/s are dropped and counted"
     assert report.frames_decoded > 5, report.summary()
+
+
+SNAPSHOT_3D = "/api/v1/cases/{}/snapshot.png?view=3d&width=1024&height=1024"
+MIN_FPS_FRACTION = 0.5  # a stream keeps at least half its rate while 3D snapshots render back to back
+
+
+def test_a_slow_3d_snapshot_does_not_stall_a_stream(services: tuple[str, str], tmp_path: Path) -> None:
+    """A Cardboard stream's frame rate over 4 s, alone and then while 1024² 3D snapshots render back to back (the
+    default STEREOTAX_MAX_3D_PIXELS allows 1024²): snapshots run on their own lower-priority worker, so the stream
+    keeps at least MIN_FPS_FRACTION of its rate. With snapshots on the stream worker (the old design, or
+    STEREOTAX_SNAPSHOT_WORKERS=0) every snapshot holds that worker for its whole render and the stream gets about
+    one frame per snapshot."""
+    import threading
+
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    first = httpx.get(f"{render_url}{SNAPSHOT_3D.format(case_id)}", headers=auth(), timeout=120)
+    assert first.status_code == 200 and first.headers["content-type"] == "image/png", first.text
+    alone = asyncio.run(refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=4.0))
+    stop, rendered, took = threading.Event(), [0], [0.0]
+
+    def snapshots() -> None:
+        while not stop.is_set():
+            t = time.perf_counter()
+            r = httpx.get(f"{render_url}{SNAPSHOT_3D.format(case_id)}", headers=auth(), timeout=120)
+            assert r.status_code == 200, r.text
+            rendered[0] += 1
+            took[0] += time.perf_counter() - t
+
+    loader = threading.Thread(target=snapshots)
+    loader.start()
+    try:
+        time.sleep(0.2)  # the first snapshot is rendering
+        busy = asyncio.run(refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=4.0))
+    finally:
+        stop.set()
+        loader.join()
+    mean_s = took[0] / max(rendered[0], 1)
+    print(f"stream alone {alone.fps:.1f} fps; with 1024² 3D snapshots rendering {busy.fps:.1f} fps "
+          f"({rendered[0]} snapshots, {mean_s:.2f} s each)")  # fmt: skip
+    assert rendered[0] >= 1
+    assert busy.fps >= MIN_FPS_FRACTION * alone.fps, (alone.summary(), busy.summary())
+    health = httpx.get(f"{render_url}/healthz").json()
+    assert len(health["snapshot_workers"]) == 1 and health["snapshot_workers"][0]["pid"] != health["worker_pid"]

@@ -102,8 +102,13 @@ function flash(text) {
   flash.timer = setTimeout(() => { if (ui.stream?.state === "streaming") banner.hidden = true; }, 4000);
 }
 
+// The service's state messages are authoritative: the page keeps no copy of how a control changes the controls
+// (a window replacing a preset, and so on). Only a drag in progress keeps the camera it is sending.
+const CAMERA = ["azimuth_deg", "elevation_deg", "distance_scale", "pan_mm"];
+
 function onState(message) {
-  if (!ui.drag) ui.local = structuredClone(message.controls);
+  const camera = ui.drag && ui.local ? Object.fromEntries(CAMERA.map((k) => [k, ui.local[k]])) : null;
+  ui.local = Object.assign(structuredClone(message.controls), camera);
   ui.maximise = message.controls.layout ?? "";
   $("maximise").value = ui.maximise;
   ui.panel.sync(ui);
@@ -245,10 +250,6 @@ export function layerWindow(index) {
 
 export function setLayer(index, fields) {
   if (!ui.local) return; // no state from the service yet
-  const style = (ui.local.layers[String(index)] ??= {});
-  Object.assign(style, fields);
-  if (fields.window) delete style.preset;
-  if (fields.preset) delete style.window;
   send({ op: "layer", index, ...fields }, `layer${index}${Object.keys(fields).join()}`);
 }
 

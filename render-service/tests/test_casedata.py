@@ -1,17 +1,55 @@
-"""Level-of-detail choice for a render worker (no GL, no HTTP)."""
+"""A render worker's view of a case, from the typed records: level of detail, layer order and looks (no GL, no HTTP)."""
 
 from __future__ import annotations
 
-from render_service.worker.casedata import CachedVolume, CaseData
+from typing import Any
 
-LEVELS = [
-    {"level": i, "shape": [256 >> i] * 3, "spacing_mm": [float(1 << i)] * 3} for i in range(5)
-]  # 1, 2, 4, 8, 16 mm
+from render_service.worker.casedata import CachedVolume, CaseData
+from stereotax_proto.models.cases import Case
+from stereotax_proto.models.volumes import Manifest, Volume
+
+AFFINE = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+STATS = {"count": 8, "min": 0.0, "max": 100.0, "mean": 50.0, "std": 10.0, "percentiles": {"1": 2.0, "99": 98.0},
+         "percentiles_method": "exact", "window": {"center": 50.0, "width": 96.0}}  # fmt: skip
+
+
+def level(i: int, **extra: Any) -> dict[str, Any]:
+    return {"level": i, "shape": [256 >> i] * 3, "affine": AFFINE, "spacing_mm": [float(1 << i)] * 3} | extra
+
+
+def manifest() -> Manifest:
+    base = "/api/v1/cases/c/volumes/v/data"
+    return Manifest.model_validate({
+        "format": "stereotax-volume/1", "volume_id": "v", "modality": "MR", "dtype": "int16", "encoding": "npy",
+        "scale": {"slope": 1.0, "inter": 0.0}, "nan_means_empty": False, "stats": STATS,
+        "levels": [level(i, url=f"{base}/levels/{i}", bytes=1) for i in range(5)],  # 1, 2, 4, 8, 16 mm
+        "bricks": {"size": 16, "shape": [16, 16, 16], "level": 0, "values": "raw", "min_url": "a", "max_url": "b"},
+    })  # fmt: skip
+
+
+def volume(vid: str, modality: str, created_at: float) -> dict[str, Any]:
+    return {
+        "id": vid, "case_id": "c", "label": "", "modality": modality, "shape": [4, 4, 4], "spacing_mm": [1.0] * 3,
+        "affine": AFFINE, "dtype": "int16", "scale": {"slope": 1.0, "inter": 0.0}, "stats": STATS,
+        "nonfinite": {"nan": 0, "inf": 0}, "geometry_source": "sform", "space": "scanner", "warnings": [],
+        "checks": [], "deidentification": {"dropped": []},
+        "source": {"format": "NIfTI-1", "compressed": False, "big_endian": False, "axcodes": "RAS", "frames": 1,
+                   "frame": 0, "bids_name": None},
+        "bricks": {"size": 16, "shape": [1, 1, 1]}, "format": "stereotax-volume/1", "created_at": created_at,
+        "created_by": "t", "levels": [level(0)], "nifti_url": f"/v/{vid}/nifti", "data_url": f"/v/{vid}/data",
+    }  # fmt: skip
+
+
+def case_json() -> dict[str, Any]:
+    volumes = [volume("ct", "CT", 1.0), volume("mr2", "MR", 3.0), volume("mr1", "MR", 2.0)]
+    return {"id": "c", "label": "x", "created_at": 0.0, "created_by": "t", "description": None, "volumes": volumes,
+            "ieeg": []}  # fmt: skip
 
 
 def choose(mm_per_pixel: float | None, budget: int = 1 << 30) -> int:
     data = CaseData("http://127.0.0.1:1", "t", budget)
-    return data._level(CachedVolume({"id": "v"}, {"levels": LEVELS, "dtype": "int16"}), mm_per_pixel, budget)
+    record = Volume.model_validate(volume("v", "MR", 0.0))
+    return data._level(CachedVolume(record, manifest()), mm_per_pixel, budget)
 
 
 def test_coarsest_level_still_as_fine_as_the_pixels() -> None:
@@ -26,3 +64,17 @@ def test_coarsest_level_still_as_fine_as_the_pixels() -> None:
 def test_memory_budget_wins() -> None:
     assert choose(0.5, budget=2 * 128**3) == 1, "level 0 (32 MiB) does not fit; level 1 does"
     assert choose(0.5, budget=10) == 4, "nothing fits: the coarsest"
+
+
+def test_layer_order_and_looks_from_the_case_model() -> None:
+    case = Case.model_validate(case_json())
+    assert [v.id for v in CaseData.ordered(case)] == ["mr1", "mr2", "ct"], "MR first (older first), then CT"
+    layers = CaseData.layer_list(case)
+    assert layers == CaseData.layer_list(case_json()), "the session route passes the parsed JSON"
+    assert [(la["volume_id"], la["colormap"], la["opacity"]) for la in layers] == [
+        ("mr1", "grey", 1.0), ("mr2", "hot", 0.7), ("ct", "hot", 0.7)
+    ]  # fmt: skip
+    assert layers[0]["window"] == [50.0, 96.0] and layers[0]["label"] == "MR", "label falls back to the modality"
+    assert layers[2]["window"] == [1750.0, 2500.0] and "ct-bone" in layers[2]["presets"]
+    lo, hi = CaseData.extent(case)
+    assert list(lo) == [-0.5] * 3 and list(hi) == [3.5] * 3, "voxel edges of a 4³ grid at 1 mm"

@@ -10,22 +10,38 @@ import pytest
 from redis.asyncio import Redis
 
 from render_service.model.camera import quaternion_matrix, relative_to
-from render_service.stream.sessions import SessionStore, apply_control, check_size, default_controls
+from render_service.stream.controls import apply_control
+from render_service.stream.sessions import SessionStore, check_size
 from stereotax_proto import messages
 from stereotax_proto.auth import Principal, Role
 from stereotax_proto.errors import Forbidden, InvalidRequest, NotFound
+from stereotax_proto.models import messages as m
+from stereotax_proto.models.sessions import Controls
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "proto" / "examples" / "valid"
+
+
+def control(**body: object) -> m.Control:
+    """A control message as the data channel delivers it (validated, typed)."""
+    message = messages.read(json.dumps({"type": "control", "seq": 0} | body), ("control",))
+    assert not isinstance(message, (m.Pose, m.Frame, m.State, m.Error))
+    return message
+
+
+def default_controls() -> Controls:
+    return Controls()
 
 
 def test_every_valid_control_example_applies() -> None:
     """Each example control message changes the state as its op says, and leaves the input unchanged."""
     base = default_controls()
-    frozen = json.dumps(base)
+    frozen = base.model_dump_json()
     for path in sorted(EXAMPLES.glob("control-*.json")):
+        typed = messages.read(path.read_bytes(), ("control",))
+        assert not isinstance(typed, (m.Pose, m.Frame, m.State, m.Error))
         message = messages.parse(path.read_bytes(), ("control",))
-        after = apply_control(base, message, pose=[0.0, 0.0, 1.0, 0.0])
-        assert json.dumps(base) == frozen, f"{path.name} changed its input"
+        after = apply_control(base, typed, pose=[0.0, 0.0, 1.0, 0.0]).model_dump(mode="json")
+        assert base.model_dump_json() == frozen, f"{path.name} changed its input"
         op = message["op"]
         if op == "orbit":
             assert (after["azimuth_deg"], after["elevation_deg"], after["distance_scale"]) == (90, 20, 0.8)
@@ -48,30 +64,30 @@ def test_every_valid_control_example_applies() -> None:
         elif op == "recenter":
             assert after["recenter"] == [0.0, 0.0, 1.0, 0.0]
         elif op == "keyframe":
-            assert after == base
+            assert after == base.model_dump(mode="json")
 
 
 def test_a_window_replaces_a_preset_and_back() -> None:
-    c = apply_control(default_controls(), {"type": "control", "seq": 0, "op": "layer", "index": 0, "preset": "ct-bone"})
-    c = apply_control(c, {"type": "control", "seq": 1, "op": "layer", "index": 0, "window": [40, 80]})
-    assert c["layers"]["0"] == {"window": [40, 80]}
-    c = apply_control(c, {"type": "control", "seq": 2, "op": "layer", "index": 0, "preset": "ct-brain"})
-    assert c["layers"]["0"] == {"preset": "ct-brain"}
+    c = apply_control(default_controls(), control(**{"op": "layer", "index": 0, "preset": "ct-bone"}))
+    c = apply_control(c, control(**{"op": "layer", "index": 0, "window": [40, 80]}))
+    assert c.layers["0"].model_dump(mode="json") == {"window": [40.0, 80.0]}
+    c = apply_control(c, control(**{"op": "layer", "index": 0, "preset": "ct-brain"}))
+    assert c.layers["0"].model_dump(mode="json") == {"preset": "ct-brain"}
 
 
 def test_recentring_makes_the_current_head_pose_straight_ahead() -> None:
     """After recentring on a 40° head turn, that same pose renders as the identity view."""
     turned = (0.9396926207859084, 0.0, 0.3420201433256687, 0.0)  # cos 20°, 0, sin 20°, 0: 40° about head up
-    c = apply_control(default_controls(), {"type": "control", "seq": 0, "op": "recenter"}, pose=list(turned))
-    rel = relative_to(turned, c["recenter"])
+    c = apply_control(default_controls(), control(**{"op": "recenter"}), pose=list(turned))
+    rel = relative_to(turned, c.recenter)
     assert quaternion_matrix(rel) == pytest.approx(quaternion_matrix((1, 0, 0, 0)), abs=1e-12)
 
 
 def test_inverted_crop_boxes_are_refused_and_time_can_be_cleared() -> None:
     with pytest.raises(messages.BadMessage, match="box_mm"):
-        apply_control(default_controls(), {"type": "control", "seq": 0, "op": "crop", "box_mm": [10, 0, 0, 0, 5, 5]})
-    c = apply_control(default_controls(), {"type": "control", "seq": 0, "op": "time", "t_s": 30.0})
-    assert apply_control(c, {"type": "control", "seq": 1, "op": "time", "t_s": None})["time_s"] is None
+        control(op="crop", box_mm=[10, 0, 0, 0, 5, 5])  # refused on the way in, before any state changes
+    c = apply_control(default_controls(), control(**{"op": "time", "t_s": 30.0}))
+    assert apply_control(c, control(**{"op": "time", "t_s": None})).time_s is None
 
 
 def test_frame_sizes() -> None:
@@ -97,13 +113,11 @@ def test_store_keeps_state_with_a_ttl_and_only_for_its_owner(redis_url: str) -> 
         raw = await redis.get(f"sesstest:session:{session.id}")
         assert raw is not None and secret.encode() not in raw
         assert 0 < await redis.ttl(f"sesstest:session:{session.id}") <= 120
-        session.controls = apply_control(
-            session.controls, {"type": "control", "seq": 5, "op": "cursor", "position_mm": [1, 2, 3]}
-        )
+        session.controls = apply_control(session.controls, control(**{"op": "cursor", "position_mm": [1, 2, 3]}))
         session.ack = 5
         await store.save(session)
         again = await store.get(session.id, alice)
-        assert again.controls["cursor_mm"] == [1.0, 2.0, 3.0] and again.ack == 5
+        assert again.controls.cursor_mm == [1.0, 2.0, 3.0] and again.ack == 5
         with pytest.raises(NotFound):
             await store.get(session.id, bob)
         store.check_secret(again, secret)
@@ -121,7 +135,7 @@ def test_store_keeps_state_with_a_ttl_and_only_for_its_owner(redis_url: str) -> 
 
 def test_layout_shows_one_workstation_view_alone_and_back() -> None:
     controls = default_controls()
-    assert controls["layout"] is None
-    one = apply_control(controls, {"type": "control", "seq": 1, "op": "layout", "view": "axial"})
-    assert one["layout"] == "axial" and controls["layout"] is None
-    assert apply_control(one, {"type": "control", "seq": 2, "op": "layout", "view": None})["layout"] is None
+    assert controls.layout is None
+    one = apply_control(controls, control(**{"op": "layout", "view": "axial"}))
+    assert one.layout == "axial" and controls.layout is None
+    assert apply_control(one, control(**{"op": "layout", "view": None})).layout is None

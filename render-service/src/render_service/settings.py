@@ -23,6 +23,12 @@ class Settings(ServiceSettings):
         description="Largest 3D snapshot: ray casting costs far more per pixel (minutes on llvmpipe at 4096²).",
     )
     workers: int = Field(1, ge=1, le=16, description="Render worker processes, each with its own GL context.")
+    snapshot_workers: int = Field(
+        1, ge=0, le=8, description="Worker processes for snapshots only (0: snapshots share the stream workers)."
+    )
+    snapshot_niceness: int = Field(
+        10, ge=0, le=19, description="How much lower (os.nice) the snapshot workers' CPU priority is."
+    )
     worker_timeout_s: float = Field(120.0, gt=0, description="A render request taking longer restarts the worker.")
     fetch_timeout_s: float = Field(
         60.0, gt=0, description="Reading a volume from the case service (below the worker timeout)."

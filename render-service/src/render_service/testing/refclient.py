@@ -68,6 +68,96 @@ def yaw_sweep(t: float, degrees: float = 30.0, period_s: float = 4.0) -> list[fl
     return [math.cos(half), 0.0, math.sin(half), 0.0]
 
 
+class _Connection:
+    """One client's peer connection: a receive-only video transceiver and the two data channels, and what the
+    stream loops record into the report."""
+
+    def __init__(self, report: Report, codec: str | None) -> None:
+        self.report = report
+        self.pc = RTCPeerConnection(RTCConfiguration(iceServers=[]))
+        transceiver = self.pc.addTransceiver("video", direction="recvonly")
+        if codec is not None:
+            capabilities = RTCRtpReceiver.getCapabilities("video")
+            assert capabilities is not None  # aiortc always receives video
+            offered = [c for c in capabilities.codecs if c.mimeType.lower() == f"video/{codec.lower()}"]
+            transceiver.setCodecPreferences(offered)
+        self.pose_channel = self.pc.createDataChannel("pose", ordered=False, maxRetransmits=0)
+        self.control_channel = self.pc.createDataChannel("control")
+        self.metas: dict[int, dict[str, Any]] = {}
+        self.sent_t: dict[int, float] = {}
+        self.track_ready: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+        self.control_open = asyncio.Event()
+        self.stop = asyncio.Event()
+        self.started = time.perf_counter()
+        self.pose_channel.on("message", self._on_frame)
+        self.control_channel.on("open", self.control_open.set)
+        self.control_channel.on("message", self._on_control)
+        self.pc.on("track", self._on_track)
+
+    def _on_frame(self, data: str | bytes) -> None:
+        meta = messages.parse(data, ("frame",))
+        self.metas[meta["frame"]] = meta
+        self.report.frames_announced += 1
+        self.report.last_meta = meta
+
+    def _on_control(self, data: str | bytes) -> None:
+        message = messages.parse(data, ("state", "error"))
+        (self.report.states if message["type"] == "state" else self.report.errors).append(message)
+
+    def _on_track(self, track: Any) -> None:
+        if not self.track_ready.done():
+            self.track_ready.set_result(track)
+
+    async def connect(self, http: httpx.AsyncClient, session: dict[str, Any]) -> Any:
+        """Offer, answer, and the video track once it arrives."""
+        await self.pc.setLocalDescription(await self.pc.createOffer())
+        r = await http.post(f"/api/v1/sessions/{session['session_id']}/offer",
+                            json={"sdp": self.pc.localDescription.sdp, "type": "offer"},
+                            headers={"X-Session-Secret": session["secret"]})  # fmt: skip
+        r.raise_for_status()
+        await self.pc.setRemoteDescription(RTCSessionDescription(**r.json()))
+        track = await asyncio.wait_for(self.track_ready, 20)
+        self.started = time.perf_counter()
+        return track
+
+    async def decode(self, track: Any) -> None:
+        k, report = 0, self.report
+        while not self.stop.is_set():
+            try:
+                frame = await asyncio.wait_for(track.recv(), 5)
+            except (TimeoutError, MediaStreamError):
+                return
+            arrived = clock_ms()
+            report.decode_times_s.append(time.perf_counter() - self.started)
+            report.frame_size = (frame.width, frame.height)
+            meta = self.metas.get(k)
+            if meta is not None and meta["pose_seq"] in self.sent_t:  # the k-th decoded frame is the k-th sent
+                report.latency_ms.append(arrived - meta["pose_t_ms"])
+            report.frames_decoded += 1
+            k += 1
+
+    async def poses(self, pose_hz: float) -> None:
+        seq = 0
+        while not self.stop.is_set():
+            t = time.perf_counter() - self.started
+            if self.pose_channel.readyState == "open":
+                now = clock_ms()
+                self.pose_channel.send(
+                    json.dumps({"type": "pose", "seq": seq, "t_ms": now, "orientation": yaw_sweep(t)})
+                )
+                self.sent_t[seq] = now
+                seq += 1
+                self.report.poses_sent += 1
+            await asyncio.sleep(1.0 / pose_hz)
+
+    async def send_controls(self, controls: list[dict[str, Any]], interval_s: float) -> None:
+        await self.control_open.wait()
+        for i, message in enumerate(controls):
+            self.control_channel.send(json.dumps({"type": "control", "seq": i} | message))
+            if interval_s > 0:
+                await asyncio.sleep(interval_s)
+
+
 async def run(url: str, token: str, case_id: str, client: str = "cardboard", width: int = 320, height: int = 180,
               seconds: float = 5.0, pose_hz: float = 60.0, controls: list[dict[str, Any]] | None = None,
               session: dict[str, Any] | None = None, keep: bool = False, codec: str | None = None,
@@ -81,96 +171,19 @@ async def run(url: str, token: str, case_id: str, client: str = "cardboard", wid
             r = await http.post("/api/v1/sessions", json={"case_id": case_id, "client": client, "width": width, "height": height})  # fmt: skip
             r.raise_for_status()
             session = r.json()
-        pc = RTCPeerConnection(RTCConfiguration(iceServers=[]))
-        transceiver = pc.addTransceiver("video", direction="recvonly")
-        if codec is not None:
-            capabilities = RTCRtpReceiver.getCapabilities("video")
-            assert capabilities is not None  # aiortc always receives video
-            offered = [c for c in capabilities.codecs if c.mimeType.lower() == f"video/{codec.lower()}"]
-            transceiver.setCodecPreferences(offered)
-        pose_channel = pc.createDataChannel("pose", ordered=False, maxRetransmits=0)
-        control_channel = pc.createDataChannel("control")
-        metas: dict[int, dict[str, Any]] = {}
         report = Report(session["session_id"], seconds, 0, 0, 0)
-        track_ready: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
-
-        @pose_channel.on("message")
-        def on_frame(data: str | bytes) -> None:
-            meta = messages.parse(data, ("frame",))
-            metas[meta["frame"]] = meta
-            report.frames_announced += 1
-            report.last_meta = meta
-
-        control_open = asyncio.Event()
-        control_channel.on("open", control_open.set)
-
-        @control_channel.on("message")
-        def on_control(data: str | bytes) -> None:
-            message = messages.parse(data, ("state", "error"))
-            (report.states if message["type"] == "state" else report.errors).append(message)
-
-        @pc.on("track")
-        def on_track(track: Any) -> None:
-            if not track_ready.done():
-                track_ready.set_result(track)
-
-        await pc.setLocalDescription(await pc.createOffer())
-        r = await http.post(f"/api/v1/sessions/{session['session_id']}/offer",
-                            json={"sdp": pc.localDescription.sdp, "type": "offer"},
-                            headers={"X-Session-Secret": session["secret"]})  # fmt: skip
-        r.raise_for_status()
-        await pc.setRemoteDescription(RTCSessionDescription(**r.json()))
-        track = await asyncio.wait_for(track_ready, 20)
-        started = time.perf_counter()
-        stop = asyncio.Event()
-        sent_t: dict[int, float] = {}
-
-        async def decode() -> None:
-            k = 0
-            while not stop.is_set():
-                try:
-                    frame = await asyncio.wait_for(track.recv(), 5)
-                except (TimeoutError, MediaStreamError):
-                    return
-                arrived = clock_ms()
-                report.decode_times_s.append(time.perf_counter() - started)
-                report.frame_size = (frame.width, frame.height)
-                meta = metas.get(k)
-                if meta is not None and meta["pose_seq"] in sent_t:  # the k-th decoded frame is the k-th sent
-                    report.latency_ms.append(arrived - meta["pose_t_ms"])
-                report.frames_decoded += 1
-                k += 1
-
-        async def poses() -> None:
-            seq = 0
-            while not stop.is_set():
-                t = time.perf_counter() - started
-                if pose_channel.readyState == "open":
-                    now = clock_ms()
-                    pose_channel.send(
-                        json.dumps({"type": "pose", "seq": seq, "t_ms": now, "orientation": yaw_sweep(t)})
-                    )
-                    sent_t[seq] = now
-                    seq += 1
-                    report.poses_sent += 1
-                await asyncio.sleep(1.0 / pose_hz)
-
-        async def send_controls() -> None:
-            await control_open.wait()
-            for i, message in enumerate(controls or []):
-                control_channel.send(json.dumps({"type": "control", "seq": i} | message))
-                if control_interval_s > 0:
-                    await asyncio.sleep(control_interval_s)
-
-        tasks = [asyncio.ensure_future(job()) for job in (decode, poses, send_controls)]
+        conn = _Connection(report, codec)
+        track = await conn.connect(http, session)
+        jobs = (conn.decode(track), conn.poses(pose_hz), conn.send_controls(controls or [], control_interval_s))
+        tasks = [asyncio.ensure_future(job) for job in jobs]
         await asyncio.sleep(seconds)
-        stop.set()
-        report.seconds = time.perf_counter() - started
+        conn.stop.set()
+        report.seconds = time.perf_counter() - conn.started
         for task in tasks:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
-        await pc.close()
+        await conn.pc.close()
         if not keep:
             await http.delete(f"/api/v1/sessions/{session['session_id']}")
         return report

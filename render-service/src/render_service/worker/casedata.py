@@ -13,6 +13,9 @@ import numpy as np
 
 from render_service.model.scene import PRESETS, Contact, Layer, grid_corners, preset_window, with_values
 from stereotax_proto.errors import InvalidRequest, NotFound, StereotaxError
+from stereotax_proto.models.cases import Case
+from stereotax_proto.models.ieeg import IeegRecord
+from stereotax_proto.models.volumes import Manifest, Volume
 
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)
@@ -28,8 +31,8 @@ class UpstreamError(StereotaxError, RuntimeError):
 
 @dataclass
 class CachedVolume:
-    record: dict[str, Any]
-    manifest: dict[str, Any]
+    record: Volume
+    manifest: Manifest
 
 
 class CaseData:
@@ -58,19 +61,19 @@ class CaseData:
             raise UpstreamError("case_service_error", f"the case service answered {r.status_code} for {path}")
         return r
 
-    def case(self, case_id: str) -> dict[str, Any]:
-        case: dict[str, Any] = self._get(f"/api/v1/cases/{case_id}").json()
-        if not case["volumes"]:
+    def case(self, case_id: str) -> Case:
+        case = Case.model_validate_json(self._get(f"/api/v1/cases/{case_id}").content)
+        if not case.volumes:
             raise NotFound("no_volumes", f"case {case_id!r} has no volumes to draw")
         return case
 
     @staticmethod
-    def extent(case: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    def extent(case: Case) -> tuple[np.ndarray, np.ndarray]:
         """World bounding box (min, max corners) of every volume, from the records alone (no voxel data)."""
-        allc = np.vstack([grid_corners(rec["affine"], rec["shape"]) for rec in case["volumes"]])
+        allc = np.vstack([grid_corners(rec.affine, rec.shape) for rec in case.volumes])
         return allc.min(axis=0), allc.max(axis=0)
 
-    def layers(self, case: dict[str, Any], mm_per_pixel: float | None = None, ct_preset: str | None = None,
+    def layers(self, case: Case, mm_per_pixel: float | None = None, ct_preset: str | None = None,
                mr_preset: str | None = None) -> list[Layer]:  # fmt: skip
         """The case's volumes as layers, MR first (grey), then CT (bone, 'hot'), then PET; each at a fitting level.
 
@@ -82,43 +85,47 @@ class CaseData:
             level = self._level(cached, mm_per_pixel, budget)
             data = self._data(cached, level)
             budget -= data.nbytes
-            info = cached.manifest["levels"][level]
+            info = cached.manifest.levels[level]
             look = self.default_look(rec, i == 0)
             window = look["window"]
-            preset = ct_preset if rec["modality"] == "CT" else mr_preset if rec["modality"] == "MR" else None
+            preset = ct_preset if rec.modality == "CT" else mr_preset if rec.modality == "MR" else None
             if preset is not None:
-                window = preset_window(preset, rec["stats"].get("percentiles"))
+                window = preset_window(preset, rec.stats.percentiles)
             layers.append(Layer(
-                data=data, affine=np.asarray(info["affine"], dtype=np.float64),
-                slope=float(rec["scale"]["slope"]), inter=float(rec["scale"]["inter"]), window=window,
-                colormap=look["colormap"], opacity=look["opacity"], key=(rec["id"], level),
+                data=data, affine=np.asarray(info.affine, dtype=np.float64),
+                slope=float(rec.scale.slope), inter=float(rec.scale.inter), window=window,
+                colormap=look["colormap"], opacity=look["opacity"], key=(rec.id, level),
             ))  # fmt: skip
         return layers
 
     @staticmethod
-    def ordered(case: dict[str, Any]) -> list[dict[str, Any]]:
+    def ordered(case: Case) -> list[Volume]:
         """The case's volume records in layer order: MR first, then other, CT, PET; older first within each."""
         order = {"MR": 0, "OTHER": 1, "CT": 2, "PET": 3}
-        return sorted(case["volumes"], key=lambda r: (order.get(r["modality"], 9), r["created_at"]))
+        return sorted(case.volumes, key=lambda r: (order.get(r.modality, 9), r.created_at))
 
     @classmethod
-    def layer_list(cls, case: dict[str, Any]) -> list[dict[str, Any]]:
-        """The layers a session's ``layer`` controls index, as clients show them: volume, modality, default look."""
+    def layer_list(cls, case: Case | dict[str, Any]) -> list[dict[str, Any]]:
+        """The layers a session's ``layer`` controls index, as clients show them: volume, modality, default look.
+
+        ``case`` may be the case service's JSON as parsed (the session route reads it so); it is validated here."""
+        if not isinstance(case, Case):
+            case = Case.model_validate(case)
         out = []
         for i, rec in enumerate(cls.ordered(case)):
-            names = [*PRESETS] if rec["modality"] == "CT" else ["mr-auto"] if rec["modality"] == "MR" else []
-            percentiles = rec["stats"].get("percentiles")
+            names = [*PRESETS] if rec.modality == "CT" else ["mr-auto"] if rec.modality == "MR" else []
+            percentiles = rec.stats.percentiles
             presets = {}
             for name in names:  # the preset's numbers, so a window drag starts where the preset left it
                 with contextlib.suppress(ValueError):
                     presets[name] = list(preset_window(name, percentiles))
             look = cls.default_look(rec, i == 0)
-            out.append({"index": i, "volume_id": rec["id"], "label": rec.get("label") or rec["modality"],
-                        "modality": rec["modality"], "window": list(look["window"]), "opacity": look["opacity"],
+            out.append({"index": i, "volume_id": rec.id, "label": rec.label or rec.modality,
+                        "modality": rec.modality, "window": list(look["window"]), "opacity": look["opacity"],
                         "colormap": look["colormap"], "presets": presets})  # fmt: skip
         return out
 
-    def contacts(self, case: dict[str, Any], limit: int, time_s: float | None = None, feature: str = "hg_power",
+    def contacts(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",
                  strict: bool = True) -> list[Contact]:  # fmt: skip
         """Placed electrode contacts of the case's iEEG recordings (world mm), as spheres sized from BIDS ``size``.
 
@@ -126,68 +133,67 @@ class CaseData:
         recorded on it: one for monopolar, two for bipolar), through VALUE_COLORMAP over VALUE_RANGE."""
         out: list[Contact] = []
         values: list[float | None] = []
-        for rec in case.get("ieeg", []):
+        for rec in case.ieeg:
             frame = None
-            if time_s is not None and (strict or feature in (rec.get("features") or {}).get("names", [])):
-                frame = self._feature_frame(case["id"], rec, time_s, feature)
-            types = {c["name"]: str(c.get("type", "")).upper() for c in rec.get("channels", [])}
-            for e in rec["electrodes"]:
-                if e.get("position_mm") is None:
+            if time_s is not None and (strict or feature in rec.features.names):
+                frame = self._feature_frame(case.id, rec, time_s, feature)
+            types = {c.name: c.type.upper() for c in rec.channels}
+            for e in rec.electrodes:
+                if e.position_mm is None:
                     continue
-                size = e.get("size")  # BIDS: contact surface area in mm²
+                size = e.size  # BIDS: contact surface area in mm²
                 radius = float(np.clip(np.sqrt(size / (4 * np.pi)), 0.5, 3.0)) if size else 1.0
-                linked = e.get("channels", [])
-                kind = str(e.get("type") or ("ecog" if any(types.get(c) == "ECOG" for c in linked) else "seeg"))
-                out.append(Contact(tuple(e["position_mm"]), radius, name=e["name"], group=e.get("group") or "",
+                linked = e.channels
+                kind = e.type or ("ecog" if any(types.get(c) == "ECOG" for c in linked) else "seeg")
+                out.append(Contact(e.position_mm, radius, name=e.name, group=e.group or "",
                                    kind=kind.lower()))  # fmt: skip
                 picked = [frame[c] for c in linked if frame is not None and c in frame]
                 values.append(float(np.mean(picked)) if picked else None)
         return with_values(out, values, VALUE_COLORMAP, VALUE_RANGE)[:limit]
 
-    def _feature_frame(self, case_id: str, rec: dict[str, Any], time_s: float, feature: str) -> dict[str, float] | None:
+    def _feature_frame(self, case_id: str, rec: IeegRecord, time_s: float, feature: str) -> dict[str, float] | None:
         """Every channel's feature value at ``time_s`` (None outside the recording or without that feature)."""
-        features = rec.get("features") or {}
-        if feature not in features.get("names", []):
+        if feature not in rec.features.names:
             raise InvalidRequest(
                 "unknown_feature",
-                f"feature {feature!r} is not available; this recording has {', '.join(features.get('names', []))}",
+                f"feature {feature!r} is not available; this recording has {', '.join(rec.features.names)}",
             )
-        if not 0 <= time_s < float(rec.get("duration_s", np.inf)):
+        if not 0 <= time_s < rec.duration_s:
             return None
-        rate = float(features["rate_hz"])
-        r = self._get(f"/api/v1/cases/{case_id}/ieeg/{rec['id']}/features?feature={feature}&format=npy"
+        rate = rec.features.rate_hz
+        r = self._get(f"/api/v1/cases/{case_id}/ieeg/{rec.id}/features?feature={feature}&format=npy"
                       f"&t0={time_s:.6f}&t1={time_s + 1.0 / rate:.6f}")  # fmt: skip
         frame = np.load(io.BytesIO(r.content))  # channels × 1, float16
-        names = [c["name"] for c in rec["channels"]]
+        names = [c.name for c in rec.channels]
         return {n: float(v) for n, v in zip(names, frame[:, 0], strict=True) if np.isfinite(v)}
 
-    def _volume(self, rec: dict[str, Any]) -> CachedVolume:
-        if rec["id"] not in self.volumes:
-            manifest = self._get(rec["data_url"]).json()
-            self.volumes[rec["id"]] = CachedVolume(rec, manifest)
-        return self.volumes[rec["id"]]
+    def _volume(self, rec: Volume) -> CachedVolume:
+        if rec.id not in self.volumes:
+            manifest = Manifest.model_validate_json(self._get(rec.data_url).content)
+            self.volumes[rec.id] = CachedVolume(rec, manifest)
+        return self.volumes[rec.id]
 
     def _level(self, vol: CachedVolume, mm_per_pixel: float | None, budget: int) -> int:
         """The coarsest level whose voxels are still as fine as the output pixels, within the memory budget.
 
         Without a pixel size: the finest level that fits the budget. When nothing fits: the coarsest."""
-        levels = vol.manifest["levels"]
-        itemsize = max(np.dtype(vol.manifest["dtype"]).itemsize, 2)
-        fits = [lv for lv in levels if int(np.prod(lv["shape"])) * itemsize <= budget]
+        levels = vol.manifest.levels
+        itemsize = max(np.dtype(vol.manifest.dtype).itemsize, 2)
+        fits = [lv for lv in levels if int(np.prod(lv.shape)) * itemsize <= budget]
         if not fits:
-            return int(levels[-1]["level"])
+            return levels[-1].level
         if mm_per_pixel is not None:
             for lv in reversed(fits):  # coarse to fine
-                if min(lv["spacing_mm"]) <= mm_per_pixel:
-                    return int(lv["level"])
-        return int(fits[0]["level"])
+                if min(lv.spacing_mm) <= mm_per_pixel:
+                    return lv.level
+        return fits[0].level
 
     def _data(self, vol: CachedVolume, level: int) -> np.ndarray:
-        key = (vol.record["id"], level)
+        key = (vol.record.id, level)
         if key in self.arrays:
             self.arrays.move_to_end(key)
             return self.arrays[key]
-        url = vol.manifest["levels"][level]["url"]
+        url = vol.manifest.levels[level].url
         data: np.ndarray = np.load(io.BytesIO(self._get(url).content))
         self.arrays[key] = data
         while sum(a.nbytes for a in self.arrays.values()) > 2 * self.max_bytes and len(self.arrays) > 1:
@@ -195,12 +201,12 @@ class CaseData:
         return data
 
     @staticmethod
-    def default_look(rec: dict[str, Any], base: bool) -> dict[str, Any]:
+    def default_look(rec: Volume, base: bool) -> dict[str, Any]:
         """A layer's window (centre, width), opacity and colormap before any control changes them: the base (first)
         layer grey and opaque, the others 'hot' over it."""
-        if rec["modality"] == "CT":
+        if rec.modality == "CT":
             window = CT_BRAIN if base else CT_BONE_OVERLAY
         else:
-            w = rec["stats"].get("window") or {"center": 0.5, "width": 1.0}
-            window = (float(w["center"]), float(w["width"]))
+            w = rec.stats.window
+            window = (w.center, w.width) if w is not None else (0.5, 1.0)
         return {"window": window, "opacity": 1.0 if base else 0.7, "colormap": "grey" if base else "hot"}

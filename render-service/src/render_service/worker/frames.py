@@ -14,6 +14,10 @@ from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
 from render_service.model.raymodel import MAX_CONTACTS, Planes, Quality, style_3d
 from render_service.model.scene import preset_window, shafts
 from render_service.worker.casedata import CaseData
+from render_service.worker.protocol import ForgetAnswer, FrameAnswer, FrameRequest
+from stereotax_proto.models.cases import Case
+from stereotax_proto.models.messages import FrameView, Pose
+from stereotax_proto.models.sessions import Controls
 
 CASE_MAX_AGE_S = 5.0  # a session's case record is re-read at most this often (new recordings show up)
 CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)
@@ -25,10 +29,10 @@ class SessionFrames:
 
     def __init__(self, cases: CaseData, caster: Any, mpr: Any = None) -> None:
         self.cases, self.caster, self.mpr = cases, caster, mpr
-        self._case: dict[str, tuple[float, dict[str, Any]]] = {}
+        self._case: dict[str, tuple[float, Case]] = {}
         self._shm: OrderedDict[str, shared_memory.SharedMemory] = OrderedDict()
 
-    def _case_record(self, case_id: str) -> dict[str, Any]:
+    def _case_record(self, case_id: str) -> Case:
         cached = self._case.get(case_id)
         if cached is None or time.monotonic() - cached[0] > CASE_MAX_AGE_S:
             cached = (time.monotonic(), self.cases.case(case_id))
@@ -50,83 +54,88 @@ class SessionFrames:
             )
         return buf
 
-    def forget(self, name: str) -> dict[str, Any]:
+    def forget(self, name: str) -> ForgetAnswer:
         """Unmap a closed session's frame buffer."""
         shm = self._shm.pop(name, None)
         if shm is not None:
             shm.close()
-        return {"forgotten": shm is not None}
+        return ForgetAnswer(shm is not None)
 
-    def render(self, request: dict[str, Any]) -> dict[str, Any]:
-        """One frame: the session's controls and latest pose in; RGB into shared memory, metadata out."""
-        case = self._case_record(request["case_id"])
-        controls = request["controls"]
-        width, height = request["width"], request["height"]
-        lo, hi = self.cases.extent(case)
-        centre = (lo + hi) / 2
-        radius = float(np.linalg.norm(hi - lo)) / 2
-        layers = self.cases.layers(case, max(float((hi - lo).max()), 1e-3) / max(width, height))
+    def _styled_layers(self, case: Case, controls: Controls, mm_per_pixel: float) -> list[Any]:
+        """The case's layers with the session's layer controls applied, styled for 3D."""
+        layers = self.cases.layers(case, mm_per_pixel)
         for index, (layer, rec) in enumerate(zip(layers, self.cases.ordered(case), strict=True)):
-            style = controls["layers"].get(str(index), {})
-            if "preset" in style:
-                layer.window = preset_window(style["preset"], rec["stats"].get("percentiles"))
-            if "window" in style:
-                layer.window = (float(style["window"][0]), float(style["window"][1]))
-            layer.visible = bool(style.get("visible", True))
-            layer.opacity = float(style.get("opacity", layer.opacity))
+            style = controls.layer(index)
+            if style.preset is not None:
+                layer.window = preset_window(style.preset, rec.stats.percentiles)
+            if style.window is not None:
+                layer.window = (float(style.window[0]), float(style.window[1]))
+            layer.visible = True if style.visible is None else style.visible
+            layer.opacity = layer.opacity if style.opacity is None else style.opacity
             style_3d(layer)
         if not any(layer.visible for layer in layers):
             layers[0].visible, layers[0].opacity = True, 0.0  # everything hidden: draw the electrodes alone
-        pan = np.asarray(controls["pan_mm"] + [0.0])[:3]
+        return layers
+
+    def render(self, request: FrameRequest) -> FrameAnswer:
+        """One frame: the session's controls and latest pose in; RGB into shared memory, metadata out."""
+        case = self._case_record(request.case_id)
+        controls = request.controls
+        width, height = request.width, request.height
+        lo, hi = self.cases.extent(case)
+        centre = (lo + hi) / 2
+        radius = float(np.linalg.norm(hi - lo)) / 2
+        layers = self._styled_layers(case, controls, max(float((hi - lo).max()), 1e-3) / max(width, height))
+        pan = np.asarray([*controls.pan_mm, 0.0])[:3]
         target = tuple(float(v) for v in centre + pan)
-        pose = request.get("pose") or {"seq": -1, "t_ms": 0.0, "orientation": [1.0, 0.0, 0.0, 0.0]}
+        pose = request.pose or Pose(type="pose", seq=0, t_ms=0.0, orientation=[1.0, 0.0, 0.0, 0.0])
         camera: Any
-        if request["client"] == "cardboard":
-            q = relative_to(pose["orientation"], controls["recenter"])
-            distance = controls["distance_scale"] * radius / math.sin(math.radians(min(CARDBOARD_FOV)))
-            camera = HeadPoseCamera(target, q, tuple(pose.get("position_mm") or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-                                    distance, fov_deg=CARDBOARD_FOV, seq=int(pose["seq"]))  # fmt: skip
+        if request.client == "cardboard":
+            q = relative_to(pose.orientation, controls.recenter)
+            distance = controls.distance_scale * radius / math.sin(math.radians(min(CARDBOARD_FOV)))
+            camera = HeadPoseCamera(target, q, tuple(pose.position_mm or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+                                    distance, fov_deg=CARDBOARD_FOV, seq=pose.seq if request.pose else -1)  # fmt: skip
         else:
-            camera = OrbitCamera.framing(target, radius, controls["azimuth_deg"], controls["elevation_deg"],  # type: ignore[arg-type]
-                                         controls["distance_scale"])  # fmt: skip
+            camera = OrbitCamera.framing(target, radius, controls.azimuth_deg, controls.elevation_deg,  # type: ignore[arg-type]
+                                         controls.distance_scale)  # fmt: skip
         # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
-        contacts = self.cases.contacts(case, MAX_CONTACTS, controls["time_s"], controls["feature"], strict=False)
-        cursor = controls["cursor_mm"] or list(centre)
-        crop = controls["crop_mm"]
-        workstation = request["client"] != "cardboard"
-        layout = controls.get("layout") if workstation else None
-        out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request["shm"], width * height * 3))
+        contacts = self.cases.contacts(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
+        cursor = controls.cursor_mm or list(centre)
+        crop = controls.crop_mm
+        workstation = request.client != "cardboard"
+        layout = controls.layout if workstation else None
+        out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request.shm, width * height * 3))
         if layout in ("axial", "coronal", "sagittal"):  # one slice view fills the frame: no ray casting at all
             ms, planar = self._planar(
-                out, controls["convention"], layers, cursor, contacts, [(layout, 0, 0, width, height)]
+                out, controls.convention, layers, cursor, contacts, [(layout, 0, 0, width, height)]
             )
-            return {"render_ms": ms, "views": planar, "pose": pose, "ess": False}
+            return FrameAnswer(ms, planar, False)
         # The workstation frame is 2×2: 3D top left, axial top right, coronal bottom left, sagittal bottom right,
         # or the 3D view alone.
         w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
         frame = self.caster.frame(
-            layers, camera, w3, h3, controls["mode"],
-            quality=Quality(resolution_scale=float(request.get("scale", 1.0))), contacts=contacts,
+            layers, camera, w3, h3, controls.mode,
+            quality=Quality(resolution_scale=request.scale), contacts=contacts,
             shafts=shafts(contacts), crop=(crop[:3], crop[3:]) if crop else None,
-            planes=Planes(tuple(cursor)) if controls["planes"] else None,
+            planes=Planes(tuple(cursor)) if controls.planes else None,  # type: ignore[arg-type]
         )  # fmt: skip
         names = ["left-eye", "right-eye"] if len(frame.eyes) == 2 else ["3d"]
-        views: list[dict[str, Any]] = [{"view": n, "x": e.viewport[0], "y": 0, "width": e.viewport[1], "height": h3,
-                  "tan_left_right_bottom_top": [e.tan_left, e.tan_right, e.tan_bottom, e.tan_top]}
+        views = [FrameView(view=n, x=e.viewport[0], y=0, width=e.viewport[1], height=h3,
+                           tan_left_right_bottom_top=[e.tan_left, e.tan_right, e.tan_bottom, e.tan_top])
                  for n, e in zip(names, frame.eyes, strict=True)]  # fmt: skip
+        ess = bool(frame.extra.get("ess", False))
         if not workstation or layout == "3d":
             out[:] = frame.pixels
-            return {"render_ms": frame.render_ms, "views": views, "pose": pose, "ess": frame.extra.get("ess", False)}
+            return FrameAnswer(frame.render_ms, views, ess)
         out[:] = 0
         out[:h3, :w3] = frame.pixels
         places = [(v, x, y, width - x if x else w3, height - y if y else h3)
                   for v, (x, y) in (("axial", (w3, 0)), ("coronal", (0, h3)), ("sagittal", (w3, h3)))]  # fmt: skip
-        ms, planar = self._planar(out, controls["convention"], layers, cursor, contacts, places)
-        return {"render_ms": frame.render_ms + ms, "views": views + planar, "pose": pose,
-                "ess": frame.extra.get("ess", False)}  # fmt: skip
+        ms, planar = self._planar(out, controls.convention, layers, cursor, contacts, places)
+        return FrameAnswer(frame.render_ms + ms, views + planar, ess)
 
     def _planar(self, out: np.ndarray, convention: str, layers: list[Any], cursor: list[float], contacts: list[Any],
-                places: list[tuple[str, int, int, int, int]]) -> tuple[float, list[dict[str, Any]]]:  # fmt: skip
+                places: list[tuple[str, int, int, int, int]]) -> tuple[float, list[FrameView]]:  # fmt: skip
         """Slice views drawn into their places (view, x, y, width, height) of the frame: ms taken, and the views."""
         started = time.perf_counter()
         views = []
@@ -134,7 +143,7 @@ class SessionFrames:
             img, plane = self.mpr.render(layers, view, cursor, pw, ph, convention, contacts=contacts, crosshair=True)
             out[y : y + ph, x : x + pw] = img
             # Where each pixel lies, so a click sets the cursor and hovering finds a contact in the client.
-            views.append({"view": view, "x": x, "y": y, "width": pw, "height": ph, "edge_labels": plane.labels,
-                          "mm_per_pixel": plane.mm_per_pixel, "top_left_mm": plane.origin.tolist(),
-                          "right_mm": plane.dx.tolist(), "up_mm": plane.dy.tolist()})  # fmt: skip
+            views.append(FrameView(view=view, x=x, y=y, width=pw, height=ph, edge_labels=plane.labels,
+                                   mm_per_pixel=plane.mm_per_pixel, top_left_mm=plane.origin.tolist(),
+                                   right_mm=plane.dx.tolist(), up_mm=plane.dy.tolist()))  # fmt: skip
         return (time.perf_counter() - started) * 1000.0, views

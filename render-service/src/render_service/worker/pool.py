@@ -1,23 +1,38 @@
-"""Render worker processes: each owns one GL context (moderngl holds the GIL while it renders, so the
-server's event loop must never render itself) and answers one request at a time over a pipe."""
+"""The main process's side of the render workers: ``WorkerClient`` (one process, restarted when it dies; one typed
+request at a time, off the event loop) and ``WorkerPool`` (the stream workers sessions are pinned to, and the
+snapshot workers that keep slow snapshots off them)."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import io
 import logging
 import multiprocessing as mp
 import threading
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, TypeVar
 
 import anyio
-import numpy as np
 
+from render_service.worker.process import worker_main
+from render_service.worker.protocol import (
+    ForgetAnswer,
+    ForgetRequest,
+    FrameAnswer,
+    FrameRequest,
+    Ready,
+    Request,
+    SnapshotAnswer,
+    SnapshotRequest,
+    WorkerError,
+    WorkerFailure,
+)
 from stereotax_proto.errors import StereotaxError
 
 log = logging.getLogger(__name__)
+A = TypeVar("A", SnapshotAnswer, FrameAnswer, ForgetAnswer)
+START_TIMEOUT_S = 60
 
 
 class WorkerUnavailable(StereotaxError, RuntimeError):
@@ -26,92 +41,26 @@ class WorkerUnavailable(StereotaxError, RuntimeError):
     status = 503
 
 
-def _png(img: np.ndarray) -> bytes:
-    from PIL import Image
+@dataclass(frozen=True)
+class WorkerSpec:
+    """What every worker process is started with."""
 
-    buf = io.BytesIO()
-    Image.fromarray(img, "RGB").save(buf, format="PNG", compress_level=3)
-    return buf.getvalue()
-
-
-def worker_main(conn: Connection, case_url: str, token: str, device_index: int | None, max_texture_bytes: int,
-                fetch_timeout_s: float = 60.0) -> None:  # fmt: skip
-    """The worker process: create the context, say which renderer it got, then serve requests until None."""
-    from render_service.gpu.context import create_context
-    from render_service.gpu.mpr import MprRenderer
-    from render_service.gpu.raycast import RayCaster
-    from render_service.gpu.volumes import TextureCache
-    from render_service.worker.casedata import CaseData
-    from render_service.worker.frames import SessionFrames
-
-    ctx, renderer = create_context(device_index)
-    conn.send({"ready": renderer.public()})
-    textures = TextureCache(ctx, max_texture_bytes)  # shared: a volume level is uploaded once for both views
-    mpr, caster = MprRenderer(ctx, textures), RayCaster(ctx, textures)
-    cases = CaseData(case_url, token, max_texture_bytes, fetch_timeout_s)
-    frames = SessionFrames(cases, caster, mpr)
-    while True:
-        try:
-            request = conn.recv()
-        except EOFError:
-            return
-        if request is None:
-            return
-        try:
-            kind = request.get("kind")
-            if kind == "session_frame":
-                conn.send(frames.render(request))
-            elif kind == "forget":
-                conn.send(frames.forget(request["shm"]))
-            else:
-                conn.send(_serve(request, cases, mpr, caster))
-        except StereotaxError as exc:
-            conn.send({"error": exc.body(), "status": exc.status})
-        except Exception as exc:  # the request fails, the worker stays up
-            log.exception("render request failed")
-            conn.send(
-                {"error": {"detail": {"code": "render_failed", "message": f"rendering failed: {exc}"}}, "status": 500}
-            )
-
-
-def _serve(request: dict[str, Any], cases: Any, mpr: Any, caster: Any) -> dict[str, Any]:
-    """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
-    from render_service.model.camera import OrbitCamera
-    from render_service.model.raymodel import MAX_CONTACTS, Planes, style_3d
-    from render_service.model.scene import shafts
-
-    case = cases.case(request["case_id"])
-    lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view
-    centre = (lo + hi) / 2
-    width, height = request["width"], request["height"]
-    mm_per_pixel = max(float((hi - lo).max()), 1e-3) / max(width, height)
-    layers = cases.layers(case, mm_per_pixel, request.get("ct_preset"), request.get("mr_preset"))
-    contacts = cases.contacts(case, MAX_CONTACTS, request.get("time_s"), request.get("feature") or "hg_power")
-    cursor = request["cursor"] if request["cursor"] is not None else centre
-    if request["view"] != "3d":
-        img, plane = mpr.render(layers, request["view"], cursor, width, height, request["convention"],
-                                normal=request.get("normal"), contacts=contacts, slab_mm=request.get("slab_mm", 2.0),
-                                crosshair=request.get("crosshair", False))  # fmt: skip
-        return {"png": _png(img), "frame": plane.public() | {"cursor_mm": [float(c) for c in cursor]}}
-    for layer in layers:
-        style_3d(layer)
-    radius = float(np.linalg.norm(hi - lo)) / 2
-    target = (float(centre[0]), float(centre[1]), float(centre[2]))
-    camera = OrbitCamera.framing(target, radius, request["azimuth"], request["elevation"])
-    planes = Planes(tuple(float(c) for c in cursor)) if request.get("planes") else None  # type: ignore[arg-type]
-    frame = caster.frame(layers, camera, width, height, request["mode"], contacts=contacts, shafts=shafts(contacts),
-                         crop=request.get("crop"), planes=planes)  # fmt: skip
-    return {"png": _png(frame.pixels), "frame": {"view": "3d", "target_mm": list(target), "eyes": [e.public() for e in frame.eyes],
-                                                 "render_ms": frame.render_ms}}  # fmt: skip
+    case_url: str
+    token: str
+    device_index: int | None
+    max_texture_bytes: int
+    timeout_s: float
+    fetch_timeout_s: float = 60.0
 
 
 class WorkerClient:
-    """One render worker process, restarted when it dies; requests are serialised and run off the event loop."""
+    """One render worker process, restarted when it dies; requests are serialised and run off the event loop.
+    ``niceness`` > 0 lowers the process's CPU priority (snapshot workers)."""
 
-    def __init__(self, case_url: str, token: str, device_index: int | None, max_texture_bytes: int, timeout_s: float,
-                 fetch_timeout_s: float = 60.0) -> None:  # fmt: skip
-        self._args = (case_url, token, device_index, max_texture_bytes, min(fetch_timeout_s, timeout_s / 2))
-        self._timeout = timeout_s
+    def __init__(self, spec: WorkerSpec, niceness: int = 0, role: str = "stream") -> None:
+        fetch = min(spec.fetch_timeout_s, spec.timeout_s / 2)
+        self._args = (spec.case_url, spec.token, spec.device_index, spec.max_texture_bytes, fetch, niceness)
+        self._timeout, self.role = spec.timeout_s, role
         self._lock = asyncio.Lock()
         self._thread_lock = threading.Lock()
         self._proc: Any = None
@@ -122,23 +71,23 @@ class WorkerClient:
     def start(self) -> None:
         spawn = mp.get_context("spawn")  # a fresh interpreter: no inherited GL or event-loop state
         parent, child = spawn.Pipe()
-        self._proc = spawn.Process(
-            target=worker_main, args=(child, *self._args), daemon=True, name="stereotax-render-worker"
-        )
+        self._proc = spawn.Process(target=worker_main, args=(child, *self._args), daemon=True,
+                                   name=f"stereotax-{self.role}-worker")  # fmt: skip
         self._proc.start()
         child.close()
         self._conn = parent
         try:
-            if not parent.poll(60):
+            if not parent.poll(START_TIMEOUT_S):
                 raise TimeoutError
             hello = parent.recv()
         except (EOFError, OSError, TimeoutError) as exc:
             self.stop()
             raise WorkerUnavailable(
-                "worker_start", "the render worker did not start (no GL context within 60 s)"
+                "worker_start", f"the render worker did not start (no GL context within {START_TIMEOUT_S} s)"
             ) from exc
-        self.renderer = hello["ready"]
-        log.info("render worker %d ready on %s", self._proc.pid, self.renderer["renderer"])
+        assert isinstance(hello, Ready)
+        self.renderer = hello.renderer
+        log.info("%s worker %d ready on %s", self.role, self._proc.pid, self.renderer["renderer"])
 
     @property
     def pid(self) -> int | None:
@@ -171,7 +120,7 @@ class WorkerClient:
             self.restarts += 1
             self.start()
 
-    def _call_blocking(self, request: dict[str, Any]) -> dict[str, Any]:
+    def _call_blocking(self, request: Request) -> object:
         with self._thread_lock:
             self._ensure_running()
             assert self._conn is not None
@@ -179,35 +128,51 @@ class WorkerClient:
                 self._conn.send(request)
                 if not self._conn.poll(self._timeout):
                     raise TimeoutError
-                answer: dict[str, Any] = self._conn.recv()
-                return answer
+                return self._conn.recv()
             except (EOFError, BrokenPipeError, OSError, TimeoutError) as exc:
                 self.stop()
                 raise WorkerUnavailable(
                     "worker_failed", "the render worker stopped answering; it is restarted for the next request"
                 ) from exc
 
-    async def call(self, request: dict[str, Any]) -> dict[str, Any]:
+    async def call(self, request: Request, expect: type[A]) -> A:
+        """The worker's answer of the expected type; a WorkerFailure is raised as WorkerError."""
         async with self._lock:
-            return await anyio.to_thread.run_sync(self._call_blocking, request)
+            answer = await anyio.to_thread.run_sync(self._call_blocking, request)
+        if isinstance(answer, WorkerFailure):
+            raise WorkerError(answer)
+        if not isinstance(answer, expect):
+            raise WorkerError(WorkerFailure("bad_answer", f"expected {expect.__name__}, got {type(answer).__name__}"))
+        return answer
+
+    def public(self, sessions: int | None = None) -> dict[str, Any]:
+        body: dict[str, Any] = {"pid": self.pid, "alive": self.alive(), "restarts": self.restarts}
+        return body | ({"sessions": sessions} if sessions is not None else {})
 
 
 class WorkerPool:
-    """Several render worker processes (``STEREOTAX_WORKERS``), each with its own GL context. A session is pinned
-    to the least loaded worker; when its worker dies the session moves to another one at once (the dead worker
-    is restarted when it is next asked for a frame), so its client sees a short gap and keeps its connection."""
+    """Stream workers (``STEREOTAX_WORKERS``), each with its own GL context: a session is pinned to the least
+    loaded one, and when its worker dies it moves to another at once (the dead one is restarted when next asked),
+    so its client sees a short gap and keeps its connection. Snapshots run on their own lower-priority workers
+    (``STEREOTAX_SNAPSHOT_WORKERS``; 0: on the stream workers, taking turns), so a slow 3D snapshot never holds a
+    stream worker."""
 
-    def __init__(self, count: int, *args: Any) -> None:
-        self.workers = [WorkerClient(*args) for _ in range(count)]
+    def __init__(self, count: int, spec: WorkerSpec, snapshot_workers: int = 0, snapshot_niceness: int = 10) -> None:
+        self.workers = [WorkerClient(spec) for _ in range(count)]
+        self.snapshot_workers = [WorkerClient(spec, snapshot_niceness, "snapshot") for _ in range(snapshot_workers)]
         self.assigned: dict[str, int] = {}
         self._next = 0
 
+    @property
+    def everyone(self) -> list[WorkerClient]:
+        return self.workers + self.snapshot_workers
+
     def start(self) -> None:
-        for worker in self.workers:
+        for worker in self.everyone:
             worker.start()
 
     def stop(self) -> None:
-        for worker in self.workers:
+        for worker in self.everyone:
             worker.stop()
 
     @property
@@ -216,7 +181,7 @@ class WorkerPool:
 
     @property
     def restarts(self) -> int:
-        return sum(w.restarts for w in self.workers)
+        return sum(w.restarts for w in self.everyone)
 
     @property
     def pid(self) -> int | None:
@@ -227,8 +192,7 @@ class WorkerPool:
 
     def public(self) -> list[dict[str, Any]]:
         loads = self._loads()
-        return [{"pid": w.pid, "alive": w.alive(), "restarts": w.restarts, "sessions": loads[i]}
-                for i, w in enumerate(self.workers)]  # fmt: skip
+        return [w.public(loads[i]) for i, w in enumerate(self.workers)]
 
     def _loads(self) -> list[int]:
         loads = [0] * len(self.workers)
@@ -242,19 +206,22 @@ class WorkerPool:
         alive = [i for i in candidates if self.workers[i].alive()] or candidates
         return min(alive, key=lambda i: loads[i])
 
-    async def call(self, request: dict[str, Any], session_id: str | None = None) -> dict[str, Any]:
-        """Run a request on the session's worker (snapshots: the workers take turns)."""
-        if session_id is None:
-            index = self._next % len(self.workers)
-            self._next += 1
-        else:
-            if session_id not in self.assigned:
-                self.assigned[session_id] = self._least_loaded()
-            index = self.assigned[session_id]
+    async def snapshot(self, request: SnapshotRequest) -> SnapshotAnswer:
+        """A snapshot on the snapshot workers (or the stream workers when there are none), taking turns."""
+        chosen = self.snapshot_workers or self.workers
+        worker = chosen[self._next % len(chosen)]
+        self._next += 1
+        return await worker.call(request, SnapshotAnswer)
+
+    async def frame(self, request: FrameRequest, session_id: str) -> FrameAnswer:
+        """A session frame on the session's stream worker; a dead worker moves the session to another."""
+        if session_id not in self.assigned:
+            self.assigned[session_id] = self._least_loaded()
+        index = self.assigned[session_id]
         try:
-            return await self.workers[index].call(request)
+            return await self.workers[index].call(request, FrameAnswer)
         except WorkerUnavailable:
-            if session_id is not None and len(self.workers) > 1:
+            if len(self.workers) > 1:
                 self.assigned[session_id] = self._least_loaded(exclude=index)
             raise
 
@@ -262,17 +229,17 @@ class WorkerPool:
         self.assigned.pop(session_id, None)
 
     async def forget(self, shm_name: str, session_id: str) -> None:
-        """Tell the live workers to unmap a closed session's frame buffer."""
+        """Tell the live stream workers to unmap a closed session's frame buffer."""
         for worker in self.workers:
             if worker.alive():
-                with contextlib.suppress(WorkerUnavailable):
-                    await worker.call({"kind": "forget", "shm": shm_name})
+                with contextlib.suppress(WorkerUnavailable, WorkerError):
+                    await worker.call(ForgetRequest(shm_name), ForgetAnswer)
         self.assigned.pop(session_id, None)  # a frame in flight may have re-assigned it meanwhile
 
     def revive(self) -> int:
         """Restart dead workers (blocking: call it from a thread); how many were restarted."""
         restarted = 0
-        for worker in self.workers:
+        for worker in self.everyone:
             if not worker.alive():
                 with contextlib.suppress(WorkerUnavailable):
                     worker.restart()

@@ -2,7 +2,8 @@
 
 The pages are served by the render service and call one origin. Behind the deployment's TLS proxy these paths go
 to the case service directly; forwarding them here keeps the pages working without it (development, tests). The
-case service decides access: the caller's bearer token is passed on, never the render service's own."""
+case service decides access: the caller's bearer token is passed on, never the render service's own. The answers are
+forwarded byte for byte; the response models only document them (a returned Response is not re-validated)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from fastapi import APIRouter, Depends, Request, Response
 from render_service.api.deps import principal
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import UpstreamUnavailable
+from stereotax_proto.models.cases import Case, CaseListItem
+from stereotax_proto.models.ieeg import FeatureSeries, Traces
 
 router = APIRouter(prefix="/api/v1/cases", tags=["cases (forwarded)"])
 PASSED_HEADERS = ("content-type", "etag", "cache-control")
@@ -27,21 +30,25 @@ async def _forward(request: Request, path: str) -> Response:
     return Response(r.content, status_code=r.status_code, headers=headers)
 
 
-@router.get("")
+@router.get("", response_model=list[CaseListItem])
 async def list_cases(request: Request, _: Principal = Depends(principal)) -> Response:
     return await _forward(request, "/api/v1/cases")
 
 
-@router.get("/{case_id}")
+@router.get("/{case_id}", response_model=Case)
 async def get_case(case_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
     return await _forward(request, f"/api/v1/cases/{case_id}")
 
 
-@router.get("/{case_id}/ieeg/{ieeg_id}/features")
+@router.get(
+    "/{case_id}/ieeg/{ieeg_id}/features",
+    response_model=FeatureSeries,
+    responses={200: {"content": {"application/x-npy": {}}, "description": "format=json: the series; npy: float16"}},
+)
 async def get_features(case_id: str, ieeg_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
     return await _forward(request, f"/api/v1/cases/{case_id}/ieeg/{ieeg_id}/features")
 
 
-@router.get("/{case_id}/ieeg/{ieeg_id}/signal")
+@router.get("/{case_id}/ieeg/{ieeg_id}/signal", response_model=Traces)
 async def get_signal(case_id: str, ieeg_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
     return await _forward(request, f"/api/v1/cases/{case_id}/ieeg/{ieeg_id}/signal")

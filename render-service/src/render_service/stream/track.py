@@ -1,0 +1,197 @@
+"""The session's video: a track whose every ``recv()`` is the next frame, and the loop that makes it — paced to the
+session's rate, rendered by the session's worker only when the pose, the controls or the playing time changed (or a
+keyframe is due), encoded, and announced by a ``frame`` message.
+
+Latest pose wins: a pose arriving while a frame renders replaces the previous one, the track asks for at most one
+frame at a time, and nothing queues between pose in and packet out."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from multiprocessing import shared_memory
+from typing import Any
+
+import numpy as np
+from aiortc.mediastreams import MediaStreamError, MediaStreamTrack
+
+from render_service.metrics import Metrics
+from render_service.stream.adaptive import AdaptiveResolution
+from render_service.stream.encoder import VIDEO_CLOCK, Encoder
+from render_service.stream.playclock import PlayClock
+from render_service.worker.pool import WorkerPool
+from render_service.worker.protocol import FrameAnswer, FrameRequest
+from stereotax_proto.models.messages import Frame, Pose
+from stereotax_proto.models.sessions import Session
+
+log = logging.getLogger(__name__)
+IDENTITY = [1.0, 0.0, 0.0, 0.0]
+
+
+def now_ms() -> float:
+    return time.time() * 1000.0
+
+
+def same_pose(a: Pose, b: Pose) -> bool:
+    """Equal orientation and position (to 1e-9): rendering it again would give the same frame."""
+    same = all(abs(x - y) < 1e-9 for x, y in zip(a.orientation, b.orientation, strict=True))
+    pa, pb = a.position_mm or (0.0, 0.0, 0.0), b.position_mm or (0.0, 0.0, 0.0)
+    return same and all(abs(x - y) < 1e-9 for x, y in zip(pa, pb, strict=True))
+
+
+class FrameLoop:
+    """Frames of one session: what changed, when the next is due, render, encode, announce."""
+
+    def __init__(self, session: Session, worker: WorkerPool, metrics: Metrics, cfg: Any, clock: PlayClock,
+                 announce: Callable[[Frame], None], save: Callable[[], None]) -> None:  # fmt: skip
+        self.session, self.worker, self.metrics, self.cfg, self.clock = session, worker, metrics, cfg, clock
+        self.announce, self.save = announce, save
+        self.shm = shared_memory.SharedMemory(create=True, size=session.width * session.height * 3)
+        self.encoder: Encoder | None = None  # made for the codec the answer settles on
+        self.adaptive = AdaptiveResolution(target_ms=0.8 * 1000.0 / session.fps)
+        self.pose: Pose | None = None
+        self.pose_received_ms = 0.0
+        self.rendered_pose_seq = -2
+        self.changed = asyncio.Event()
+        self.changed.set()
+        self.force_keyframe = True
+        self.last_keyframe = 0.0
+        self.frame_no = 0
+        self.started = time.monotonic()
+        self.last_frame = 0.0
+        self.last_save = time.monotonic()
+        self.closed = False
+        self._encoding: asyncio.Future[Any] | None = None  # the encode reading the shared memory, if any
+
+    def offer_pose(self, pose: Pose) -> None:
+        """A new pose replaces the previous one; an older one (unordered channel) or a still head renders nothing."""
+        if self.pose is not None and (pose.seq <= self.pose.seq or same_pose(pose, self.pose)):
+            return  # never back in time; a still head (clients send every animation frame) needs no new frame
+        self.pose, self.pose_received_ms = pose, now_ms()
+        self.changed.set()
+
+    def request_keyframe(self) -> None:
+        self.force_keyframe = True
+        self.changed.set()
+
+    async def next_packet(self) -> Any:
+        """Wait until a frame is needed and due, render the latest state, encode, announce, return the packet."""
+        interval = 1.0 / self.session.fps
+        while True:
+            if self.closed:
+                raise MediaStreamError
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), timeout=self.cfg.keyframe_interval_s)
+            if self.closed:
+                raise MediaStreamError
+            if not self.changed.is_set():
+                self.force_keyframe = True  # idle: a periodic keyframe lets late joiners and lossy links recover
+            wait = self.last_frame + interval - time.monotonic()
+            if wait > 0:
+                await asyncio.sleep(wait)  # paced to the session's rate; newer poses keep replacing the older
+            self.changed.clear()
+            if self.session.controls.playing:
+                self.changed.set()  # the time cursor moves: the next frame is needed too
+            try:
+                return await self._frame()
+            except Exception:  # a failed frame is counted; the stream goes on with the next one
+                if self.closed:
+                    raise MediaStreamError from None
+                log.exception("frame of session %s failed", self.session.id)
+                self.metrics.dropped.labels("render_failed").inc()
+                await asyncio.sleep(interval)
+
+    async def _render(self, scale: float) -> tuple[FrameRequest, FrameAnswer]:
+        s = self.session
+        request = FrameRequest(s.case_id, s.client, s.width, s.height, self.clock.now(s.controls), self.pose,
+                               self.shm.name, scale)  # fmt: skip
+        return request, await self.worker.frame(request, s.id)
+
+    async def _frame(self) -> Any:
+        self.last_frame = time.monotonic()
+        pose, received, s = self.pose, self.pose_received_ms, self.session
+        moving = pose is not None and pose.seq != self.rendered_pose_seq
+        scale = self.adaptive.next_scale(moving) if s.controls.quality == "auto" else 1.0
+        if time.monotonic() - self.last_save > self.cfg.session_ttl_s / 4:  # a live session never expires
+            self.last_save = time.monotonic()
+            self.save()
+        asked, ack = time.perf_counter(), s.ack  # the frame shows the controls up to this ack
+        request, answer = await self._render(scale)
+        if self.closed:
+            raise MediaStreamError
+        rendered = now_ms()
+        # The time until the frame is back, waiting for a shared worker included: when the machine is loaded
+        # every session lowers its resolution to keep its frame deadline, not only the one that renders slowly.
+        self.adaptive.record(scale, (time.perf_counter() - asked) * 1000.0)
+        self.metrics.render.observe(answer.render_ms / 1000.0)
+        self.rendered_pose_seq = pose.seq if pose is not None else -1
+        if scale < 1.0:
+            self.changed.set()  # the view may rest now: the next frame refines it to full resolution
+        keyframe, pts, packets, encode_ms = await self._encode()
+        sent = now_ms()
+        if moving and pose is not None:  # the latency of a new pose, not the age of a resting one
+            self.metrics.pose_to_send.observe(max(sent - received, 0.0) / 1000.0)
+        self.metrics.frames.inc()
+        meta = Frame(type="frame", frame=self.frame_no, pose_seq=pose.seq if pose else -1,
+                     pose_t_ms=pose.t_ms if pose else 0.0, orientation=pose.orientation if pose else IDENTITY,
+                     received_ms=received, rendered_ms=rendered, sent_ms=sent, render_ms=answer.render_ms,
+                     encode_ms=encode_ms, width=s.width, height=s.height, scale=scale, keyframe=keyframe,
+                     time_s=request.controls.time_s, views=answer.views, pts=pts, ack=ack)  # fmt: skip
+        self.frame_no += 1
+        self.announce(meta)
+        return packets[0]
+
+    async def _encode(self) -> tuple[bool, int, list[Any], float]:
+        """The frame in shared memory, encoded off the loop: keyframe or not, pts, packets, ms taken."""
+        s = self.session
+        rgb = np.ndarray((s.height, s.width, 3), np.uint8, buffer=self.shm.buf)
+        due = time.monotonic() - self.last_keyframe >= self.cfg.keyframe_interval_s
+        keyframe, self.force_keyframe = self.force_keyframe or due, False
+        if keyframe:
+            self.last_keyframe = time.monotonic()
+        pts = int((time.monotonic() - self.started) * VIDEO_CLOCK)
+        t = time.perf_counter()
+        assert self.encoder is not None  # set when the offer was answered, before the track is asked for frames
+        self._encoding = asyncio.get_running_loop().run_in_executor(None, self.encoder.encode, rgb, pts, keyframe)
+        try:
+            packets = await self._encoding
+        finally:
+            self._encoding = None
+        encode_ms = (time.perf_counter() - t) * 1000.0
+        self.metrics.encode.observe(encode_ms / 1000.0)
+        if not packets:
+            self.metrics.dropped.labels("encoder_buffering").inc()
+            raise RuntimeError("the encoder returned no packet")
+        return keyframe, pts, packets, encode_ms
+
+    def stop(self) -> None:
+        """No more frames: wake the track so it ends."""
+        self.closed = True
+        self.changed.set()
+
+    async def release(self) -> None:
+        """Free the frame buffer once no encode reads it."""
+        if self._encoding is not None:  # the encoder thread may still read the shared memory
+            with contextlib.suppress(Exception):
+                await self._encoding
+        self.shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.shm.unlink()
+
+
+class FrameTrack(MediaStreamTrack):
+    """The session's video track: aiortc packetises each packet without re-encoding."""
+
+    kind = "video"
+
+    def __init__(self, frames: FrameLoop) -> None:
+        super().__init__()
+        self.frames = frames
+
+    async def recv(self) -> Any:  # an av.Packet
+        if self.readyState != "live":
+            raise MediaStreamError
+        return await self.frames.next_packet()

@@ -1,0 +1,116 @@
+"""What crosses the pipe between the main process and a render worker: one frozen type per request kind and per
+answer, and one typed failure. Pixels of session frames never cross it (they go through shared memory)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from stereotax_proto.errors import StereotaxError
+from stereotax_proto.models.messages import FrameView, Pose
+from stereotax_proto.models.sessions import Client, Controls
+
+SnapshotView = Literal["axial", "coronal", "sagittal", "oblique", "3d"]
+
+
+@dataclass(frozen=True)
+class Ready:
+    """The worker's first message: its GL context exists, on this renderer."""
+
+    renderer: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SnapshotRequest:
+    """One PNG of a case: a planar view through the cursor, or the 3D view from an orbit."""
+
+    case_id: str
+    view: SnapshotView
+    width: int
+    height: int
+    cursor: list[float] | None = None  # RAS mm; None: the centre of the case's volumes
+    convention: Literal["radiological", "neurological"] = "radiological"
+    azimuth: float = 0.0
+    elevation: float = 0.0
+    mode: Literal["composite", "mip", "iso"] = "composite"
+    crop: tuple[list[float], list[float]] | None = None
+    normal: list[float] | None = None
+    planes: bool = False
+    crosshair: bool = False
+    slab_mm: float = 2.0
+    time_s: float | None = None
+    feature: str = "hg_power"
+    ct_preset: str | None = None
+    mr_preset: str | None = None
+
+
+@dataclass(frozen=True)
+class SnapshotAnswer:
+    """The PNG and where it lies: a planar view's plane geometry (edge labels, mm per pixel, cursor) or the 3D
+    view's eyes. ``frame`` is the renderers' own description, as JSON."""
+
+    png: bytes
+    frame: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class FrameRequest:
+    """One frame of a session, rendered into its shared memory ``shm``."""
+
+    case_id: str
+    client: Client
+    width: int
+    height: int
+    controls: Controls
+    pose: Pose | None
+    shm: str
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class FrameAnswer:
+    """The frame is in shared memory: how long it took and where each view lies in it."""
+
+    render_ms: float
+    views: list[FrameView]
+    ess: bool = False
+
+
+@dataclass(frozen=True)
+class ForgetRequest:
+    """A session closed: unmap its frame buffer."""
+
+    shm: str
+
+
+@dataclass(frozen=True)
+class ForgetAnswer:
+    forgotten: bool
+
+
+@dataclass(frozen=True)
+class WorkerFailure:
+    """A request the worker could not serve (the worker stays up): a machine code, a message, an HTTP status."""
+
+    code: str
+    message: str
+    status: int = 500
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, exc: Exception) -> WorkerFailure:
+        if isinstance(exc, StereotaxError):
+            return cls(exc.code, exc.message, exc.status, dict(exc.extra))
+        return cls("render_failed", f"rendering failed: {exc}", 500)
+
+
+class WorkerError(StereotaxError):
+    """A WorkerFailure raised in the main process: the web layer answers it with its own status and body."""
+
+    def __init__(self, failure: WorkerFailure) -> None:
+        super().__init__(failure.code, failure.message, **failure.extra)
+        self.status = failure.status  # type: ignore[misc]  # per instance: the worker said which
+
+
+Request = SnapshotRequest | FrameRequest | ForgetRequest
+Answer = SnapshotAnswer | FrameAnswer | ForgetAnswer | WorkerFailure

@@ -1,0 +1,50 @@
+"""One snapshot, rendered inside a worker process: the case's layers at the level the output needs, then MPR or
+ray casting, encoded as PNG."""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+import numpy as np
+
+from render_service.worker.protocol import SnapshotAnswer, SnapshotRequest
+
+
+def png(img: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(img, "RGB").save(buf, format="PNG", compress_level=3)
+    return buf.getvalue()
+
+
+def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> SnapshotAnswer:
+    """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
+    from render_service.model.camera import OrbitCamera
+    from render_service.model.raymodel import MAX_CONTACTS, Planes, style_3d
+    from render_service.model.scene import shafts
+
+    case = cases.case(request.case_id)
+    lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view
+    centre = (lo + hi) / 2
+    width, height = request.width, request.height
+    mm_per_pixel = max(float((hi - lo).max()), 1e-3) / max(width, height)
+    layers = cases.layers(case, mm_per_pixel, request.ct_preset, request.mr_preset)
+    contacts = cases.contacts(case, MAX_CONTACTS, request.time_s, request.feature or "hg_power")
+    cursor = request.cursor if request.cursor is not None else centre
+    if request.view != "3d":
+        img, plane = mpr.render(layers, request.view, cursor, width, height, request.convention,
+                                normal=request.normal, contacts=contacts, slab_mm=request.slab_mm,
+                                crosshair=request.crosshair)  # fmt: skip
+        return SnapshotAnswer(png(img), plane.public() | {"cursor_mm": [float(c) for c in cursor]})
+    for layer in layers:
+        style_3d(layer)
+    radius = float(np.linalg.norm(hi - lo)) / 2
+    target = (float(centre[0]), float(centre[1]), float(centre[2]))
+    camera = OrbitCamera.framing(target, radius, request.azimuth, request.elevation)
+    planes = Planes(tuple(float(c) for c in cursor)) if request.planes else None  # type: ignore[arg-type]
+    frame = caster.frame(layers, camera, width, height, request.mode, contacts=contacts, shafts=shafts(contacts),
+                         crop=request.crop, planes=planes)  # fmt: skip
+    return SnapshotAnswer(png(frame.pixels), {"view": "3d", "target_mm": list(target),
+                                              "eyes": [e.public() for e in frame.eyes], "render_ms": frame.render_ms})  # fmt: skip
