@@ -15,8 +15,9 @@ For each level, interleaved over the repeats:
       the exact files with ``FileResponse`` (no authentication or record lookup, so a lower bound on the real case
       service's cost), then ``np.load`` and conversion to float64;
   and, for scale, the GET + ``np.load`` of the level's voxels themselves, which a first frame needs anyway.
-Import-time cost in the case service: its current ``precompute.bricks`` (16³, level 0, no halo) and
-``value_ranges`` on every level plus the two ``np.save`` per level (what it would pay to serve (b)).
+Import-time cost in the case service: ``precompute.bricks`` (the same ranges) on every level plus the two
+``np.save`` per level (what it pays to serve (b)). The committed results also hold the cost of the 16³ level-0
+bricks without a halo that the case service computed before this decision ("bricks16"), measured then.
 
 Medians and spread (min–max, and IQR) over the repeats; numbers, never pass/fail. Results:
 ``bench/results/bricks-cpu.json``.
@@ -152,7 +153,7 @@ def main() -> None:
     samples: dict[tuple[str, int, str], list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        import_ms: dict[str, dict[str, list[float]]] = {n: {"bricks16": [], "ranges_all_levels": []} for n in levels}
+        import_ms: dict[str, dict[str, list[float]]] = {n: {"ranges_all_levels": []} for n in levels}
         for name, lvs in levels.items():
             for n, data in enumerate(lvs):
                 np.save(root / f"{name}_l{n}.npy", data)
@@ -172,7 +173,6 @@ def main() -> None:
                                          ("fetch_level", lambda s=f"{name}_l{n}": np.load(io.BytesIO(
                                              http.get(f"/files/{s}.npy").content)))):  # fmt: skip
                             samples.setdefault((name, n, what), []).append(timed(fn))
-                    import_ms[name]["bricks16"].append(timed(lambda: precompute.bricks(lvs[0])))  # noqa: B023
                     import_ms[name]["ranges_all_levels"].append(timed(lambda: store_all(lvs, root, name)))  # noqa: B023
         finally:
             http.close()

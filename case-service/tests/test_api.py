@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import redis
@@ -11,6 +13,7 @@ from niftigen import COLIN27, make, pattern, to_bytes
 
 from case_service.settings import Settings
 from conftest import ADMIN
+from stereotax_proto.bricks import value_ranges
 
 AFFINE = np.diag([1.0, 1.0, 1.0, 1.0])
 
@@ -129,7 +132,7 @@ def test_deleting_a_case_removes_it_from_restricted_tokens(client: TestClient, c
 
 
 def test_render_data_manifest_levels_and_bricks(client: TestClient, case_id: str) -> None:
-    """Colin27: the manifest lists every level with its affine; bricks bound every voxel of their block."""
+    """Colin27: the manifest lists every level with its affine and bricks; the bricks are the shared definition's."""
     rec = imported(client, case_id, COLIN27)
     r = client.get(rec["data_url"])
     assert r.status_code == 200
@@ -146,17 +149,24 @@ def test_render_data_manifest_levels_and_bricks(client: TestClient, case_id: str
     assert np.max(np.abs(level1 - np.rint(expected))) == 0
     a0, a1 = np.array(manifest["levels"][0]["affine"]), np.array(manifest["levels"][1]["affine"])
     np.testing.assert_allclose(a1 @ [10, 20, 30, 1], a0 @ [20.5, 40.5, 60.5, 1])
-    bmin, bmax = npy(client, manifest["bricks"]["min_url"]), npy(client, manifest["bricks"]["max_url"])
-    assert bmin.shape == (12, 14, 12)
-    for bi, bj, bk in [(0, 0, 0), (5, 7, 6), (11, 13, 11)]:
-        block = level0[bi * 16 : bi * 16 + 16, bj * 16 : bj * 16 + 16, bk * 16 : bk * 16 + 16]
-        assert bmin[bi, bj, bk] == block.min()
-        assert bmax[bi, bj, bk] == block.max()
+    assert "bricks" not in manifest and "bricks" not in rec, "bricks are per level now"
+    for lv, public in zip(manifest["levels"], rec["levels"], strict=True):
+        grid = [-(-n // 8) for n in lv["shape"]]
+        assert lv["bricks"]["min_url"] == f"{lv['url']}/bricks/min" and lv["bricks"]["max_url"].endswith("/max")
+        assert {k: lv["bricks"][k] for k in ("size", "halo", "shape")} == {"size": 8, "halo": 1, "shape": grid}
+        assert public["bricks"] == {"size": 8, "halo": 1, "shape": grid}
+        bmin, bmax = npy(client, lv["bricks"]["min_url"]), npy(client, lv["bricks"]["max_url"])
+        assert bmin.dtype == bmax.dtype == np.uint8 and bmin.flags.f_contiguous
+        lo, hi = value_ranges(npy(client, lv["url"]))
+        np.testing.assert_array_equal(bmin, lo)
+        np.testing.assert_array_equal(bmax, hi)
+    assert manifest["levels"][0]["bricks"]["shape"] == [23, 28, 23]
 
 
 def test_data_and_nifti_are_cacheable(client: TestClient, case_id: str) -> None:
     rec = imported(client, case_id, to_bytes(make(pattern((8, 8, 8)), AFFINE)))
-    for url in (rec["data_url"], rec["nifti_url"], f"{rec['data_url']}/levels/0", f"{rec['data_url']}/bricks/max"):
+    bricks = f"{rec['data_url']}/levels/0/bricks"
+    for url in (rec["data_url"], rec["nifti_url"], f"{rec['data_url']}/levels/0", f"{bricks}/min", f"{bricks}/max"):
         first = client.get(url)
         etag = first.headers["etag"]
         assert "immutable" in first.headers["cache-control"]
@@ -164,7 +174,30 @@ def test_data_and_nifti_are_cacheable(client: TestClient, case_id: str) -> None:
         assert again.status_code == 304, url
         assert again.content == b""
     assert client.get(f"{rec['data_url']}/levels/9").status_code == 404
-    assert client.get(f"{rec['data_url']}/bricks/avg").status_code == 400
+    assert client.get(f"{bricks}/avg").status_code == 400
+    assert client.get(f"{rec['data_url']}/levels/9/bricks/min").status_code == 404
+    assert client.get(f"{rec['data_url']}/bricks/min").status_code == 404, "the old level-0 route is gone"
+
+
+def test_records_from_before_bricks_per_level_still_load_and_serve(
+    client: TestClient, case_id: str, settings: Settings, redis_url: str
+) -> None:
+    """An old record (a top-level 16³ ``bricks``, none per level) loads; its levels come without bricks."""
+    rec = imported(client, case_id, to_bytes(make(pattern((8, 8, 8)), AFFINE)))
+    r = redis.Redis.from_url(redis_url)
+    key = f"{settings.key_prefix}:case:{case_id}:volumes"
+    old = json.loads(r.hget(key, rec["id"]))  # type: ignore[arg-type]
+    old["bricks"] = {"size": 16, "shape": [1, 1, 1]}
+    for lv in old["levels"]:
+        del lv["bricks"]
+    r.hset(key, rec["id"], json.dumps(old))
+    again = client.get(f"/api/v1/cases/{case_id}/volumes/{rec['id']}").json()
+    assert "bricks" not in again and all("bricks" not in lv for lv in again["levels"])
+    manifest = client.get(rec["data_url"]).json()
+    assert "bricks" not in manifest and all("bricks" not in lv for lv in manifest["levels"])
+    assert npy(client, manifest["levels"][0]["url"]).shape == (8, 8, 8)
+    missing = client.get(f"{rec['data_url']}/levels/0/bricks/min")
+    assert missing.status_code == 404 and missing.json()["detail"]["code"] == "bricks_not_found"
 
 
 def test_healthz(client: TestClient) -> None:

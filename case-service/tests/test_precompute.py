@@ -61,14 +61,31 @@ def test_pyramid_ignores_nan() -> None:
     assert np.isnan(level1[1, 1, 1])
 
 
-def test_bricks_bound_their_blocks() -> None:
+def _touched(b: int, n: int) -> np.ndarray:
+    """Voxels along one axis that a trilinear sample anywhere in brick ``b`` reads (clamped to the edge, as a texture
+    does): the brick spans voxel centres 8b … 8b + 7, so samples from 8b − 0.5 to 8b + 7.5 (the volume's edge at most)."""
+    positions = np.linspace(8 * b - 0.5, min(8 * b + 7.5, n - 0.5), 161)
+    below = np.floor(positions).astype(int)
+    return np.unique(np.clip(np.concatenate([below, below + 1]), 0, n - 1))
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.float32])
+def test_bricks_cover_every_voxel_a_sample_in_them_touches(dtype: type) -> None:
     rng = np.random.default_rng(3)
-    data = np.asfortranarray(rng.integers(-1000, 3000, size=(40, 33, 17)).astype(np.int16))
-    lo, hi = precompute.bricks(data, 16)
-    assert lo.shape == (3, 3, 2)
-    for i in range(3):
-        for j in range(3):
-            for k in range(2):
-                block = data[i * 16 : (i + 1) * 16, j * 16 : (j + 1) * 16, k * 16 : (k + 1) * 16]
-                assert lo[i, j, k] == block.min()
-                assert hi[i, j, k] == block.max()
+    data = np.asfortranarray(rng.integers(-1000, 3000, size=(40, 33, 17)).astype(dtype))
+    if dtype == np.float32:
+        data[3:20, 5:9, 2:6] = np.nan
+        data[:, 24:, 8:] = np.nan  # bricks whose every touched voxel is NaN
+    lo, hi = precompute.bricks(data)
+    assert lo.shape == hi.shape == (5, 5, 3)
+    assert lo.dtype == hi.dtype == data.dtype, "stored in the level's own dtype"
+    assert lo.flags.f_contiguous and hi.flags.f_contiguous
+    for i, j, k in np.ndindex(lo.shape):
+        touched = data[np.ix_(_touched(i, 40), _touched(j, 33), _touched(k, 17))]
+        values = touched[~np.isnan(touched)] if dtype == np.float32 else touched.ravel()
+        if values.size == 0:
+            assert np.isnan(lo[i, j, k]) and np.isnan(hi[i, j, k]), (i, j, k)
+        else:
+            assert (lo[i, j, k], hi[i, j, k]) == (values.min(), values.max()), (i, j, k)
+    if dtype == np.float32:
+        assert np.isnan(lo[4, 4, 2]), "the all-NaN corner"

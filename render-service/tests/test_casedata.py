@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import io
 from typing import Any
 
+import httpx
+import numpy as np
+import pytest
+
 from render_service.worker.casedata import CachedVolume, CaseData
+from stereotax_proto.bricks import stored_ranges, value_ranges
 from stereotax_proto.models.cases import Case
 from stereotax_proto.models.volumes import Manifest, Volume
 
@@ -23,7 +29,6 @@ def manifest() -> Manifest:
         "format": "stereotax-volume/1", "volume_id": "v", "modality": "MR", "dtype": "int16", "encoding": "npy",
         "scale": {"slope": 1.0, "inter": 0.0}, "nan_means_empty": False, "stats": STATS,
         "levels": [level(i, url=f"{base}/levels/{i}", bytes=1) for i in range(5)],  # 1, 2, 4, 8, 16 mm
-        "bricks": {"size": 16, "shape": [16, 16, 16], "level": 0, "values": "raw", "min_url": "a", "max_url": "b"},
     })  # fmt: skip
 
 
@@ -35,7 +40,7 @@ def volume(vid: str, modality: str, created_at: float) -> dict[str, Any]:
         "checks": [], "deidentification": {"dropped": []},
         "source": {"format": "NIfTI-1", "compressed": False, "big_endian": False, "axcodes": "RAS", "frames": 1,
                    "frame": 0, "bids_name": None},
-        "bricks": {"size": 16, "shape": [1, 1, 1]}, "format": "stereotax-volume/1", "created_at": created_at,
+        "format": "stereotax-volume/1", "created_at": created_at,
         "created_by": "t", "levels": [level(0)], "nifti_url": f"/v/{vid}/nifti", "data_url": f"/v/{vid}/data",
     }  # fmt: skip
 
@@ -71,10 +76,60 @@ def test_layer_order_and_looks_from_the_case_model() -> None:
     assert [v.id for v in CaseData.ordered(case)] == ["mr1", "mr2", "ct"], "MR first (older first), then CT"
     layers = CaseData.layer_list(case)
     assert layers == CaseData.layer_list(case_json()), "the session route passes the parsed JSON"
-    assert [(la["volume_id"], la["colormap"], la["opacity"]) for la in layers] == [
+    assert [(la.volume_id, la.colormap, la.opacity) for la in layers] == [
         ("mr1", "grey", 1.0), ("mr2", "hot", 0.7), ("ct", "hot", 0.7)
     ]  # fmt: skip
-    assert layers[0]["window"] == [50.0, 96.0] and layers[0]["label"] == "MR", "label falls back to the modality"
-    assert layers[2]["window"] == [1750.0, 2500.0] and "ct-bone" in layers[2]["presets"]
+    assert layers[0].window == [50.0, 96.0] and layers[0].label == "MR", "label falls back to the modality"
+    assert layers[2].window == [1750.0, 2500.0] and "ct-bone" in layers[2].presets
     lo, hi = CaseData.extent(case)
     assert list(lo) == [-0.5] * 3 and list(hi) == [3.5] * 3, "voxel edges of a 4³ grid at 1 mm"
+
+
+def npy_bytes(array: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    np.save(out, np.asfortranarray(array))
+    return out.getvalue()
+
+
+def served(with_bricks: bool) -> tuple[CaseData, Case, np.ndarray, list[str]]:
+    """A case service of one MR volume (20×17×9 int16), its level with or without bricks in the manifest; and the
+    list of paths asked for."""
+    data = np.random.default_rng(5).integers(-50, 900, size=(20, 17, 9)).astype(np.int16)
+    base = "/api/v1/cases/c/volumes/v/data"
+    bricks = {"size": 8, "halo": 1, "shape": [3, 3, 2], "min_url": f"{base}/levels/0/bricks/min",
+              "max_url": f"{base}/levels/0/bricks/max"}  # fmt: skip
+    lv = level(0, url=f"{base}/levels/0", bytes=data.nbytes) | {"shape": [20, 17, 9]}
+    body = manifest().model_dump(mode="json") | {"levels": [lv | ({"bricks": bricks} if with_bricks else {})]}
+    lo, hi = stored_ranges(data)
+    files = {f"{base}": Manifest.model_validate(body).model_dump_json().encode(), f"{base}/levels/0": npy_bytes(data),
+             f"{base}/levels/0/bricks/min": npy_bytes(lo), f"{base}/levels/0/bricks/max": npy_bytes(hi)}  # fmt: skip
+    asked: list[str] = []
+
+    def answer(request: httpx.Request) -> httpx.Response:
+        asked.append(request.url.path)
+        return httpx.Response(200, content=files[request.url.path])
+
+    cases = CaseData("http://case", "t", 1 << 30)
+    cases.http = httpx.Client(base_url="http://case", transport=httpx.MockTransport(answer))
+    record = volume("v", "MR", 0.0) | {"shape": [20, 17, 9], "data_url": base}
+    case = Case.model_validate(case_json() | {"volumes": [record]})
+    return cases, case, data, asked
+
+
+@pytest.mark.parametrize("with_bricks", [True, False])
+def test_brick_ranges_arrive_with_their_level(with_bricks: bool) -> None:
+    cases, case, data, asked = served(with_bricks)
+    (layer,) = cases.layers(case)
+    np.testing.assert_array_equal(layer.data, data)
+    if not with_bricks:
+        assert layer.brick_ranges is None, "an old record: the ray caster computes them"
+        return
+    assert layer.brick_ranges is not None
+    for got, want in zip(layer.brick_ranges, value_ranges(layer.data), strict=True):
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, want)
+    cases.layers(case)
+    assert sorted(asked) == sorted(
+        ["/api/v1/cases/c/volumes/v/data", "/api/v1/cases/c/volumes/v/data/levels/0",
+         "/api/v1/cases/c/volumes/v/data/levels/0/bricks/min", "/api/v1/cases/c/volumes/v/data/levels/0/bricks/max"]
+    ), "fetched once: the ranges are cached with their level"  # fmt: skip

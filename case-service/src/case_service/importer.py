@@ -71,12 +71,15 @@ def import_nifti(
     modality = check_modality(request.modality, report)
     v = _decode(raw, image, request, settings, report)
     data, affine, slope, inter = v.data, v.affine, v.slope, v.inter
-    # The three passes read the same array and release the GIL in numpy: run them side by side.
+    # The passes read the same arrays and release the GIL in numpy: statistics, pyramid and level-0 bricks side by
+    # side, then the (8× and more smaller) pyramid levels' bricks as soon as the pyramid is there.
     with ThreadPoolExecutor(max_workers=3, thread_name_prefix="precompute") as pool:
         stats_job = pool.submit(precompute.statistics, data, slope, inter)
         levels_job = pool.submit(precompute.pyramid, data, affine)
-        bricks_job = pool.submit(precompute.bricks, data)
-        stats, levels, (bmin, bmax) = stats_job.result(), levels_job.result(), bricks_job.result()
+        brick_jobs = [pool.submit(precompute.bricks, data)]
+        levels = levels_job.result()
+        brick_jobs += [pool.submit(precompute.bricks, lv.data) for lv in levels]
+        stats, level_bricks = stats_job.result(), [job.result() for job in brick_jobs]
     if stats["count"] == 0:
         report.refuse("no_data", "every voxel is NaN or Inf: the volume holds no image")
     if not all(np.isfinite(stats[k]) for k in ("min", "max", "mean", "std")):
@@ -89,8 +92,9 @@ def import_nifti(
     np.save(staged / "level0.npy", data)
     for n, level in enumerate(levels, start=1):
         np.save(staged / f"level{n}.npy", level.data)
-    np.save(staged / "bricks_min.npy", bmin)
-    np.save(staged / "bricks_max.npy", bmax)
+    for n, (bmin, bmax) in enumerate(level_bricks):
+        np.save(staged / f"level{n}_bricks_min.npy", bmin)
+        np.save(staged / f"level{n}_bricks_max.npy", bmax)
     window = (stats["percentiles"]["1"], stats["percentiles"]["99"])
     header = writer.stored_header(data.shape, data.dtype, affine, v.geo.code, slope, inter, window)
     (staged / "nifti_header.bin").write_bytes(header)
@@ -116,8 +120,7 @@ def import_nifti(
         "checks": report.public_checks,
         "deidentification": {"dropped": report.dropped},
         "source": _source(v, bids_name),
-        "levels": _levels(data, affine, levels),
-        "bricks": {"size": precompute.BRICK, "shape": list(bmin.shape)},
+        "levels": _levels(data, affine, levels, [bmin.shape for bmin, _ in level_bricks]),
         "format": FORMAT,
         "header_bytes": len(header),
         "created_at": time.time(),
@@ -140,8 +143,8 @@ def _source(v: _Decoded, bids_name: str | None) -> dict[str, Any]:
     }
 
 
-def _levels(data: Any, affine: Any, levels: list[precompute.Level]) -> list[StoredLevel]:
-    """Level 0 (the stored volume) and the coarser levels of the pyramid, with their files."""
+def _levels(data: Any, affine: Any, levels: list[precompute.Level], grids: list[Any]) -> list[StoredLevel]:
+    """Level 0 (the stored volume) and the coarser levels of the pyramid, with their files and brick grids."""
     level_list = [
         {
             "level": 0,
@@ -162,6 +165,8 @@ def _levels(data: Any, affine: Any, levels: list[precompute.Level]) -> list[Stor
         }
         for n, lv in enumerate(levels, start=1)
     ]
+    for lv, grid in zip(level_list, grids, strict=True):
+        lv["bricks"] = {"size": precompute.BRICK, "halo": precompute.HALO, "shape": list(grid)}
     return [StoredLevel.model_validate(lv) for lv in level_list]
 
 

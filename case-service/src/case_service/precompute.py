@@ -9,8 +9,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from stereotax_proto.bricks import BRICK as BRICK  # re-exported: the record names it as its bricks' size
+from stereotax_proto.bricks import stored_ranges
+
 PERCENTILES = (0.5, 1.0, 2.0, 5.0, 25.0, 50.0, 75.0, 95.0, 98.0, 99.0, 99.5)
-BRICK = 16
+HALO = 1  # a brick's range reaches one voxel beyond each face (stereotax_proto.bricks)
 MIN_LEVEL_VOXELS = 48**3  # stop the pyramid when a level is this small
 SAMPLE_LIMIT = 1 << 23  # float/int32 percentiles from at most this many evenly spaced voxels
 CHUNK = 1 << 22
@@ -218,12 +221,8 @@ def _nan_block_mean(slab: Array, factors: tuple[int, int, int]) -> Array:
         return mean
 
 
-def bricks(data: Array, size: int = BRICK) -> tuple[Array, Array]:
-    """Raw (unscaled) min and max of each size³ brick of level 0, for empty-space skipping."""
-    idx = [np.arange(0, n, size) for n in data.shape]
-    lo, hi = data, data
-    reduce_min, reduce_max = (np.fmin, np.fmax) if data.dtype.kind == "f" else (np.minimum, np.maximum)
-    for axis in range(3):
-        lo = reduce_min.reduceat(lo, idx[axis], axis=axis)
-        hi = reduce_max.reduceat(hi, idx[axis], axis=axis)
+def bricks(data: Array) -> tuple[Array, Array]:
+    """The renderer's per-brick (min, max) of one level (BRICK³ bricks, HALO voxel halo, NaN ignored), in the
+    level's own dtype (exact) and Fortran order; all-NaN bricks are NaN."""
+    lo, hi = stored_ranges(data)
     return np.asfortranarray(lo), np.asfortranarray(hi)

@@ -39,11 +39,17 @@ def _reduce_axis(x: npt.NDArray[Any], axis: int, fn: np.ufunc) -> npt.NDArray[An
 Ranges = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]  # per-brick (min, max) of stored values
 
 
-def value_ranges(data: npt.NDArray[Any]) -> Ranges:
-    """Per-brick (min, max) of the stored values, NaN ignored (a brick of NaN only gives NaN)."""
+def stored_ranges(data: npt.NDArray[Any]) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
+    """Per-brick (min, max) in the data's own dtype (exact: a min or max is one of the values), NaN ignored."""
     lo: npt.NDArray[Any] = np.asarray(data)
     hi: npt.NDArray[Any] = lo
     for axis in range(3):
         lo = _reduce_axis(lo, axis, np.fmin)
         hi = _reduce_axis(hi, axis, np.fmax)
+    return lo, hi
+
+
+def value_ranges(data: npt.NDArray[Any]) -> Ranges:
+    """Per-brick (min, max) of the stored values as float64, NaN ignored (a brick of NaN only gives NaN)."""
+    lo, hi = stored_ranges(data)
     return lo.astype(np.float64), hi.astype(np.float64)

@@ -14,7 +14,7 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest, NotFound
-from stereotax_proto.models.volumes import Manifest, StoredVolume, Volume
+from stereotax_proto.models.volumes import Manifest, StoredLevel, StoredVolume, Volume
 
 from ..catalogue import new_id
 from ..deps import State, principal, state
@@ -147,9 +147,9 @@ async def get_nifti(
 async def get_data(
     case_id: str, volume_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> Response:
-    """Manifest of what a render worker loads: levels of detail, bricks, scaling and statistics."""
+    """Manifest of what a render worker loads: levels of detail (each with its bricks), scaling and statistics."""
     record = await _record(st, who, case_id, volume_id)
-    etag = f'"{volume_id}-data"'
+    etag = f'"{volume_id}-data-2"'  # -2: the manifest whose levels carry their bricks (immutable, so a new tag)
     if (cached := not_modified(request, etag)) is not None:
         return cached
     base = f"/api/v1/cases/{case_id}/volumes/{volume_id}/data"
@@ -157,6 +157,7 @@ async def get_data(
     levels = [
         lv.model_dump(exclude={"file"})
         | {"url": f"{base}/levels/{lv.level}", "bytes": (folder / lv.file).stat().st_size}
+        | _brick_urls(lv, f"{base}/levels/{lv.level}/bricks")
         for lv in record.levels
     ]
     manifest = {
@@ -169,16 +170,16 @@ async def get_data(
         "nan_means_empty": record.nonfinite.nan + record.nonfinite.inf > 0,
         "stats": record.stats,
         "levels": levels,
-        "bricks": record.bricks.model_dump()
-        | {
-            "level": 0,
-            "values": "raw (unscaled) voxel values",
-            "min_url": f"{base}/bricks/min",
-            "max_url": f"{base}/bricks/max",
-        },
     }
     body = Manifest.model_validate(manifest).model_dump(mode="json")
     return JSONResponse(body, headers={"ETag": etag, "Cache-Control": IMMUTABLE})
+
+
+def _brick_urls(level: StoredLevel, base: str) -> dict[str, Any]:
+    """A level's bricks with the URLs of their min and max arrays (nothing for records without bricks per level)."""
+    if level.bricks is None:
+        return {}
+    return {"bricks": level.bricks.model_dump() | {"min_url": f"{base}/min", "max_url": f"{base}/max"}}
 
 
 @router.get("/{volume_id}/data/levels/{level}", response_class=Response, responses=NPY)
@@ -203,22 +204,31 @@ async def get_level(
     )
 
 
-@router.get("/{volume_id}/data/bricks/{which}", response_class=Response, responses=NPY)
-async def get_bricks(
+@router.get("/{volume_id}/data/levels/{level}/bricks/{which}", response_class=Response, responses=NPY)
+async def get_level_bricks(
     case_id: str,
     volume_id: str,
+    level: int,
     which: str,
     request: Request,
     who: Principal = Depends(principal),
     st: State = Depends(state),
 ) -> Response:
-    await _record(st, who, case_id, volume_id)
+    """Per-brick min or max of one level's stored values (the manifest's ``levels[n].bricks``)."""
+    record = await _record(st, who, case_id, volume_id)
     if which not in ("min", "max"):
         raise InvalidRequest("bad_bricks", f"bricks {which!r}: choose 'min' or 'max'")
+    if not 0 <= level < len(record.levels):
+        raise NotFound(
+            "level_not_found",
+            f"level {level} does not exist; this volume has levels 0 to {len(record.levels) - 1}",
+        )
+    if record.levels[level].bricks is None:
+        raise NotFound("bricks_not_found", f"level {level} of this volume was imported without bricks")
     return _npy(
         request,
-        st.store.record_dir(case_id, "volumes", volume_id) / f"bricks_{which}.npy",
-        f'"{volume_id}-b{which}"',
+        st.store.record_dir(case_id, "volumes", volume_id) / f"level{level}_bricks_{which}.npy",
+        f'"{volume_id}-l{level}-b{which}"',
     )
 
 

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from .base import Model
+from .base import Model, absent
 from .findings import Check, Deidentification, Warning_
 
 Modality = Literal["CT", "MR", "PET", "OTHER"]
@@ -14,10 +14,6 @@ Space = Literal["unknown", "scanner", "aligned", "talairach", "mni152", "templat
 Shape = tuple[int, int, int]
 Vector = tuple[float, float, float]
 Affine = list[list[float]]  # 4×4 voxel → world RAS mm, row-major
-
-
-def _absent(value: object) -> bool:
-    return value is None
 
 
 class Scale(Model):
@@ -67,37 +63,44 @@ class Source(Model):
     bids_name: str | None
 
 
+class Bricks(Model):
+    """Per-brick min and max of one level's stored (unscaled) values, for the renderer's empty-space skipping: bricks
+    of ``size``³ voxels, each range widened by ``halo`` voxels beyond every face (what a trilinear sample inside the
+    brick touches), NaN ignored; ``shape`` is the brick grid, ceil(level shape / size). ``stereotax_proto.bricks``
+    is the definition."""
+
+    size: int
+    halo: int
+    shape: Shape
+
+
+class ManifestBricks(Bricks):
+    """A level's bricks and where to fetch them: two npy arrays of ``shape`` in the level's dtype (Fortran order)."""
+
+    min_url: str
+    max_url: str
+
+
 class Level(Model):
-    """One level of detail as clients see it; ``factors`` (the halving from the level before) is absent on level 0."""
+    """One level of detail as clients see it; ``factors`` (the halving from the level before) is absent on level 0,
+    ``bricks`` on records imported before bricks were computed for every level."""
 
     level: int
     shape: Shape
     affine: Affine
     spacing_mm: Vector
-    factors: Shape | None = Field(None, exclude_if=_absent)
+    factors: Shape | None = Field(None, exclude_if=absent)
+    bricks: Bricks | None = Field(None, exclude_if=absent)
 
 
 class StoredLevel(Level):
-    file: str  # the .npy file in the record folder
+    file: str  # the .npy file in the record folder; its bricks (when any) are level{n}_bricks_{min,max}.npy
 
 
 class ManifestLevel(Level):
     url: str
     bytes: int
-
-
-class Bricks(Model):
-    """Min/max of every ``size``³ block of level 0, for empty-space skipping."""
-
-    size: int
-    shape: Shape
-
-
-class ManifestBricks(Bricks):
-    level: int
-    values: str
-    min_url: str
-    max_url: str
+    bricks: ManifestBricks | None = Field(None, exclude_if=absent)
 
 
 class _VolumeCore(Model):
@@ -119,12 +122,20 @@ class _VolumeCore(Model):
     deidentification: Deidentification
     source: Source
 
+    @model_validator(mode="before")
+    @classmethod
+    def _drop_level0_bricks(cls, value: Any) -> Any:
+        """Records imported before bricks were per level carry a top-level ``bricks`` (16³ blocks of level 0, no
+        halo): tolerated on read and dropped, so the renderer computes those volumes' ranges itself."""
+        if isinstance(value, dict) and "bricks" in value:
+            value = {k: v for k, v in value.items() if k != "bricks"}
+        return value
+
 
 class StoredVolume(_VolumeCore):
     """The record the catalogue keeps (``record.json`` and Redis)."""
 
     levels: list[StoredLevel]
-    bricks: Bricks
     format: str
     header_bytes: int
     created_at: float
@@ -134,7 +145,6 @@ class StoredVolume(_VolumeCore):
 class Volume(_VolumeCore):
     """The record as the API returns it: storage details left out, links added."""
 
-    bricks: Bricks
     format: str
     created_at: float
     created_by: str
@@ -151,7 +161,7 @@ class Volume(_VolumeCore):
 
 
 class Manifest(Model):
-    """What a render worker loads for one volume: levels of detail, bricks, scaling and statistics."""
+    """What a render worker loads for one volume: levels of detail (each with its bricks), scaling and statistics."""
 
     format: str
     volume_id: str
@@ -162,4 +172,3 @@ class Manifest(Model):
     nan_means_empty: bool
     stats: Stats
     levels: list[ManifestLevel]
-    bricks: ManifestBricks

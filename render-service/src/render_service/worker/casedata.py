@@ -11,10 +11,12 @@ from typing import Any
 import httpx
 import numpy as np
 
+from render_service.model.bricks import Ranges, given_ranges
 from render_service.model.scene import PRESETS, Contact, Layer, grid_corners, preset_window, with_values
 from stereotax_proto.errors import InvalidRequest, NotFound, StereotaxError
 from stereotax_proto.models.cases import Case
 from stereotax_proto.models.ieeg import IeegRecord
+from stereotax_proto.models.sessions import LayerEntry
 from stereotax_proto.models.volumes import Manifest, Volume
 
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
@@ -35,6 +37,23 @@ class CachedVolume:
     manifest: Manifest
 
 
+@dataclass(frozen=True)
+class Look:
+    """A layer's display before any control changes it: window (centre, width) in stored units, opacity, colormap."""
+
+    window: tuple[float, float]
+    opacity: float
+    colormap: str
+
+
+@dataclass
+class CachedLevel:
+    """One level's voxels and, when the case service computed them at import, its brick ranges."""
+
+    data: np.ndarray
+    ranges: Ranges | None
+
+
 class CaseData:
     """Volumes of the cases this worker has drawn, by volume id and level of detail (immutable, so never stale)."""
 
@@ -44,7 +63,7 @@ class CaseData:
         )
         self.max_bytes = max_texture_bytes
         self.volumes: dict[str, CachedVolume] = {}
-        self.arrays: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+        self.arrays: OrderedDict[tuple[str, int], CachedLevel] = OrderedDict()
 
     def _get(self, path: str) -> httpx.Response:
         try:
@@ -83,18 +102,20 @@ class CaseData:
         for i, rec in enumerate(records):
             cached = self._volume(rec)
             level = self._level(cached, mm_per_pixel, budget)
-            data = self._data(cached, level)
+            fetched = self._data(cached, level)
+            data = fetched.data
             budget -= data.nbytes
             info = cached.manifest.levels[level]
             look = self.default_look(rec, i == 0)
-            window = look["window"]
+            window = look.window
             preset = ct_preset if rec.modality == "CT" else mr_preset if rec.modality == "MR" else None
             if preset is not None:
                 window = preset_window(preset, rec.stats.percentiles)
             layers.append(Layer(
                 data=data, affine=np.asarray(info.affine, dtype=np.float64),
                 slope=float(rec.scale.slope), inter=float(rec.scale.inter), window=window,
-                colormap=look["colormap"], opacity=look["opacity"], key=(rec.id, level),
+                colormap=look.colormap, opacity=look.opacity, key=(rec.id, level),
+                brick_ranges=fetched.ranges,
             ))  # fmt: skip
         return layers
 
@@ -105,7 +126,7 @@ class CaseData:
         return sorted(case.volumes, key=lambda r: (order.get(r.modality, 9), r.created_at))
 
     @classmethod
-    def layer_list(cls, case: Case | dict[str, Any]) -> list[dict[str, Any]]:
+    def layer_list(cls, case: Case | dict[str, Any]) -> list[LayerEntry]:
         """The layers a session's ``layer`` controls index, as clients show them: volume, modality, default look.
 
         ``case`` may be the case service's JSON as parsed (the session route reads it so); it is validated here."""
@@ -120,9 +141,9 @@ class CaseData:
                 with contextlib.suppress(ValueError):
                     presets[name] = list(preset_window(name, percentiles))
             look = cls.default_look(rec, i == 0)
-            out.append({"index": i, "volume_id": rec.id, "label": rec.label or rec.modality,
-                        "modality": rec.modality, "window": list(look["window"]), "opacity": look["opacity"],
-                        "colormap": look["colormap"], "presets": presets})  # fmt: skip
+            out.append(LayerEntry(index=i, volume_id=rec.id, label=rec.label or rec.modality, modality=rec.modality,
+                                  window=list(look.window), opacity=look.opacity, colormap=look.colormap,
+                                  presets=presets))  # fmt: skip
         return out
 
     def contacts(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",
@@ -188,20 +209,28 @@ class CaseData:
                     return lv.level
         return fits[0].level
 
-    def _data(self, vol: CachedVolume, level: int) -> np.ndarray:
+    def _data(self, vol: CachedVolume, level: int) -> CachedLevel:
+        """A level's voxels, with its brick ranges when the manifest names them (else the ray caster computes them)."""
         key = (vol.record.id, level)
         if key in self.arrays:
             self.arrays.move_to_end(key)
             return self.arrays[key]
-        url = vol.manifest.levels[level].url
-        data: np.ndarray = np.load(io.BytesIO(self._get(url).content))
-        self.arrays[key] = data
-        while sum(a.nbytes for a in self.arrays.values()) > 2 * self.max_bytes and len(self.arrays) > 1:
+        info = vol.manifest.levels[level]
+        data: np.ndarray = self._npy(info.url)
+        ranges = None
+        if info.bricks is not None:
+            ranges = given_ranges(self._npy(info.bricks.min_url), self._npy(info.bricks.max_url), data.shape)
+        self.arrays[key] = CachedLevel(data, ranges)
+        while sum(c.data.nbytes for c in self.arrays.values()) > 2 * self.max_bytes and len(self.arrays) > 1:
             self.arrays.popitem(last=False)  # least recently used volume level goes
-        return data
+        return self.arrays[key]
+
+    def _npy(self, url: str) -> np.ndarray:
+        array: np.ndarray = np.load(io.BytesIO(self._get(url).content))
+        return array
 
     @staticmethod
-    def default_look(rec: Volume, base: bool) -> dict[str, Any]:
+    def default_look(rec: Volume, base: bool) -> Look:
         """A layer's window (centre, width), opacity and colormap before any control changes them: the base (first)
         layer grey and opaque, the others 'hot' over it."""
         if rec.modality == "CT":
@@ -209,4 +238,4 @@ class CaseData:
         else:
             w = rec.stats.window
             window = (w.center, w.width) if w is not None else (0.5, 1.0)
-        return {"window": window, "opacity": 1.0 if base else 0.7, "colormap": "grey" if base else "hot"}
+        return Look(window, 1.0 if base else 0.7, "grey" if base else "hot")
