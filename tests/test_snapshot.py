@@ -10,6 +10,8 @@ import numpy as np
 from PIL import Image
 from stack import ADMIN, add_shaft, marker_case
 
+from render_service.api.routers.ops import Health
+
 
 def snapshot(render_url: str, case_id: str, token: str = ADMIN, **params: object) -> httpx.Response:
     return httpx.get(
@@ -22,9 +24,13 @@ def snapshot(render_url: str, case_id: str, token: str = ADMIN, **params: object
 
 def test_healthz_names_the_renderer(services: tuple[str, str]) -> None:
     body = httpx.get(f"{services[1]}/healthz").json()
-    assert body["status"] == "ok"
-    assert body["renderer"]["renderer"]
-    assert body["renderer"]["gl_version"].startswith("4.")
+    health = Health.model_validate(body)  # closed models: a field nobody declared fails here
+    assert health.status == "ok"
+    assert health.renderer is not None and health.renderer.renderer
+    assert health.renderer.gl_version.startswith("4.")
+    assert health.workers and all(w.alive and w.sessions is not None for w in health.workers)
+    assert all(w.sessions is None for w in health.snapshot_workers), "snapshot workers hold no sessions"
+    assert body["renderer"] == health.renderer.model_dump(), "the wire names the renderer's fields"
 
 
 def test_snapshot_planes_put_the_patient_where_conventions_say(services: tuple[str, str], tmp_path: Path) -> None:

@@ -57,5 +57,9 @@ def test_the_stream_and_ops_answers_name_their_fields() -> None:
     assert {"session_id", "secret", "ice_servers", "layers", "controls", "expires_in_s"} <= set(created["properties"])
     health = _resolve(spec, paths["/healthz"]["get"]["responses"]["200"]["content"]["application/json"]["schema"])
     assert {"worker_pid", "worker_restarts", "workers", "snapshot_workers", "renderer"} <= set(health["properties"])
+    renderer = _resolve(spec, next(s for s in health["properties"]["renderer"]["anyOf"] if s.get("$ref")))
+    assert {"device_index", "renderer", "vendor", "gl_version", "software"} <= set(renderer["properties"])
+    worker = _resolve(spec, health["properties"]["workers"]["items"])
+    assert {"pid", "alive", "restarts", "sessions"} <= set(worker["properties"])
     png = paths["/api/v1/cases/{case_id}/snapshot.png"]["get"]["responses"]["200"]["content"]
     assert "image/png" in png

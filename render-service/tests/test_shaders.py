@@ -39,7 +39,7 @@ def test_compile_errors_show_numbered_source(
 def test_renderer_is_reported(gl: tuple[moderngl.Context, Renderer]) -> None:
     _, renderer = gl
     assert renderer.renderer
-    assert renderer.public()["gl_version"].startswith("4.")
+    assert renderer.public().gl_version.startswith("4.")
 
 
 GLSL = sorted(p.name for p in (resources.files("render_service.gpu") / "shaders").iterdir() if p.name.endswith(".glsl"))

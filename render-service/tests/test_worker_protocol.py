@@ -6,20 +6,26 @@ from __future__ import annotations
 import pickle
 from typing import Any
 
+import numpy as np
 import pytest
 
+from render_service.model.scene import PlaneFrame
 from render_service.stream.playclock import PlayClock
 from render_service.worker import process
 from render_service.worker.protocol import (
     ForgetAnswer,
     ForgetRequest,
     FrameRequest,
+    PlanarSnapshot,
+    Ready,
+    SnapshotAnswer,
     SnapshotRequest,
     WorkerError,
     WorkerFailure,
 )
 from stereotax_proto.errors import NotFound
 from stereotax_proto.models.messages import Pose
+from stereotax_proto.models.render import RendererInfo
 from stereotax_proto.models.sessions import Controls, LayerStyle
 
 
@@ -42,6 +48,16 @@ def test_requests_cross_the_pipe_intact() -> None:
     for request in (FrameRequest("c1", "cardboard", 64, 32, controls, pose, "shm"), ForgetRequest("shm"),
                     SnapshotRequest("c1", "3d", 64, 64, crop=([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]))):  # fmt: skip
         assert pickle.loads(pickle.dumps(request)) == request
+
+
+def test_answers_cross_the_pipe_typed() -> None:
+    ready = Ready(RendererInfo(device_index=0, renderer="llvmpipe", vendor="Mesa", gl_version="4.5", software=True))
+    assert pickle.loads(pickle.dumps(ready)) == ready
+    plane = PlaneFrame("axial", "radiological", 4, 4, np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), 1.0,
+                       {"left": "R", "right": "L"})  # fmt: skip
+    answer = pickle.loads(pickle.dumps(SnapshotAnswer(b"png", PlanarSnapshot(plane, [1.0, 2.0, 3.0]))))
+    assert isinstance(answer.frame, PlanarSnapshot) and answer.frame.cursor_mm == [1.0, 2.0, 3.0]
+    assert (answer.frame.plane.labels, answer.frame.plane.mm_per_pixel) == ({"left": "R", "right": "L"}, 1.0)
 
 
 def test_every_failure_is_one_typed_answer() -> None:

@@ -11,6 +11,11 @@ class Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+def absent(value: object) -> bool:
+    """For ``Field(None, exclude_if=absent)``: an optional field that is left out of the JSON when unset, not null."""
+    return value is None
+
+
 class ErrorDetail(Model):
     """What was refused and why: a machine code and a message naming the field and the bad value."""
 

@@ -6,11 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from .base import Model
-
-
-def _absent(value: object) -> bool:
-    return value is None
+from .base import Model, absent
 
 
 class Check(Model):
@@ -19,7 +15,7 @@ class Check(Model):
     level: Literal["info", "warning", "error"]
     code: str
     message: str
-    fix: str | None = Field(None, exclude_if=_absent)
+    fix: str | None = Field(None, exclude_if=absent)
 
 
 class Warning_(Model):

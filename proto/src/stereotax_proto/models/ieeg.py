@@ -6,12 +6,8 @@ from typing import Literal
 
 from pydantic import Field
 
-from .base import Model
+from .base import Model, absent
 from .findings import Check, Deidentification, Warning_
-
-
-def _absent(value: object) -> bool:
-    return value is None
 
 
 class CoordinateSystem(Model):
@@ -121,7 +117,7 @@ class Traces(Model):
     mode: Literal["raw", "minmax"]
     start_s: float
     step_s: float
-    values: list[list[float]] | None = Field(None, exclude_if=_absent)
-    source_factor: int | None = Field(None, exclude_if=_absent)
-    min: list[list[float]] | None = Field(None, exclude_if=_absent)
-    max: list[list[float]] | None = Field(None, exclude_if=_absent)
+    values: list[list[float]] | None = Field(None, exclude_if=absent)
+    source_factor: int | None = Field(None, exclude_if=absent)
+    min: list[list[float]] | None = Field(None, exclude_if=absent)
+    max: list[list[float]] | None = Field(None, exclude_if=absent)

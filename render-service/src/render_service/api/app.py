@@ -50,7 +50,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         worker = workers(cfg)
         await anyio.to_thread.run_sync(worker.start)
         services = app.state.services = Services.build(cfg, redis, worker)
-        app.state.case_http = services.case_http  # routers/cases.py still reads it here
         if cfg.clients_dir.is_dir():
             app.mount("/clients", StaticFiles(directory=cfg.clients_dir, html=True), name="clients")
             services.pages = {name: cfg.clients_dir / f"{name}.html" for name in pages.PAGES}

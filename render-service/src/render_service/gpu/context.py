@@ -9,6 +9,8 @@ from typing import Any
 
 import moderngl
 
+from stereotax_proto.models.render import RendererInfo
+
 log = logging.getLogger(__name__)
 SOFTWARE = re.compile(r"llvmpipe|softpipe|swrast|software", re.IGNORECASE)
 MAX_DEVICES = 16
@@ -24,9 +26,9 @@ class Renderer:
     version: str
     software: bool
 
-    def public(self) -> dict[str, Any]:
-        return {"device_index": self.device_index, "renderer": self.renderer, "vendor": self.vendor,
-                "gl_version": self.version, "software": self.software}  # fmt: skip
+    def public(self) -> RendererInfo:
+        return RendererInfo(device_index=self.device_index, renderer=self.renderer, vendor=self.vendor,
+                            gl_version=self.version, software=self.software)  # fmt: skip
 
 
 def _standalone(index: int) -> moderngl.Context:

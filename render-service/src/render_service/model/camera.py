@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -45,11 +45,6 @@ class Eye:
         x0, width = self.viewport
         return (x0 + (x - self.tan_left) / (self.tan_right - self.tan_left) * width,
                 (self.tan_top - y) / (self.tan_top - self.tan_bottom) * height)  # fmt: skip
-
-    def public(self) -> dict[str, Any]:
-        return {"position_mm": self.position.tolist(), "right": self.right.tolist(), "up": self.up.tolist(),
-                "forward": self.forward.tolist(), "viewport_x_width": list(self.viewport),
-                "tan_left_right_bottom_top": [self.tan_left, self.tan_right, self.tan_bottom, self.tan_top]}  # fmt: skip
 
 
 class Camera(Protocol):

@@ -216,11 +216,6 @@ class PlaneFrame:
         world: Vec = self.origin + np.multiply.outer(col, self.dx) - np.multiply.outer(row, self.dy)
         return world
 
-    def public(self) -> dict[str, Any]:
-        return {"view": self.view, "convention": self.convention, "width": self.width, "height": self.height,
-                "mm_per_pixel": self.mm_per_pixel, "edge_labels": self.labels,
-                "top_left_mm": self.origin.tolist(), "right_mm": self.dx.tolist(), "up_mm": self.dy.tolist()}  # fmt: skip
-
 
 def frame(
     view: View,

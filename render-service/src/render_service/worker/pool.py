@@ -29,6 +29,7 @@ from render_service.worker.protocol import (
     WorkerFailure,
 )
 from stereotax_proto.errors import StereotaxError
+from stereotax_proto.models.render import RendererInfo, WorkerStatus
 
 log = logging.getLogger(__name__)
 A = TypeVar("A", SnapshotAnswer, FrameAnswer, ForgetAnswer)
@@ -65,7 +66,7 @@ class WorkerClient:
         self._thread_lock = threading.Lock()
         self._proc: Any = None
         self._conn: Connection | None = None
-        self.renderer: dict[str, Any] | None = None
+        self.renderer: RendererInfo | None = None
         self.restarts = 0
 
     def start(self) -> None:
@@ -87,7 +88,7 @@ class WorkerClient:
             ) from exc
         assert isinstance(hello, Ready)
         self.renderer = hello.renderer
-        log.info("%s worker %d ready on %s", self.role, self._proc.pid, self.renderer["renderer"])
+        log.info("%s worker %d ready on %s", self.role, self._proc.pid, self.renderer.renderer)
 
     @property
     def pid(self) -> int | None:
@@ -145,9 +146,8 @@ class WorkerClient:
             raise WorkerError(WorkerFailure("bad_answer", f"expected {expect.__name__}, got {type(answer).__name__}"))
         return answer
 
-    def public(self, sessions: int | None = None) -> dict[str, Any]:
-        body: dict[str, Any] = {"pid": self.pid, "alive": self.alive(), "restarts": self.restarts}
-        return body | ({"sessions": sessions} if sessions is not None else {})
+    def public(self, sessions: int | None = None) -> WorkerStatus:
+        return WorkerStatus(pid=self.pid, alive=self.alive(), restarts=self.restarts, sessions=sessions)
 
 
 class WorkerPool:
@@ -176,7 +176,7 @@ class WorkerPool:
             worker.stop()
 
     @property
-    def renderer(self) -> dict[str, Any] | None:
+    def renderer(self) -> RendererInfo | None:
         return self.workers[0].renderer
 
     @property
@@ -190,7 +190,7 @@ class WorkerPool:
     def alive(self) -> bool:
         return any(w.alive() for w in self.workers)
 
-    def public(self) -> list[dict[str, Any]]:
+    def public(self) -> list[WorkerStatus]:
         loads = self._loads()
         return [w.public(loads[i]) for i, w in enumerate(self.workers)]
 

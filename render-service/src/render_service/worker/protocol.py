@@ -6,8 +6,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from render_service.model.camera import Eye
+from render_service.model.scene import PlaneFrame
 from stereotax_proto.errors import StereotaxError
 from stereotax_proto.models.messages import FrameView, Pose
+from stereotax_proto.models.render import RendererInfo
 from stereotax_proto.models.sessions import Client, Controls
 
 SnapshotView = Literal["axial", "coronal", "sagittal", "oblique", "3d"]
@@ -17,7 +20,7 @@ SnapshotView = Literal["axial", "coronal", "sagittal", "oblique", "3d"]
 class Ready:
     """The worker's first message: its GL context exists, on this renderer."""
 
-    renderer: dict[str, Any]
+    renderer: RendererInfo
 
 
 @dataclass(frozen=True)
@@ -45,12 +48,28 @@ class SnapshotRequest:
 
 
 @dataclass(frozen=True)
+class PlanarSnapshot:
+    """Where a planar snapshot lies: its plane (edge labels, mm per pixel, where each pixel is) and the cursor."""
+
+    plane: PlaneFrame
+    cursor_mm: list[float]
+
+
+@dataclass(frozen=True)
+class OrbitSnapshot:
+    """Where a 3D snapshot looks from: the orbit's target and the eyes the ray caster used."""
+
+    target_mm: list[float]
+    eyes: list[Eye]
+    render_ms: float
+
+
+@dataclass(frozen=True)
 class SnapshotAnswer:
-    """The PNG and where it lies: a planar view's plane geometry (edge labels, mm per pixel, cursor) or the 3D
-    view's eyes. ``frame`` is the renderers' own description, as JSON."""
+    """The PNG and where it lies: a planar view's plane and cursor, or the 3D view's eyes."""
 
     png: bytes
-    frame: dict[str, Any]
+    frame: PlanarSnapshot | OrbitSnapshot
 
 
 @dataclass(frozen=True)

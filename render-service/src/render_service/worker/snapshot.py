@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from render_service.worker.protocol import SnapshotAnswer, SnapshotRequest
+from render_service.worker.protocol import OrbitSnapshot, PlanarSnapshot, SnapshotAnswer, SnapshotRequest
 
 
 def png(img: np.ndarray) -> bytes:
@@ -37,7 +37,7 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
         img, plane = mpr.render(layers, request.view, cursor, width, height, request.convention,
                                 normal=request.normal, contacts=contacts, slab_mm=request.slab_mm,
                                 crosshair=request.crosshair)  # fmt: skip
-        return SnapshotAnswer(png(img), plane.public() | {"cursor_mm": [float(c) for c in cursor]})
+        return SnapshotAnswer(png(img), PlanarSnapshot(plane, [float(c) for c in cursor]))
     for layer in layers:
         style_3d(layer)
     radius = float(np.linalg.norm(hi - lo)) / 2
@@ -46,5 +46,4 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
     planes = Planes(tuple(float(c) for c in cursor)) if request.planes else None  # type: ignore[arg-type]
     frame = caster.frame(layers, camera, width, height, request.mode, contacts=contacts, shafts=shafts(contacts),
                          crop=request.crop, planes=planes)  # fmt: skip
-    return SnapshotAnswer(png(frame.pixels), {"view": "3d", "target_mm": list(target),
-                                              "eyes": [e.public() for e in frame.eyes], "render_ms": frame.render_ms})  # fmt: skip
+    return SnapshotAnswer(png(frame.pixels), OrbitSnapshot(list(target), list(frame.eyes), frame.render_ms))

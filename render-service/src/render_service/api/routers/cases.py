@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request, Response
 
-from render_service.api.deps import principal
+from render_service.api.deps import ServicesDep, principal
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import UpstreamUnavailable
 from stereotax_proto.models.cases import Case, CaseListItem
@@ -19,8 +19,8 @@ router = APIRouter(prefix="/api/v1/cases", tags=["cases (forwarded)"])
 PASSED_HEADERS = ("content-type", "etag", "cache-control")
 
 
-async def _forward(request: Request, path: str) -> Response:
-    http = request.app.state.case_http
+async def _forward(request: Request, services: ServicesDep, path: str) -> Response:
+    http = services.case_http
     try:
         r = await http.get(path, params=request.query_params,
                            headers={"Authorization": request.headers.get("authorization", "")})  # fmt: skip
@@ -31,13 +31,15 @@ async def _forward(request: Request, path: str) -> Response:
 
 
 @router.get("", response_model=list[CaseListItem])
-async def list_cases(request: Request, _: Principal = Depends(principal)) -> Response:
-    return await _forward(request, "/api/v1/cases")
+async def list_cases(request: Request, services: ServicesDep, _: Principal = Depends(principal)) -> Response:
+    return await _forward(request, services, "/api/v1/cases")
 
 
 @router.get("/{case_id}", response_model=Case)
-async def get_case(case_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
-    return await _forward(request, f"/api/v1/cases/{case_id}")
+async def get_case(
+    case_id: str, request: Request, services: ServicesDep, _: Principal = Depends(principal)
+) -> Response:
+    return await _forward(request, services, f"/api/v1/cases/{case_id}")
 
 
 @router.get(
@@ -45,10 +47,14 @@ async def get_case(case_id: str, request: Request, _: Principal = Depends(princi
     response_model=FeatureSeries,
     responses={200: {"content": {"application/x-npy": {}}, "description": "format=json: the series; npy: float16"}},
 )
-async def get_features(case_id: str, ieeg_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
-    return await _forward(request, f"/api/v1/cases/{case_id}/ieeg/{ieeg_id}/features")
+async def get_features(
+    case_id: str, ieeg_id: str, request: Request, services: ServicesDep, _: Principal = Depends(principal)
+) -> Response:
+    return await _forward(request, services, f"/api/v1/cases/{case_id}/ieeg/{ieeg_id}/features")
 
 
 @router.get("/{case_id}/ieeg/{ieeg_id}/signal", response_model=Traces)
-async def get_signal(case_id: str, ieeg_id: str, request: Request, _: Principal = Depends(principal)) -> Response:
-    return await _forward(request, f"/api/v1/cases/{case_id}/ieeg/{ieeg_id}/signal")
+async def get_signal(
+    case_id: str, ieeg_id: str, request: Request, services: ServicesDep, _: Principal = Depends(principal)
+) -> Response:
+    return await _forward(request, services, f"/api/v1/cases/{case_id}/ieeg/{ieeg_id}/signal")

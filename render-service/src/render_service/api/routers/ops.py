@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
@@ -13,15 +11,9 @@ from render_service import __version__
 from render_service.api.deps import ServicesDep
 from stereotax_proto import http as errors
 from stereotax_proto.models.base import Model
+from stereotax_proto.models.render import RendererInfo, WorkerStatus
 
 router = APIRouter(tags=["ops"])
-
-
-class WorkerStatus(Model):
-    pid: int | None
-    alive: bool
-    restarts: int
-    sessions: int | None = Field(None, description="stream workers: the sessions pinned to it")
 
 
 class Health(Model):
@@ -30,7 +22,7 @@ class Health(Model):
     status: str
     service: str
     version: str
-    renderer: dict[str, Any] | None = Field(description="the GL renderer (vendor, renderer, version, device)")
+    renderer: RendererInfo | None = Field(description="the first stream worker's GL renderer (null: not started)")
     worker_restarts: int = Field(description="worker processes restarted since start, snapshot workers included")
     worker_pid: int | None = Field(description="the first stream worker's process id")
     workers: list[WorkerStatus] = Field(description="the stream workers sessions are pinned to")

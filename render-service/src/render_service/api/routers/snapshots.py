@@ -10,7 +10,7 @@ from fastapi import APIRouter, Depends, Query
 from fastapi.responses import Response
 
 from render_service.api.deps import ServicesDep, principal
-from render_service.worker.protocol import SnapshotRequest
+from render_service.worker.protocol import PlanarSnapshot, SnapshotRequest
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest
 
@@ -97,9 +97,9 @@ async def snapshot(
                               plane_normal, planes, crosshair, slab_mm, t, feature, ct_preset, mr_preset)  # fmt: skip
     answer = await services.worker.snapshot(request)  # a WorkerError answers with the worker's status and body
     await services.audit.record(who, "snapshot", case_id, once_per_s=60)
-    if view == "3d":
+    if not isinstance(answer.frame, PlanarSnapshot):  # 3d
         return Response(content=answer.png, media_type="image/png", headers={"Cache-Control": "no-store"})
-    labels = answer.frame["edge_labels"]
-    headers = {"X-Stereotax-Edge-Labels": ",".join(f"{k}={v}" for k, v in labels.items()),
-               "X-Stereotax-Mm-Per-Pixel": f"{answer.frame['mm_per_pixel']:.6g}", "Cache-Control": "no-store"}  # fmt: skip
+    plane = answer.frame.plane
+    headers = {"X-Stereotax-Edge-Labels": ",".join(f"{k}={v}" for k, v in plane.labels.items()),
+               "X-Stereotax-Mm-Per-Pixel": f"{plane.mm_per_pixel:.6g}", "Cache-Control": "no-store"}  # fmt: skip
     return Response(content=answer.png, media_type="image/png", headers=headers)
