@@ -95,22 +95,6 @@ class Controls(Model):
         return self.layers.get(str(index)) or LayerStyle()
 
 
-class Session(Model):
-    """One client's view of one case as the store keeps it; ``secret_hash`` authenticates its WebRTC offer."""
-
-    id: str
-    case_id: str
-    client: Client
-    width: int
-    height: int
-    fps: int
-    owner: str = Field(description="token id of the principal that created it")
-    created_at: float
-    secret_hash: str
-    controls: Controls = Field(default_factory=Controls)
-    ack: int = Field(-1, description="seq of the last control message applied")
-
-
 class SessionPublic(Model):
     """A session as its routes show it (no secret hash)."""
 
@@ -120,10 +104,16 @@ class SessionPublic(Model):
     width: int
     height: int
     fps: int
-    owner: str
+    owner: str = Field(description="token id of the principal that created it")
     created_at: float
-    controls: Controls
-    ack: int
+    controls: Controls = Field(default_factory=Controls)
+    ack: int = Field(-1, description="seq of the last control message applied")
+
+
+class Session(SessionPublic):
+    """One client's view of one case as the store keeps it; ``secret_hash`` authenticates its WebRTC offer."""
+
+    secret_hash: str
 
 
 class NewSession(Model):
