@@ -14,25 +14,18 @@ import json
 import secrets
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from enum import StrEnum
+from dataclasses import dataclass
 from typing import Any
 
 from redis.asyncio import Redis
 from redis.exceptions import WatchError
 
 from .errors import Conflict, Forbidden, InvalidRequest, NotFound, Unauthorized
+from .models.tokens import Role as Role  # re-exported: the roles are part of the token contract
+from .models.tokens import TokenInfo
 
 TOKEN_PREFIX = "stx_"  # noqa: S105 - a prefix, not a secret
 KEY_PREFIX = "stereotax"
-
-
-class Role(StrEnum):
-    """What a token may do: admin everything, importer create and import, viewer read."""
-
-    ADMIN = "admin"
-    IMPORTER = "importer"
-    VIEWER = "viewer"
 
 
 @dataclass(frozen=True)
@@ -78,20 +71,13 @@ class Principal:
             )
 
 
-@dataclass
-class TokenRecord:
-    """What Redis keeps about a token (never the secret itself)."""
+class TokenRecord(TokenInfo):
+    """What Redis keeps about a token (never the secret itself): its public fields, and the principal it stands for."""
 
-    id: str
-    name: str
-    role: Role
-    cases: list[str] | None
-    created_at: float
-    created_by: str
-    last_used_at: float | None = field(default=None)
+    last_used_at: float | None = None
 
     def public(self) -> dict[str, Any]:
-        return asdict(self) | {"role": self.role.value}
+        return self.model_dump(mode="json")
 
     def principal(self) -> Principal:
         cases = None if self.cases is None else frozenset(self.cases)
@@ -220,9 +206,7 @@ class TokenStore:
 
     @staticmethod
     def _decode(raw: bytes | str) -> TokenRecord:
-        data = json.loads(raw)
-        data["role"] = Role(data["role"])
-        return TokenRecord(**data)
+        return TokenRecord.model_validate_json(raw)
 
 
 def _text(value: bytes | str) -> str:

@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
+
 from pydantic import ConfigDict, Field
 
-from ..auth import Role
 from .base import Model
+
+
+class Role(StrEnum):
+    """What a token may do: admin everything, importer create and import, viewer read."""
+
+    ADMIN = "admin"
+    IMPORTER = "importer"
+    VIEWER = "viewer"
 
 
 class TokenCreate(Model):
@@ -19,6 +28,8 @@ class TokenCreate(Model):
 
 
 class TokenInfo(Model):
+    """A token as the token store keeps it and the admin routes list it (never the secret)."""
+
     id: str
     name: str
     role: Role
