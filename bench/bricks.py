@@ -95,10 +95,11 @@ def levels_of(data: npt.NDArray[Any], affine: npt.NDArray[np.float64]) -> list[n
 
 
 def store_ranges(data: npt.NDArray[Any], folder: Path, stem: str) -> None:
-    """The renderer's ranges as the case service would store them: the stored dtype (exact), Fortran order."""
-    lo, hi = bricks.value_ranges(data)
-    np.save(folder / f"{stem}_min.npy", np.asfortranarray(lo.astype(data.dtype)))
-    np.save(folder / f"{stem}_max.npy", np.asfortranarray(hi.astype(data.dtype)))
+    """The renderer's ranges as the case service stores them at import (``precompute.bricks``: the level's dtype,
+    Fortran order)."""
+    lo, hi = precompute.bricks(data)
+    np.save(folder / f"{stem}_min.npy", lo)
+    np.save(folder / f"{stem}_max.npy", hi)
 
 
 def store_all(levels: list[npt.NDArray[Any]], folder: Path, name: str) -> None:

@@ -192,7 +192,8 @@ def test_many_ungrouped_and_tiny_groups_of_electrodes(rc: RayCaster) -> None:
     """256 contacts in 256 one-contact groups plus 255 cylinders: all drawn (chunks fall back to plain runs), as the
     reference draws them. 511 thin hard-edged objects alias at their silhouettes (float32 against float64 rays), so
     the comparison counts disagreeing pixels instead of PSNR: at most 1.5 % may differ by more than 10/255."""
-    from render_service.gpu.raycast import MAX_CHUNKS, electrode_chunks
+    from render_service.gpu.raycast import electrode_chunks
+    from render_service.model.limits import MAX_CHUNKS
 
     rng = np.random.default_rng(5)
     points = rng.uniform(-14, 14, (256, 3))

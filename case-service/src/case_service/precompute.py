@@ -9,11 +9,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from stereotax_proto.bricks import BRICK as BRICK  # re-exported: the record names it as its bricks' size
+from stereotax_proto.bricks import BRICK as BRICK  # re-exported: the record names its bricks' size and halo
+from stereotax_proto.bricks import HALO as HALO
 from stereotax_proto.bricks import stored_ranges
 
 PERCENTILES = (0.5, 1.0, 2.0, 5.0, 25.0, 50.0, 75.0, 95.0, 98.0, 99.0, 99.5)
-HALO = 1  # a brick's range reaches one voxel beyond each face (stereotax_proto.bricks)
 MIN_LEVEL_VOXELS = 48**3  # stop the pyramid when a level is this small
 SAMPLE_LIMIT = 1 << 23  # float/int32 percentiles from at most this many evenly spaced voxels
 CHUNK = 1 << 22

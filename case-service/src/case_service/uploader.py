@@ -16,7 +16,6 @@ from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeR
 
 from .bidsfolder import RecordingFiles, find_recordings
 
-NIFTI_SUFFIXES = (".nii", ".nii.gz", ".hdr")
 console = Console(stderr=True, soft_wrap=True)  # long lines stay whole (logs, tests, copy-paste)
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 BRICK = 8  # voxels per brick edge (the render service's shaders receive it as a #define)
+HALO = 1  # voxels a brick's range reaches beyond each face: what a trilinear sample inside it reads
 
 
 def _reduce_axis(x: npt.NDArray[Any], axis: int, fn: np.ufunc) -> npt.NDArray[Any]:

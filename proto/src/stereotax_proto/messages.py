@@ -18,7 +18,9 @@ from pydantic import ValidationError as ModelError
 from .errors import InvalidRequest
 from .models import messages as models
 
-TYPES = ("pose", "control", "frame", "state", "error")
+MODELS: dict[str, Any] = {"pose": models.Pose, "control": models.Control, "frame": models.Frame,
+                          "state": models.State, "error": models.Error}  # fmt: skip
+TYPES = tuple(MODELS)  # the message types, each with its schema in schemas/
 MAX_MESSAGE_BYTES = 16 * 1024  # no valid message comes near this; larger ones are refused unread
 
 
@@ -72,10 +74,6 @@ def parse(data: str | bytes, allowed: tuple[str, ...] = TYPES) -> dict[str, Any]
 def read(data: str | bytes, allowed: tuple[str, ...] = TYPES) -> models.Message:
     """One message as its typed model (Pose, a control op, Frame, State, Error); raises BadMessage."""
     return _parse(data, allowed)[1]
-
-
-MODELS: dict[str, Any] = {"pose": models.Pose, "control": models.Control, "frame": models.Frame,
-                          "state": models.State, "error": models.Error}  # fmt: skip
 
 
 @functools.cache

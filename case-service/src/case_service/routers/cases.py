@@ -8,10 +8,9 @@ from fastapi import APIRouter, Depends
 from stereotax_proto.auth import Principal, Role
 from stereotax_proto.models.cases import Case, CaseCreate, CaseListItem
 from stereotax_proto.models.ieeg import IeegRecord
-from stereotax_proto.models.volumes import StoredVolume
+from stereotax_proto.models.volumes import StoredVolume, Volume
 
 from ..deps import State, principal, state
-from .volumes import public_volume
 
 router = APIRouter(prefix="/api/v1/cases", tags=["cases"])
 
@@ -20,7 +19,7 @@ async def case_view(st: State, case_id: str) -> Case:
     case = await st.catalogue.case(case_id)
     volumes = await st.catalogue.records(case_id, "volumes", StoredVolume)
     ieeg = await st.catalogue.records(case_id, "ieeg", IeegRecord)
-    return Case.model_validate(case.model_dump() | {"volumes": [public_volume(v) for v in volumes], "ieeg": ieeg})
+    return Case.model_validate(case.model_dump() | {"volumes": [Volume.of(v) for v in volumes], "ieeg": ieeg})
 
 
 @router.post("", status_code=201, response_model=Case)

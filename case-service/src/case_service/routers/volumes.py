@@ -30,11 +30,6 @@ NPY: dict[int | str, dict[str, Any]] = {
 }
 
 
-def public_volume(record: StoredVolume) -> Volume:
-    """The record as clients see it: storage details left out, links added."""
-    return Volume.of(record)
-
-
 @router.post("", status_code=201, response_model=Volume)
 async def import_volume(
     case_id: str,
@@ -67,12 +62,12 @@ async def import_volume(
     record = await import_record(st, case_id, "volumes", volume_id, work)
     log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record.modality)
     await st.audit.record(who, "volume.import", case_id, record=volume_id)
-    return public_volume(record)
+    return Volume.of(record)
 
 
 @router.get("", response_model=list[Volume])
 async def list_volumes(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> list[Volume]:
-    return [public_volume(v) for v in await list_records(st, who, case_id, "volumes", StoredVolume)]
+    return [Volume.of(v) for v in await list_records(st, who, case_id, "volumes", StoredVolume)]
 
 
 async def _record(st: State, who: Principal, case_id: str, volume_id: str) -> StoredVolume:
@@ -83,7 +78,7 @@ async def _record(st: State, who: Principal, case_id: str, volume_id: str) -> St
 async def get_volume(
     case_id: str, volume_id: str, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> Volume:
-    return public_volume(await _record(st, who, case_id, volume_id))
+    return Volume.of(await _record(st, who, case_id, volume_id))
 
 
 @router.delete("/{volume_id}", status_code=204)
@@ -192,11 +187,7 @@ async def get_level(
     st: State = Depends(state),
 ) -> Response:
     record = await _record(st, who, case_id, volume_id)
-    if not 0 <= level < len(record.levels):
-        raise NotFound(
-            "level_not_found",
-            f"level {level} does not exist; this volume has levels 0 to {len(record.levels) - 1}",
-        )
+    _level(record, level)
     return _npy(
         request,
         st.store.record_dir(case_id, "volumes", volume_id) / f"level{level}.npy",
@@ -218,18 +209,24 @@ async def get_level_bricks(
     record = await _record(st, who, case_id, volume_id)
     if which not in ("min", "max"):
         raise InvalidRequest("bad_bricks", f"bricks {which!r}: choose 'min' or 'max'")
-    if not 0 <= level < len(record.levels):
-        raise NotFound(
-            "level_not_found",
-            f"level {level} does not exist; this volume has levels 0 to {len(record.levels) - 1}",
-        )
-    if record.levels[level].bricks is None:
+    stored = _level(record, level)
+    if stored.bricks is None:
         raise NotFound("bricks_not_found", f"level {level} of this volume was imported without bricks")
     return _npy(
         request,
         st.store.record_dir(case_id, "volumes", volume_id) / f"level{level}_bricks_{which}.npy",
         f'"{volume_id}-l{level}-b{which}"',
     )
+
+
+def _level(record: StoredVolume, level: int) -> StoredLevel:
+    """One level of the volume, or not-found naming the levels it has."""
+    if not 0 <= level < len(record.levels):
+        raise NotFound(
+            "level_not_found",
+            f"level {level} does not exist; this volume has levels 0 to {len(record.levels) - 1}",
+        )
+    return record.levels[level]
 
 
 def _npy(request: Request, path: Path, etag: str) -> Response:

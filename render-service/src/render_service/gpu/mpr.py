@@ -11,7 +11,7 @@ import numpy.typing as npt
 
 from render_service.gpu.shaders import uniform, write_array
 from render_service.gpu.volumes import FullscreenPass, TextureCache, draw_fullscreen, set_layers
-from render_service.model.limits import MAX_CONTACTS as MAX_CONTACTS  # re-exported
+from render_service.model.limits import MAX_CONTACTS
 from render_service.model.scene import Contact, Convention, Layer, PlaneFrame, View, frame
 
 MIN_CONTACT_PX = 3.0  # a contact is never drawn smaller, so it stays visible zoomed out

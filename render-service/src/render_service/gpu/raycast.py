@@ -17,9 +17,7 @@ from render_service.gpu.shaders import uniform, write_array
 from render_service.gpu.volumes import FullscreenPass, TextureCache, layer_key, set_layers
 from render_service.model import bricks
 from render_service.model.camera import Camera, Eye
-from render_service.model.limits import CHUNK as CHUNK  # re-exported with MAX_CHUNKS: tests import them from here
-from render_service.model.limits import MAX_CHUNKS as MAX_CHUNKS
-from render_service.model.limits import MAX_CONTACTS, MAX_LAYERS, TABLE_SIZE
+from render_service.model.limits import CHUNK, MAX_CHUNKS, MAX_CONTACTS, MAX_LAYERS, TABLE_SIZE
 from render_service.model.raymodel import (
     REFERENCE_MM,
     SHAFT_COLOUR,

@@ -12,8 +12,7 @@ import numpy.typing as npt
 from render_service.gpu import shaders
 from render_service.gpu.shaders import uniform, write_array
 from render_service.model.colormaps import colormap
-from render_service.model.limits import MAX_LAYERS as MAX_LAYERS  # re-exported: callers import it from here
-from render_service.model.limits import TABLE_SIZE
+from render_service.model.limits import MAX_LAYERS, TABLE_SIZE
 from render_service.model.scene import Layer
 
 

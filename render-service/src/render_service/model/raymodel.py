@@ -11,7 +11,6 @@ import numpy.typing as npt
 
 from render_service.model.camera import Camera, Eye
 from render_service.model.colormaps import table
-from render_service.model.limits import MAX_CONTACTS as MAX_CONTACTS  # re-exported: the worker imports it here
 from render_service.model.limits import TABLE_SIZE
 from render_service.model.scene import Layer
 

@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 
 from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
-from render_service.model.raymodel import MAX_CONTACTS, Planes, Quality, style_3d
+from render_service.model.limits import MAX_CONTACTS
+from render_service.model.raymodel import Planes, Quality, style_3d
 from render_service.model.scene import preset_window, shafts
 from render_service.worker.casedata import CaseData
 from render_service.worker.protocol import ForgetAnswer, FrameAnswer, FrameRequest

@@ -22,7 +22,8 @@ def png(img: np.ndarray) -> bytes:
 def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> SnapshotAnswer:
     """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
     from render_service.model.camera import OrbitCamera
-    from render_service.model.raymodel import MAX_CONTACTS, Planes, style_3d
+    from render_service.model.limits import MAX_CONTACTS
+    from render_service.model.raymodel import Planes, style_3d
     from render_service.model.scene import shafts
 
     case = cases.case(request.case_id)
