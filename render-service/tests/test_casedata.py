@@ -91,16 +91,16 @@ def npy_bytes(array: np.ndarray) -> bytes:
     return out.getvalue()
 
 
-def served(with_bricks: bool) -> tuple[CaseData, Case, np.ndarray, list[str]]:
-    """A case service of one MR volume (20×17×9 int16), its level with or without bricks in the manifest; and the
-    list of paths asked for."""
+def served(with_bricks: bool, bad_bricks: bool = False) -> tuple[CaseData, Case, np.ndarray, list[str]]:
+    """A case service of one MR volume (20×17×9 int16), its level with or without bricks in the manifest (with
+    ``bad_bricks``, ranges of another grid); and the list of paths asked for."""
     data = np.random.default_rng(5).integers(-50, 900, size=(20, 17, 9)).astype(np.int16)
     base = "/api/v1/cases/c/volumes/v/data"
     bricks = {"size": 8, "halo": 1, "shape": [3, 3, 2], "min_url": f"{base}/levels/0/bricks/min",
               "max_url": f"{base}/levels/0/bricks/max"}  # fmt: skip
     lv = level(0, url=f"{base}/levels/0", bytes=data.nbytes) | {"shape": [20, 17, 9]}
     body = manifest().model_dump(mode="json") | {"levels": [lv | ({"bricks": bricks} if with_bricks else {})]}
-    lo, hi = stored_ranges(data)
+    lo, hi = stored_ranges(data[:8] if bad_bricks else data)
     files = {f"{base}": Manifest.model_validate(body).model_dump_json().encode(), f"{base}/levels/0": npy_bytes(data),
              f"{base}/levels/0/bricks/min": npy_bytes(lo), f"{base}/levels/0/bricks/max": npy_bytes(hi)}  # fmt: skip
     asked: list[str] = []
@@ -133,3 +133,14 @@ def test_brick_ranges_arrive_with_their_level(with_bricks: bool) -> None:
         ["/api/v1/cases/c/volumes/v/data", "/api/v1/cases/c/volumes/v/data/levels/0",
          "/api/v1/cases/c/volumes/v/data/levels/0/bricks/min", "/api/v1/cases/c/volumes/v/data/levels/0/bricks/max"]
     ), "fetched once: the ranges are cached with their level"  # fmt: skip
+
+
+def test_brick_ranges_that_do_not_fit_are_ignored_and_the_level_kept() -> None:
+    """Ranges of another brick grid are not used (the ray caster computes its own), and the level is cached all the
+    same: a bad file must not make every frame fetch the level again and fail."""
+    cases, case, data, asked = served(with_bricks=True, bad_bricks=True)
+    (layer,) = cases.layers(case)
+    np.testing.assert_array_equal(layer.data, data)
+    assert layer.brick_ranges is None
+    cases.layers(case)
+    assert len(asked) == 4, f"the level and its bricks are fetched once, got {asked}"

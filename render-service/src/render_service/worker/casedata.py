@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import logging
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
@@ -19,6 +20,7 @@ from stereotax_proto.models.ieeg import IeegRecord
 from stereotax_proto.models.sessions import LayerEntry
 from stereotax_proto.models.volumes import Manifest, Volume
 
+log = logging.getLogger(__name__)
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)
 CT_BONE_OVERLAY = (1750.0, 2500.0)  # 500–3000 HU: soft tissue stays transparent over the MR; bone and metal show
@@ -219,7 +221,10 @@ class CaseData:
         data: np.ndarray = self._npy(info.url)
         ranges = None
         if info.bricks is not None:
-            ranges = given_ranges(self._npy(info.bricks.min_url), self._npy(info.bricks.max_url), data.shape)
+            try:
+                ranges = given_ranges(self._npy(info.bricks.min_url), self._npy(info.bricks.max_url), data.shape)
+            except ValueError as exc:  # ranges that do not fit the level: draw it anyway, computing them
+                log.warning("volume %s level %d: brick ranges ignored: %s", vol.record.id, level, exc)
         self.arrays[key] = CachedLevel(data, ranges)
         while sum(c.data.nbytes for c in self.arrays.values()) > 2 * self.max_bytes and len(self.arrays) > 1:
             self.arrays.popitem(last=False)  # least recently used volume level goes
