@@ -75,7 +75,6 @@ def test_layer_order_and_looks_from_the_case_model() -> None:
     case = Case.model_validate(case_json())
     assert [v.id for v in CaseData.ordered(case)] == ["mr1", "mr2", "ct"], "MR first (older first), then CT"
     layers = CaseData.layer_list(case)
-    assert layers == CaseData.layer_list(case_json()), "the session route passes the parsed JSON"
     assert [(la.volume_id, la.colormap, la.opacity) for la in layers] == [
         ("mr1", "grey", 1.0), ("mr2", "hot", 0.7), ("ct", "hot", 0.7)
     ]  # fmt: skip

@@ -7,7 +7,6 @@ import io
 import logging
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Any
 
 import httpx
 import numpy as np
@@ -128,12 +127,8 @@ class CaseData:
         return sorted(case.volumes, key=lambda r: (order.get(r.modality, 9), r.created_at))
 
     @classmethod
-    def layer_list(cls, case: Case | dict[str, Any]) -> list[LayerEntry]:
-        """The layers a session's ``layer`` controls index, as clients show them: volume, modality, default look.
-
-        ``case`` may be the case service's JSON as parsed (the session route reads it so); it is validated here."""
-        if not isinstance(case, Case):
-            case = Case.model_validate(case)
+    def layer_list(cls, case: Case) -> list[LayerEntry]:
+        """The layers a session's ``layer`` controls index, as clients show them: volume, modality, default look."""
         out = []
         for i, rec in enumerate(cls.ordered(case)):
             names = [*PRESETS] if rec.modality == "CT" else ["mr-auto"] if rec.modality == "MR" else []

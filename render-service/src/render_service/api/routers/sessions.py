@@ -13,6 +13,7 @@ from render_service.stream.sessions import check_size, public
 from render_service.worker.casedata import CaseData
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Conflict, InvalidRequest, NotFound
+from stereotax_proto.models.cases import Case
 from stereotax_proto.models.sessions import NewSession, Offer, OfferAnswer, SessionCreated, SessionStatus
 
 router = APIRouter(prefix="/api/v1/sessions", tags=["sessions"])
@@ -27,8 +28,8 @@ async def create(body: NewSession, services: ServicesDep, who: Principal = Depen
     r = await services.case_http.get(f"/api/v1/cases/{body.case_id}")
     if r.status_code == 404:
         raise NotFound("case_not_found", f"no case {body.case_id!r}")
-    case = r.json() if r.status_code == 200 else {}
-    if not case.get("volumes"):
+    case = Case.model_validate_json(r.content) if r.status_code == 200 else None
+    if case is None or not case.volumes:
         raise InvalidRequest("case_not_renderable", f"case {body.case_id!r} has no volumes to stream")
     store, streams = services.sessions, services.streams
     owned = await store.owned_by(who)
