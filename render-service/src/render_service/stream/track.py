@@ -155,11 +155,15 @@ class FrameLoop:
         pts = int((time.monotonic() - self.started) * VIDEO_CLOCK)
         t = time.perf_counter()
         assert self.encoder is not None  # set when the offer was answered, before the track is asked for frames
-        self._encoding = asyncio.get_running_loop().run_in_executor(None, self.encoder.encode, rgb, pts, keyframe)
+        job = asyncio.get_running_loop().run_in_executor(None, self.encoder.encode, rgb, pts, keyframe)
+        self._encoding = job
+        # Shielded: when the track is cancelled (the peer connection closing stops it) the encoder thread still reads
+        # the shared memory, so the handle must stay until the thread is done, for release() to wait for it.
         try:
-            packets = await self._encoding
+            packets = await asyncio.shield(job)
         finally:
-            self._encoding = None
+            if job.done():
+                self._encoding = None
         encode_ms = (time.perf_counter() - t) * 1000.0
         self.metrics.encode.observe(encode_ms / 1000.0)
         if not packets:
