@@ -18,23 +18,24 @@ HALO = 1  # voxels a brick's range reaches beyond each face: what a trilinear sa
 
 
 def _reduce_axis(x: npt.NDArray[Any], axis: int, fn: np.ufunc) -> npt.NDArray[Any]:
-    """Reduce one axis in blocks of BRICK, each block widened by one voxel on both sides (NaN ignored)."""
-    n = x.shape[axis]
-    nb = -(-n // BRICK)
-    pad = [(0, 0)] * x.ndim
-    pad[axis] = (0, nb * BRICK - n)
-    padded = np.pad(x, pad, mode="edge")
-    blocks: npt.NDArray[Any] = fn.reduce(
-        padded.reshape((*x.shape[:axis], nb, BRICK, *x.shape[axis + 1 :])), axis=axis + 1
-    )
-    index: list[Any] = [slice(None)] * x.ndim
+    """Reduce one axis in blocks of BRICK, each block widened by HALO (one) voxel on both sides (NaN ignored).
+
+    Views only, no copy of ``x``: the whole blocks as a reshaped view, a partial last block on its own, and the halo
+    voxels as strided slices."""
+    moved = np.moveaxis(x, axis, 0)
+    n = moved.shape[0]
+    full = n // BRICK
+    parts = []
+    if full:
+        parts.append(fn.reduce(moved[: full * BRICK].reshape((full, BRICK, *moved.shape[1:])), axis=1))
+    if n % BRICK:
+        parts.append(fn.reduce(moved[full * BRICK :], axis=0, keepdims=True))
+    blocks: npt.NDArray[Any] = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    nb = blocks.shape[0]
     if nb > 1:
-        index[axis] = slice(1, None)  # voxel 8b − 1 belongs to brick b's range
-        blocks[tuple(index)] = fn(blocks[tuple(index)], np.take(x, np.arange(1, nb) * BRICK - 1, axis=axis))
-        after = np.arange(nb - 1) * BRICK + BRICK  # voxel 8b + 8 (exists for every brick but the last)
-        index[axis] = slice(0, nb - 1)
-        blocks[tuple(index)] = fn(blocks[tuple(index)], np.take(x, after, axis=axis))
-    return blocks
+        blocks[1:] = fn(blocks[1:], moved[BRICK - 1 : (nb - 1) * BRICK : BRICK])  # voxel 8b − 1 joins brick b
+        blocks[:-1] = fn(blocks[:-1], moved[BRICK : (nb - 1) * BRICK + 1 : BRICK])  # voxel 8b + 8 joins brick b
+    return np.moveaxis(blocks, 0, axis)
 
 
 Ranges = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]  # per-brick (min, max) of stored values
@@ -44,7 +45,9 @@ def stored_ranges(data: npt.NDArray[Any]) -> tuple[npt.NDArray[Any], npt.NDArray
     """Per-brick (min, max) in the data's own dtype (exact: a min or max is one of the values), NaN ignored."""
     lo: npt.NDArray[Any] = np.asarray(data)
     hi: npt.NDArray[Any] = lo
-    for axis in range(3):
+    # The axis with the largest stride first: its blocks reduce as whole contiguous slabs, and leave the other two
+    # axes an eighth of the data.
+    for axis in sorted(range(3), key=lambda a: -abs(lo.strides[a])):
         lo = _reduce_axis(lo, axis, np.fmin)
         hi = _reduce_axis(hi, axis, np.fmax)
     return lo, hi
