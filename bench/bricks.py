@@ -16,8 +16,7 @@ For each level, interleaved over the repeats:
       service's cost), then ``np.load`` and conversion to float64;
   and, for scale, the GET + ``np.load`` of the level's voxels themselves, which a first frame needs anyway.
 Import-time cost in the case service: ``precompute.bricks`` (the same ranges) on every level plus the two
-``np.save`` per level (what it pays to serve (b)). The committed results also hold the cost of the 16³ level-0
-bricks without a halo that the case service computed before this decision ("bricks16"), measured then.
+``np.save`` per level (what it pays to serve (b)).
 
 Medians and spread (min–max, and IQR) over the repeats; numbers, never pass/fail. Results:
 ``bench/results/bricks-cpu.json``.

@@ -167,9 +167,9 @@ def child(args: dict[str, Any]) -> None:
         "baseline_maxrss_kib": baseline_max,
         "commit_s": commit,
         "written_bytes": written,
-        "levels": [lv["shape"] for lv in record["levels"]],
-        "warnings": [w.get("code") if isinstance(w, dict) else w for w in record["warnings"]],
-        "stats": {k: record["stats"][k] for k in ("min", "max", "mean")},
+        "levels": [lv.shape for lv in record.levels],
+        "warnings": [w.code for w in record.warnings],
+        "stats": {"min": record.stats.min, "max": record.stats.max, "mean": record.stats.mean},
     }
     print(json.dumps(result))
 
