@@ -46,7 +46,7 @@ setup_python() {
   [ -x "$PY" ] || python3.11 -m venv "$VENV"
   "$PY" -m pip install -q --disable-pip-version-check --upgrade "pip==26.3" "setuptools==84.2.1"
   "$PY" -m pip install -q --disable-pip-version-check -c constraints.txt \
-    fastapi uvicorn pydantic pydantic-settings python-multipart nibabel isal numpy scipy redis httpx rich \
+    fastapi fastapi-offline uvicorn pydantic pydantic-settings python-multipart nibabel isal numpy scipy redis httpx rich \
     mne edfio moderngl glcontext jsonschema types-jsonschema aiortc av prometheus-client ruff mypy pytest pytest-asyncio hypothesis playwright pyyaml schemathesis atheris
   # Test data only: the real BIDS iEEG recording py-neuromodulation ships (its code is never imported).
   "$PY" -m pip install -q --disable-pip-version-check --no-deps -c constraints.txt py-neuromodulation

@@ -28,7 +28,8 @@ x-render: &render
     dockerfile: deploy/render-service.Dockerfile
   network_mode: host
   restart: unless-stopped
-  command: ["uvicorn", "render_service.app:app", "--host", "127.0.0.1", "--port", "8100", "--proxy-headers"]
+  command: ["uvicorn", "render_service.app:app", "--host", "127.0.0.1", "--port", "8100", "--proxy-headers",
+             "--http", "stereotax_proto.server:Protocol", "--timeout-keep-alive", "5"]
   # Frames travel from the render workers through /dev/shm: 11 MB per 2560×1440 session, more than Docker's 64 MB.
   shm_size: 1gb
   healthcheck:
@@ -68,7 +69,8 @@ services:
       dockerfile: deploy/case-service.Dockerfile
     network_mode: host
     restart: unless-stopped
-    command: ["uvicorn", "case_service.app:app", "--host", "127.0.0.1", "--port", "8000", "--proxy-headers"]
+    command: ["uvicorn", "case_service.app:app", "--host", "127.0.0.1", "--port", "8000", "--proxy-headers",
+               "--http", "stereotax_proto.server:Protocol", "--timeout-keep-alive", "5"]
     environment:
       <<: *stereotax-env
       STEREOTAX_DATA_DIR: /data

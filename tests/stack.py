@@ -17,6 +17,8 @@ import nibabel as nib
 import numpy as np
 from ieeggen import Recording, noise, shaft
 
+from stereotax_proto.server import UVICORN_ARGS
+
 OUT = Path(__file__).resolve().parents[1] / "bench" / "out"
 
 
@@ -43,7 +45,7 @@ ADMIN = "snapshot-test-admin-token-0123"
 
 
 def start(module: str, port: int, env: dict[str, str]) -> subprocess.Popen[bytes]:
-    cmd = [sys.executable, "-m", "uvicorn", module, "--host", "127.0.0.1", "--port", str(port)]
+    cmd = [sys.executable, "-m", "uvicorn", module, "--host", "127.0.0.1", "--port", str(port), *UVICORN_ARGS]
     logs = os.environ.get("STEREOTAX_TEST_LOGS")  # a folder: keep each service's output there for debugging
     out = open(Path(logs) / f"{module.split('.')[0]}-{port}.log", "wb") if logs else subprocess.DEVNULL  # noqa: SIM115
     return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)

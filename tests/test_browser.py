@@ -253,7 +253,7 @@ def test_cardboard_turns_with_the_head_and_reprojects_while_the_server_stalls(st
     (SIGSTOP), no new frame arrives, yet the displayed image still follows the head: a 6° turn to the left moves
     the picture at the lens centre right by the lens-corrected tan 6°. Also measures pose → displayed frame."""
     _, render_url, case_id = stack
-    workers = httpx.get(f"{render_url}/healthz").json()["workers"]
+    workers = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()["workers"]
     width, height = 1280, 640
 
     async def run() -> dict[str, Any]:

@@ -21,6 +21,7 @@ from case_service.metrics import CaseMetrics
 from case_service.settings import Settings as CaseSettings
 from render_service.metrics import Metrics as RenderMetrics
 from render_service.settings import Settings as RenderSettings
+from stereotax_proto.server import UVICORN_ARGS
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = ROOT / "docker-compose.yml"
@@ -35,9 +36,11 @@ APPS = {"case-service": ("case_service.app", CaseSettings), "render-service": ("
 OPS_ROUTES = {
     "/healthz",
     "/readyz",
+    "/healthz/details",
     "/metrics",
     "/docs",
     "/docs/oauth2-redirect",
+    "/docs/static/*",
     "/redoc",
     "/openapi.json",
 }  # not public
@@ -108,6 +111,7 @@ def test_env_example_names_every_variable_the_compose_file_uses() -> None:
 def command_port(service: dict[str, Any], module: str) -> tuple[str, int]:
     cmd = service["command"]
     assert cmd[:2] == ["uvicorn", f"{module}:app"], cmd
+    assert " ".join(UVICORN_ARGS) in " ".join(cmd), f"{module}: started without the header timeout protocol: {cmd}"
     return cmd[cmd.index("--host") + 1], int(cmd[cmd.index("--port") + 1])
 
 
@@ -173,6 +177,8 @@ def caddy_routes(tmp: Path) -> list[dict[str, Any]]:
     assert r.returncode == 0, r.stderr
     server = json.loads(r.stdout)["apps"]["http"]["servers"]["srv0"]
     assert server["listen"] == [":443"]
+    ns = 1_000_000_000
+    assert server["read_header_timeout"] == 10 * ns and server["idle_timeout"] == 120 * ns, "slow-client timeouts"
     routes: list[dict[str, Any]] = server["routes"][0]["handle"][0]["routes"]
     return routes
 

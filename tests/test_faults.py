@@ -50,7 +50,11 @@ def test_a_redis_restart_loses_no_case_token_or_session(tmp_path: Path) -> None:
             down = httpx.get(f"{case_url}/api/v1/cases", headers=auth(viewer))
             assert down.status_code == 503 and down.json()["detail"]["code"] == "redis_unavailable", down.text
             ready = httpx.get(f"{render_url}/readyz")
-            assert ready.status_code == 503 and "redis" in ready.text
+            assert ready.status_code == 503 and ready.json() == {"ready": False}, ready.text
+            live = httpx.get(f"{case_url}/healthz")
+            assert live.status_code == 503 and live.json() == {"status": "unavailable"}, live.text
+            why = httpx.get(f"{render_url}/healthz/details", headers=auth()).json()  # the admin token needs no Redis
+            assert not why["ready"] and any(p.startswith("redis") for p in why["problems"]), why
             server.start()
             back_s = wait_ready(render_url)
             cases = httpx.get(f"{case_url}/api/v1/cases", headers=auth(viewer))

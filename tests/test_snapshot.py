@@ -23,7 +23,7 @@ def snapshot(render_url: str, case_id: str, token: str = ADMIN, **params: object
 
 
 def test_healthz_names_the_renderer(services: tuple[str, str]) -> None:
-    body = httpx.get(f"{services[1]}/healthz").json()
+    body = httpx.get(f"{services[1]}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()
     health = Health.model_validate(body)  # closed models: a field nobody declared fails here
     assert health.status == "ok"
     assert health.renderer is not None and health.renderer.renderer
@@ -103,7 +103,8 @@ def test_snapshot_access_and_errors(services: tuple[str, str], tmp_path: Path) -
     )
     assert full[..., 0].max() > 128, "the marker (patient left, x < 0) shows uncropped"
     assert cut[..., 0].max() < 20, "cropping to x >= 0 removes it"
-    assert snapshot(render_url, "nope", width=32, height=32).status_code == 404
+    assert snapshot(render_url, "nope", width=32, height=32).status_code == 422, "not an id"
+    assert snapshot(render_url, "0123456789abcdef", width=32, height=32).status_code == 404
 
 
 def image(r: httpx.Response) -> np.ndarray:

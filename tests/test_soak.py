@@ -68,7 +68,7 @@ def test_connect_disconnect_cycles_leave_nothing_behind(stack: tuple[str, str, i
     time.sleep(2)  # closing peer connections finish in the background
     after = resources(pid)
     growth = {k: after[k] - before[k] for k in before}
-    health = httpx.get(f"{render_url}/healthz").json()
+    health = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()
     metrics = httpx.get(f"{render_url}/metrics").text
     result = {"cycles": CYCLES, "seconds": round(seconds, 1), "before": before, "after": after, "growth": growth,
               "cycles_with_frames": sum(1 for d in decoded if d > 0)}  # fmt: skip

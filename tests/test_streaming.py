@@ -121,7 +121,7 @@ def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, 
 
     case_url, render_url = services
     case_id = marker_case(case_url, tmp_path)
-    before = httpx.get(f"{render_url}/healthz").json()
+    before = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()
 
     def kill_later() -> None:
         time.sleep(1.5)
@@ -131,7 +131,7 @@ def test_stream_survives_a_render_worker_killed_mid_stream(services: tuple[str, 
     killer.start()
     report = asyncio.run(refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=5.0))
     killer.join()
-    after = httpx.get(f"{render_url}/healthz").json()
+    after = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()
     assert after["worker_restarts"] == before["worker_restarts"] + 1 and after["worker_pid"] != before["worker_pid"]
     assert report.last_meta is not None and report.last_meta["sent_ms"] > 0
     frames_after_kill = [t for t in report.decode_times_s if t > 1.5]
@@ -151,7 +151,7 @@ def test_vp8_only_client_gets_vp8(services: tuple[str, str], tmp_path: Path) -> 
 
 def test_readyz_and_static_clients(services: tuple[str, str]) -> None:
     body = httpx.get(f"{services[1]}/readyz").json()
-    assert body == {"ready": True, "problems": []}
+    assert body == {"ready": True}
     page = httpx.get(f"{services[1]}/clients/README.md")
     assert page.status_code == 200 and "clients" in page.text.lower()
     home = httpx.get(f"{services[1]}/")
@@ -183,9 +183,21 @@ def test_sessions_spread_over_workers_and_move_when_one_dies(two_workers: tuple[
 
     def kill_later() -> None:
         time.sleep(1.0)
-        seen.append([w["sessions"] for w in httpx.get(f"{render_url}/healthz").json()["workers"]])
+        seen.append(
+            [
+                w["sessions"]
+                for w in httpx.get(
+                    f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}
+                ).json()["workers"]
+            ]
+        )
         time.sleep(1.0)
-        os.kill(httpx.get(f"{render_url}/healthz").json()["workers"][0]["pid"], signal.SIGKILL)
+        os.kill(
+            httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()["workers"][
+                0
+            ]["pid"],
+            signal.SIGKILL,
+        )
 
     async def both() -> list[refclient.Report]:
         jobs = [refclient.run(render_url, ADMIN, case_id, "cardboard", 320, 180, seconds=6.0) for _ in range(2)]
@@ -380,5 +392,5 @@ def test_a_slow_3d_snapshot_does_not_stall_a_stream(services: tuple[str, str], t
           f"({rendered[0]} snapshots, {mean_s:.2f} s each)")  # fmt: skip
     assert rendered[0] >= 1
     assert busy.fps >= MIN_FPS_FRACTION * alone.fps, (alone.summary(), busy.summary())
-    health = httpx.get(f"{render_url}/healthz").json()
+    health = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()
     assert len(health["snapshot_workers"]) == 1 and health["snapshot_workers"][0]["pid"] != health["worker_pid"]

@@ -18,7 +18,7 @@ from pydantic import BaseModel, TypeAdapter
 from case_service.settings import Settings
 from stereotax_proto.models.cases import Case, CaseListItem
 from stereotax_proto.models.findings import Check
-from stereotax_proto.models.health import Health
+from stereotax_proto.models.health import Health, Liveness
 from stereotax_proto.models.ieeg import FeatureSeries, IeegRecord, Traces
 from stereotax_proto.models.tokens import AuditEntry, TokenCreated, TokenInfo
 from stereotax_proto.models.volumes import Level, Manifest, StoredVolume, Volume
@@ -55,7 +55,8 @@ def test_answers_are_their_models(client: TestClient, case_id: str, settings: Se
         (f"{base}/ieeg/{ieeg['id']}/features?max_points=50", FeatureSeries),
         (f"{base}/ieeg/{ieeg['id']}/signal?channels=LA1,LA2&max_points=100", Traces),
         (f"{base}/ieeg/{ieeg['id']}/signal?channels=LA1&t0=1&t1=1.1", Traces),
-        ("/healthz", Health),
+        ("/healthz/details", Health),
+        ("/healthz", Liveness),
     ]
     for url, model in answers:
         got = client.get(url)

@@ -55,7 +55,9 @@ def test_the_stream_and_ops_answers_name_their_fields() -> None:
         spec, paths["/api/v1/sessions"]["post"]["responses"]["201"]["content"]["application/json"]["schema"]
     )
     assert {"session_id", "secret", "ice_servers", "layers", "controls", "expires_in_s"} <= set(created["properties"])
-    health = _resolve(spec, paths["/healthz"]["get"]["responses"]["200"]["content"]["application/json"]["schema"])
+    health = _resolve(
+        spec, paths["/healthz/details"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    )
     assert {"worker_pid", "worker_restarts", "workers", "snapshot_workers", "renderer"} <= set(health["properties"])
     renderer = _resolve(spec, next(s for s in health["properties"]["renderer"]["anyOf"] if s.get("$ref")))
     assert {"device_index", "renderer", "vendor", "gl_version", "software"} <= set(renderer["properties"])

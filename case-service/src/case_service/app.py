@@ -3,29 +3,44 @@
 from __future__ import annotations
 
 import logging
+import re
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import anyio
-from fastapi import FastAPI
-from fastapi.responses import Response
+from fastapi import Depends, FastAPI
+from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from redis.asyncio import Redis
+from starlette.types import Scope
 
 from stereotax_proto import http as errors
 from stereotax_proto.audit import AuditLog
-from stereotax_proto.auth import TokenStore
-from stereotax_proto.models.health import Health
+from stereotax_proto.auth import Principal, TokenStore
+from stereotax_proto.docs import install_docs
+from stereotax_proto.models.health import Health, Liveness
+from stereotax_proto.models.tokens import Role
+from stereotax_proto.requestlimits import Limits, RequestLimits
 
 from . import __version__
 from .catalogue import Catalogue
-from .deps import State
-from .limits import BodyLimit
+from .deps import State, principal
 from .routers import audit, cases, ieeg, tokens, volumes
 from .settings import Settings
 from .store import DataStore
 
 log = logging.getLogger("case_service")
+# Imports (multipart uploads of studies) may be as large as STEREOTAX_MAX_UPLOAD_BYTES; every other body is small.
+UPLOAD_ROUTE = re.compile(r"^/api/v1/cases/[^/]+/(volumes|ieeg)/?$")
+
+
+def limits_for(scope: Scope) -> Limits:
+    cfg: Settings = scope["app"].state.stx.settings
+    if scope["method"] == "POST" and UPLOAD_ROUTE.match(scope["path"]):
+        return Limits(cfg.max_upload_bytes, "STEREOTAX_MAX_UPLOAD_BYTES", "upload_too_large", cfg.body_idle_s,
+                      cfg.min_body_rate)  # fmt: skip
+    return Limits(cfg.max_request_bytes, "STEREOTAX_MAX_REQUEST_BYTES", "request_too_large", cfg.body_idle_s,
+                  cfg.min_body_rate)  # fmt: skip
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -56,16 +71,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             await redis.aclose()
 
-    app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan)
+    app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None)
     errors.install(app)
+    install_docs(app)
     for r in (cases.router, volumes.router, ieeg.router, tokens.router, audit.router):
         app.include_router(r)
 
-    @app.get("/healthz", tags=["ops"], response_model=Health)
-    async def healthz() -> Health:
-        st: State = app.state.stx
-        await st.redis.ping()
-        return Health(status="ok", service="case-service", version=__version__)
+    @app.get("/healthz", tags=["ops"], response_model=Liveness,
+             responses={503: {"model": Liveness, "description": "Redis does not answer"}})  # fmt: skip
+    async def healthz() -> JSONResponse:
+        """Public liveness: ok, or 503 when the catalogue (Redis) does not answer; details: ``/healthz/details``."""
+        ok = await errors.redis_reachable(app.state.stx.redis)
+        return JSONResponse({"status": "ok" if ok else "unavailable"}, status_code=200 if ok else 503)
+
+    @app.get("/healthz/details", tags=["ops"], response_model=Health)
+    async def health(who: Principal = Depends(principal)) -> Health:
+        """For admins: version and why the service is not ok."""
+        who.require_role(Role.ADMIN)
+        problems = [] if await errors.redis_reachable(app.state.stx.redis) else ["redis: not reachable"]
+        return Health(status="unavailable" if problems else "ok", service="case-service", version=__version__,
+                      problems=problems)  # fmt: skip
 
     @app.get("/metrics", tags=["ops"], response_class=Response)
     async def metrics() -> Response:
@@ -73,7 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         st.metrics.redis_up.set(await errors.redis_reachable(st.redis))
         return Response(generate_latest(st.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
-    app.add_middleware(BodyLimit)
+    app.add_middleware(RequestLimits, limits_for=limits_for)
     errors.install_auth_gate(app, lambda: app.state.stx.tokens)  # before the body limit: no token, no body read
     errors.install_cors(app, lambda: app.state.stx.settings.cors_origins)  # outermost: preflights carry no token
     return app

@@ -14,6 +14,7 @@ from pathlib import Path
 import httpx
 
 from stereotax_proto.redis_server import RedisServer
+from stereotax_proto.server import UVICORN_ARGS
 
 from .demo_case import COLIN27, build_demo_subject
 from .settings import DEV_ADMIN_TOKEN
@@ -54,6 +55,7 @@ def _uvicorn(module: str, port: int) -> list[str]:
         str(port),
         "--log-level",
         "warning",
+        *UVICORN_ARGS,
     ]
 
 

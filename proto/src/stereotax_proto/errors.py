@@ -44,6 +44,12 @@ class InvalidRequest(StereotaxError, ValueError):
     status = 400
 
 
+class InvalidParameter(InvalidRequest):
+    """A request parameter is out of range or not a finite number (422, like a failed validation of the request)."""
+
+    status = 422
+
+
 class NotFound(StereotaxError, LookupError):
     """The resource does not exist or is not visible to the caller."""
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import secrets
 from collections.abc import Callable
 
 from fastapi import FastAPI, Request
@@ -16,6 +18,9 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from .auth import Principal, TokenStore
 from .errors import StereotaxError
+from .requestlimits import Refused
+
+log = logging.getLogger("stereotax.http")
 
 
 def install(app: FastAPI) -> None:
@@ -40,11 +45,19 @@ def install(app: FastAPI) -> None:
     async def _redis(_: Request, exc: Exception) -> JSONResponse:
         return redis_unavailable(exc)
 
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        return internal_error(request, exc)
+
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
-        code = {404: "not_found", 405: "method_not_allowed", 413: "upload_too_large"}.get(exc.status_code, "http_error")
+        code = {404: "not_found", 405: "method_not_allowed", 413: "request_too_large"}.get(
+            exc.status_code, "http_error"
+        )
+        code = exc.code if isinstance(exc, Refused) else code
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
-        return JSONResponse({"detail": {"code": code, "message": message}}, status_code=exc.status_code)
+        return JSONResponse({"detail": {"code": code, "message": message}}, status_code=exc.status_code,
+                            headers=exc.headers)  # fmt: skip
 
 
 class _Cors:
@@ -76,7 +89,7 @@ def install_cors(app: FastAPI, origins: Callable[[], list[str]]) -> None:
 # client pages with their files (they hold no data and ask for a token before reading anything).
 PUBLIC_PATHS = frozenset({"/healthz", "/readyz", "/metrics", "/docs", "/docs/oauth2-redirect", "/redoc",
                           "/openapi.json", "/", "/workstation", "/cardboard", "/clients"})  # fmt: skip
-PUBLIC_PREFIXES = ("/clients/",)
+PUBLIC_PREFIXES = ("/clients/", "/docs/static/")
 
 
 class _AuthGate:
@@ -119,9 +132,17 @@ def gated_principal(request: Request) -> Principal | None:
 
 def redis_unavailable(exc: Exception) -> JSONResponse:
     """Redis is down or restarting: a clear 503 the client may retry, not a bare 500."""
-    return JSONResponse({"detail": {"code": "redis_unavailable", "message": f"the catalogue (Redis) is not reachable, "
-                                    f"try again shortly: {type(exc).__name__}"}}, status_code=503,
-                        headers={"Retry-After": "2"})  # fmt: skip
+    log.warning("redis not reachable: %r", exc)
+    return JSONResponse({"detail": {"code": "redis_unavailable", "message": "the catalogue (Redis) is not reachable, "
+                                    "try again shortly"}}, status_code=503, headers={"Retry-After": "2"})  # fmt: skip
+
+
+def internal_error(request: Request, exc: BaseException) -> JSONResponse:
+    """A bug: the JSON error body with a reference to the log entry that holds the traceback; no Python text."""
+    ref = secrets.token_hex(4)
+    log.error("unexpected error %s on %s %s", ref, request.method, request.url.path, exc_info=exc)
+    return JSONResponse({"detail": {"code": "internal_error", "message": f"an unexpected error; the service logged "
+                                    f"it as {ref}"}}, status_code=500)  # fmt: skip
 
 
 async def redis_reachable(redis: Redis) -> int:

@@ -23,6 +23,20 @@ class ServiceSettings(BaseSettings):
         "Empty (the default): none; the pages are served from the same origin and need none.",
     )
 
+    max_request_bytes: int = Field(
+        1024**2,
+        gt=0,
+        description="Largest request body of every route that is not an import (JSON, signalling): 413 beyond it.",
+    )
+    body_idle_s: float = Field(
+        10.0, gt=0, description="A request body that sends nothing for this long is answered 408 (slow bodies)."
+    )
+    min_body_rate: float = Field(
+        1024.0,
+        ge=0,
+        description="Bytes per second a request body must average once STEREOTAX_BODY_IDLE_S has passed, else 408.",
+    )
+
     @model_validator(mode="after")
     def _secrets_present(self) -> ServiceSettings:
         if self.admin_token is None:

@@ -6,9 +6,10 @@ from pydantic import BaseModel, ConfigDict
 
 
 class Model(BaseModel):
-    """A closed object: a field nobody declared is an error, on the way in and in the generated schema."""
+    """A closed object: a field nobody declared is an error, on the way in and in the generated schema; every number
+    is finite (NaN and ±infinity are refused wherever they come from: JSON, a query, a worker)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 def absent(value: object) -> bool:

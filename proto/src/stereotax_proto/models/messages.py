@@ -30,6 +30,7 @@ from .sessions import (
     Window,
 )
 
+MAX_T_S = 172_800  # the latest time cursor, s: 48 h, the longest recording STEREOTAX_MAX_IEEG_DURATION_S allows
 Seq = Annotated[int, Field(ge=0, le=9007199254740991)]
 Unit = Annotated[float, Field(ge=-1.0001, le=1.0001)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -126,7 +127,7 @@ class Time(_Control):
     """The iEEG time cursor and its playback."""
 
     op: Literal["time"]
-    t_s: Annotated[float, Field(ge=0, le=172800)] | None = Field(description="null: no time cursor")
+    t_s: Annotated[float, Field(ge=0, le=MAX_T_S)] | None = Field(description="null: no time cursor")
     playing: bool | SkipJsonSchema[None] = None
     speed: Speed | SkipJsonSchema[None] = None
     feature: Feature | SkipJsonSchema[None] = None

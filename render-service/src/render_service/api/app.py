@@ -12,6 +12,7 @@ import anyio
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 from redis.asyncio import Redis
+from starlette.types import Scope
 
 from render_service import __version__
 from render_service.api.routers import cases as cases_router
@@ -21,8 +22,17 @@ from render_service.api.services import Services
 from render_service.settings import Settings
 from render_service.worker.pool import WorkerPool, WorkerSpec
 from stereotax_proto import http as errors
+from stereotax_proto.docs import install_docs
+from stereotax_proto.requestlimits import Limits, RequestLimits
 
 log = logging.getLogger("render_service")
+
+
+def limits_for(scope: Scope) -> Limits:
+    """Every body here is small (session requests, SDP offers): STEREOTAX_MAX_REQUEST_BYTES for all routes."""
+    cfg: Settings = scope["app"].state.services.cfg
+    return Limits(cfg.max_request_bytes, "STEREOTAX_MAX_REQUEST_BYTES", "request_too_large", cfg.body_idle_s,
+                  cfg.min_body_rate)  # fmt: skip
 
 
 def workers(cfg: Settings) -> WorkerPool:
@@ -65,8 +75,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await anyio.to_thread.run_sync(worker.stop)
             await redis.aclose()
 
-    app = FastAPI(title="Stereotax render service", version=__version__, lifespan=lifespan)
+    app = FastAPI(title="Stereotax render service", version=__version__, lifespan=lifespan, docs_url=None,
+                  redoc_url=None)  # fmt: skip
     errors.install(app)
+    install_docs(app)
+    app.add_middleware(RequestLimits, limits_for=limits_for)
     errors.install_auth_gate(app, lambda: app.state.services.tokens)
     errors.install_cors(app, lambda: app.state.services.cfg.cors_origins)  # outermost: preflights carry no token
     for router in (ops.router, sessions_router.router, pages.router, cases_router.router, snapshots.router):

@@ -1,27 +1,34 @@
-"""Operations: liveness with the renderer and worker processes, readiness, Prometheus metrics."""
+"""Operations: public liveness and readiness (ok or not), the health with details for admins, Prometheus metrics."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Literal
+
+from fastapi import APIRouter, Depends
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from pydantic import Field
 
 from render_service import __version__
-from render_service.api.deps import ServicesDep
+from render_service.api.deps import ServicesDep, principal
 from stereotax_proto import http as errors
+from stereotax_proto.auth import Principal
 from stereotax_proto.models.base import Model
+from stereotax_proto.models.health import Liveness, Readiness
 from stereotax_proto.models.render import RendererInfo, WorkerStatus
+from stereotax_proto.models.tokens import Role
 
 router = APIRouter(tags=["ops"])
 
 
 class Health(Model):
-    """Liveness: the renderer the first stream worker got and every worker process."""
+    """For admins: the renderer the first stream worker got, every worker process, and why not ready."""
 
-    status: str
+    status: Literal["ok", "unavailable"]
     service: str
     version: str
+    ready: bool
+    problems: list[str] = Field(description="why the service is not ready (empty when it is)")
     renderer: RendererInfo | None = Field(description="the first stream worker's GL renderer (null: not started)")
     worker_restarts: int = Field(description="worker processes restarted since start, snapshot workers included")
     worker_pid: int | None = Field(description="the first stream worker's process id")
@@ -29,31 +36,38 @@ class Health(Model):
     snapshot_workers: list[WorkerStatus] = Field(description="the lower-priority workers rendering snapshots")
 
 
-class Readiness(Model):
-    ready: bool
-    problems: list[str]
+async def _problems(services: ServicesDep) -> list[str]:
+    problems = []
+    try:
+        await services.redis.ping()
+    except Exception as exc:  # any failure means not ready; say which (to admins only)
+        problems.append(f"redis: {type(exc).__name__}: {exc}")
+    if not services.worker.alive():
+        problems.append("render worker: not running")
+    return problems
 
 
-@router.get("/healthz", response_model=Health)
-async def healthz(services: ServicesDep) -> Health:
-    w = services.worker
-    return Health(status="ok", service="render-service", version=__version__, renderer=w.renderer,
-                  worker_restarts=w.restarts, worker_pid=w.pid, workers=w.public(),
-                  snapshot_workers=[s.public() for s in w.snapshot_workers])  # fmt: skip
+@router.get("/healthz", response_model=Liveness)
+async def healthz() -> Liveness:
+    """Public liveness: the process answers. Nothing about the machine (details for admins: ``GET /healthz/details``)."""
+    return Liveness(status="ok")
 
 
 @router.get("/readyz", response_model=Readiness, responses={503: {"model": Readiness, "description": "Not ready"}})
 async def readyz(services: ServicesDep) -> Response:
-    """Ready to take sessions: Redis answers and a stream worker process is alive."""
-    problems = []
-    try:
-        await services.redis.ping()
-    except Exception as exc:  # any failure means not ready; say which
-        problems.append(f"redis: {exc}")
-    if not services.worker.alive():
-        problems.append("render worker: not running")
-    body = Readiness(ready=not problems, problems=problems)
-    return JSONResponse(body.model_dump(), status_code=200 if not problems else 503)
+    """Public readiness: Redis answers and a stream worker process is alive (why not, for admins: ``GET /healthz/details``)."""
+    ready = not await _problems(services)
+    return JSONResponse(Readiness(ready=ready).model_dump(), status_code=200 if ready else 503)
+
+
+@router.get("/healthz/details", response_model=Health)
+async def health(services: ServicesDep, who: Principal = Depends(principal)) -> Health:
+    """For admins: the renderer, the worker processes and why the service is not ready."""
+    who.require_role(Role.ADMIN)
+    w, problems = services.worker, await _problems(services)
+    return Health(status="ok", service="render-service", version=__version__, ready=not problems, problems=problems,
+                  renderer=w.renderer, worker_restarts=w.restarts, worker_pid=w.pid, workers=w.public(),
+                  snapshot_workers=[s.public() for s in w.snapshot_workers])  # fmt: skip
 
 
 @router.get("/metrics", response_class=Response,

@@ -13,6 +13,7 @@ from render_service.stream.sessions import check_size, public
 from render_service.worker.casedata import CaseData
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Conflict, InvalidRequest, NotFound
+from stereotax_proto.ids import SessionId, case_path
 from stereotax_proto.models.cases import Case
 from stereotax_proto.models.sessions import NewSession, Offer, OfferAnswer, SessionCreated, SessionStatus
 
@@ -25,7 +26,7 @@ async def create(body: NewSession, services: ServicesDep, who: Principal = Depen
     who.require_read(body.case_id)
     cfg = services.cfg
     check_size(body.client, body.width, body.height, cfg.max_session_pixels)
-    r = await services.case_http.get(f"/api/v1/cases/{body.case_id}")
+    r = await services.case_http.get(case_path(body.case_id))
     if r.status_code == 404:
         raise NotFound("case_not_found", f"no case {body.case_id!r}")
     case = Case.model_validate_json(r.content) if r.status_code == 200 else None
@@ -57,7 +58,7 @@ async def create(body: NewSession, services: ServicesDep, who: Principal = Depen
 
 
 @router.post("/{session_id}/offer", response_model=OfferAnswer)
-async def offer(session_id: str, body: Offer, services: ServicesDep, who: Principal = Depends(principal),
+async def offer(session_id: SessionId, body: Offer, services: ServicesDep, who: Principal = Depends(principal),
                 x_session_secret: str | None = Header(None)) -> OfferAnswer:  # fmt: skip
     """WebRTC signaling: the client's offer in, our answer out. A second offer replaces the first connection and
     resumes the session's state (reconnect); offers for one session are handled one at a time."""
@@ -86,7 +87,7 @@ async def offer(session_id: str, body: Offer, services: ServicesDep, who: Princi
 
 
 @router.get("/{session_id}", response_model=SessionStatus)
-async def get(session_id: str, services: ServicesDep, who: Principal = Depends(principal)) -> SessionStatus:
+async def get(session_id: SessionId, services: ServicesDep, who: Principal = Depends(principal)) -> SessionStatus:
     session = await services.sessions.get(session_id, who)
     stream = services.streams.get(session_id)
     return SessionStatus.model_validate(
@@ -96,7 +97,7 @@ async def get(session_id: str, services: ServicesDep, who: Principal = Depends(p
 
 
 @router.delete("/{session_id}", status_code=204, response_class=Response)
-async def delete(session_id: str, services: ServicesDep, who: Principal = Depends(principal)) -> Response:
+async def delete(session_id: SessionId, services: ServicesDep, who: Principal = Depends(principal)) -> Response:
     """Close the session's connection and forget its state (also when the state expired while it streamed)."""
     store = services.sessions
     stream = services.streams.get(session_id)
