@@ -18,13 +18,16 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from .auth import Principal, TokenStore
 from .errors import StereotaxError
+from .openapi import document_errors
 from .requestlimits import Refused
 
 log = logging.getLogger("stereotax.http")
 
 
 def install(app: FastAPI) -> None:
-    """Register the handlers; every 4xx carries ``{"detail": {"code", "message"}}``."""
+    """Register the handlers; every 4xx and 5xx carries ``{"detail": {"code", "message"}}`` (and the OpenAPI
+    document says so)."""
+    document_errors(app)
 
     @app.exception_handler(StereotaxError)
     async def _domain(_: Request, exc: StereotaxError) -> JSONResponse:
