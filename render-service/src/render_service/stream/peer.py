@@ -64,7 +64,8 @@ class StreamSession:
         try:
             await self.pc.setRemoteDescription(RTCSessionDescription(sdp=sdp, type=kind))
         except Exception as exc:  # aiortc's SDP parser raises assertion and value errors alike
-            raise ValueError(f"unreadable SDP ({type(exc).__name__}: {exc})") from exc
+            log.info("session %s: offer refused by the SDP parser: %r", self.session.id, exc)
+            raise ValueError("the offer is not an SDP session description that WebRTC can answer") from exc
         sender = self.pc.addTrack(FrameTrack(self.frames))
         aiortc_compat.forward_keyframe_requests(sender, self.frames.request_keyframe)
         aiortc_compat.prefer_codec(self.pc, f"video/{self.cfg.video_codec}")
@@ -80,7 +81,8 @@ class StreamSession:
                 cfg.hardware_encoder,
             )  # fmt: skip
         except RuntimeError as exc:
-            raise ValueError(str(exc)) from exc
+            log.warning("session %s: no %s encoder: %s", self.session.id, self.codec, exc)
+            raise ValueError(f"no {self.codec} encoder could be opened at {s.width}×{s.height}") from exc
         self._deadline = asyncio.ensure_future(self._connect_deadline())
         return self.pc.localDescription
 
@@ -154,7 +156,7 @@ class StreamSession:
                 self.frames.last_save = time.monotonic()
             except Exception as exc:  # the view changes anyway; the client learns it was not stored
                 log.warning("session %s: state not saved: %s", self.session.id, exc)
-                self._refuse("state_not_saved", f"the session state could not be stored: {exc}")
+                self._refuse("state_not_saved", "the session state could not be stored; the view changed anyway")
             self.frames.changed.set()
             if self.control_channel is not None:
                 self._send(self.control_channel, state_message(self.session))
