@@ -89,6 +89,24 @@ def test_cli_imports_a_folder_into_a_new_case(service: str, tmp_path: Path) -> N
     assert [e["channels"] for e in ieeg["electrodes"]] == [["LA1"], ["LA2"], ["LA3"], ["LA4"]]
 
 
+def test_cli_import_prints_the_case_as_it_is_after_the_import(service: str, tmp_path: Path) -> None:
+    """The printed case lists what was imported (it was the case as created: "volumes": [])."""
+    folder = tmp_path / "two"
+    folder.mkdir()
+    for name, value in (("a_ct.nii", -1000), ("b_T1w.nii", 80)):
+        img = nib.Nifti1Image(np.full((6, 6, 6), value, np.int16), np.eye(4))
+        img.header.set_sform(np.eye(4), 1)
+        nib.save(img, folder / name)
+    done = stereotax("import", str(folder), url=service)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    ids = [f["volume_id"] for f in out["files"]]
+    assert len(ids) == 2
+    assert sorted(v["id"] for v in out["case"]["volumes"]) == sorted(ids)
+    assert sorted(v["modality"] for v in out["case"]["volumes"]) == ["CT", "MR"]
+    assert out["case"]["storage"]["used_bytes"] > 0
+
+
 def test_cli_token_commands(service: str) -> None:
     created = stereotax("token", "create", "--name", "reader", "--role", "viewer", url=service)
     assert created.returncode == 0, created.stderr

@@ -39,5 +39,28 @@ class Settings(ServiceSettings):
     max_ieeg_values: int = Field(
         4_000_000_000, gt=0, description="Most samples × channels in one iEEG recording (16 GB as float32 traces)."
     )
+    case_quota_bytes: int = Field(
+        64 * GIB,
+        ge=0,
+        description="Most bytes one case may hold in the data directory: everything its imports write (voxels, "
+        "pyramid levels, bricks, iEEG traces and features); an import that would pass it is refused (413 "
+        "quota_exceeded). 0: unlimited. The default holds the largest iEEG recording STEREOTAX_MAX_IEEG_VALUES allows "
+        "(16-17 GiB with its min/max pyramid and features) three times over with CT and MRI besides (a 0.5 mm "
+        "512×512×600 int16 CT: about 345 MiB with its pyramid); the demo case (0.5×0.5×1.5 mm CT, 1 mm T1, 110-contact "
+        "3-minute sEEG) takes 118 MiB.",
+    )
+    token_quota_bytes: int = Field(
+        1024 * GIB,
+        ge=0,
+        description="Most bytes the imports of one token may hold, across every case (deleting a record or a case "
+        "gives its bytes back); 0: unlimited. Size it to the data directory's disk.",
+    )
+    max_signal_values: int = Field(
+        1_000_000,
+        gt=0,
+        description="Most channels × max_points in one /signal request (a min/max answer holds two numbers per "
+        "point): 422 signal_too_large beyond it. The default allows 256 channels at 3,906 points (about 15 MB of "
+        "JSON, 8 MB binary); the workstation's trace strip (8 channels × its width in pixels) stays far below it.",
+    )
     fsync: bool = Field(True, description="fsync imported files before they become visible (durability).")
     import_concurrency: int = Field(2, ge=1, description="Imports processed at the same time.")

@@ -51,6 +51,11 @@ class DataStore:
             _fsync_dir(final.parent)
         return final
 
+    @staticmethod
+    def size(path: Path) -> int:
+        """Bytes of every file under ``path``: what a record takes in the data directory, as the quotas count it."""
+        return sum(entry.stat().st_size for entry in path.rglob("*") if entry.is_file())
+
     def discard(self, path: Path) -> None:
         """Remove a staged or committed record folder, and the case folders it leaves empty."""
         shutil.rmtree(path, ignore_errors=True)

@@ -137,7 +137,8 @@ def import_folder(
     description: str | None = None,
     labels: dict[str, str] | None = None,
 ) -> dict[str, Any]:
-    """Create a case from a folder: every NIfTI file, then every BIDS iEEG recording; returns a per-file report."""
+    """Create a case from a folder: every NIfTI file, then every BIDS iEEG recording; returns the case after the
+    import and a per-file report."""
     if not folder.is_dir():
         raise CliError(f"{folder} is not a folder")
     items = find_volumes(folder)
@@ -186,4 +187,5 @@ def import_folder(
             else:
                 results.append({"file": rel, "status": "refused", "error": _detail(r)})
                 progress.console.print(f"  [red]refused[/] {rel}: {_detail(r)}")
-    return {"case": case, "files": results}
+    # The case as it is now, with what was imported (the POST's answer is the case before any import).
+    return {"case": client.call("GET", f"/api/v1/cases/{case['id']}"), "files": results}

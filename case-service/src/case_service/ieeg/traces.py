@@ -13,6 +13,9 @@ def decimate(signal: npt.NDArray[Any], levels: dict[int, npt.NDArray[Any]], sfre
              t0: float, t1: float, max_points: int) -> dict[str, Any]:  # fmt: skip
     """Traces of ``cols`` between t0 and t1: raw when they fit in max_points, else min/max per bucket.
 
+    The traces (``values``, or ``min`` and ``max``) are float64 arrays of channels × points, rounded to 3 decimals
+    (nV): the numbers of both the JSON and the binary answer.
+
     Buckets read the coarsest min/max level whose blocks fit in a bucket (at most 8 blocks per bucket
     beyond the first level); the partial blocks at t0 and t1 are read from the raw samples, so no extreme
     from outside the window shows. Reads go slab by slab, so memory stays bounded.
@@ -22,7 +25,7 @@ def decimate(signal: npt.NDArray[Any], levels: dict[int, npt.NDArray[Any]], sfre
     count = max(s1 - s0, 0)
     if count <= max_points:
         values = np.asarray(signal[s0:s1, cols], dtype=np.float64).T
-        return {"mode": "raw", "start_s": s0 / sfreq, "step_s": 1 / sfreq, "values": values.round(3).tolist()}
+        return {"mode": "raw", "start_s": s0 / sfreq, "step_s": 1 / sfreq, "values": values.round(3)}
     per_bucket = count / max_points
     factor = max([1, *(f for f in levels if f <= per_bucket)])
     starts = np.floor(s0 + np.arange(max_points) * per_bucket).astype(np.int64)  # bucket start samples
@@ -43,7 +46,7 @@ def decimate(signal: npt.NDArray[Any], levels: dict[int, npt.NDArray[Any]], sfre
                 _reduce_into(lo, hi, signal, signal, a, b, starts, 1, cols)
     step = count / max_points / sfreq
     return {"mode": "minmax", "start_s": s0 / sfreq, "step_s": step, "source_factor": factor,
-            "min": lo.round(3).tolist(), "max": hi.round(3).tolist()}  # fmt: skip
+            "min": lo.round(3), "max": hi.round(3)}  # fmt: skip
 
 
 SLAB_ROWS = 1 << 16

@@ -6,7 +6,7 @@ import anyio
 from fastapi import APIRouter, Depends
 
 from stereotax_proto.auth import Principal, Role
-from stereotax_proto.models.cases import Case, CaseCreate, CaseListItem
+from stereotax_proto.models.cases import Case, CaseCreate, CaseListItem, Storage
 from stereotax_proto.models.ieeg import IeegRecord
 from stereotax_proto.models.volumes import StoredVolume, Volume
 
@@ -15,11 +15,18 @@ from ..deps import State, principal, state
 router = APIRouter(prefix="/api/v1/cases", tags=["cases"])
 
 
+async def storage(st: State, case_id: str) -> Storage:
+    usage = await st.catalogue.storage(case_id)
+    quota = st.settings.case_quota_bytes or None  # 0: unlimited
+    return Storage(used_bytes=usage.used, importing_bytes=usage.importing, quota_bytes=quota)
+
+
 async def case_view(st: State, case_id: str) -> Case:
     case = await st.catalogue.case(case_id)
     volumes = await st.catalogue.records(case_id, "volumes", StoredVolume)
     ieeg = await st.catalogue.records(case_id, "ieeg", IeegRecord)
-    return Case.model_validate(case.model_dump() | {"volumes": [Volume.of(v) for v in volumes], "ieeg": ieeg})
+    parts = {"volumes": [Volume.of(v) for v in volumes], "ieeg": ieeg, "storage": await storage(st, case_id)}
+    return Case.model_validate(case.model_dump() | parts)
 
 
 @router.post("", status_code=201, response_model=Case)
@@ -28,7 +35,7 @@ async def create_case(body: CaseCreate, who: Principal = Depends(principal), st:
     case = await st.catalogue.create_case(body.label, created_by=who.name, description=body.description)
     await st.tokens.grant_case(who, case.id)
     await st.audit.record(who, "case.create", case.id)
-    return Case.model_validate(case.model_dump() | {"volumes": [], "ieeg": []})
+    return Case.model_validate(case.model_dump() | {"volumes": [], "ieeg": [], "storage": await storage(st, case.id)})
 
 
 @router.get("", response_model=list[CaseListItem])
@@ -48,7 +55,7 @@ async def get_case(case_id: str, who: Principal = Depends(principal), st: State 
 async def delete_case(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> None:
     who.require_read(case_id)
     who.require_role(Role.ADMIN)
-    await st.catalogue.delete_case(case_id)
+    await st.catalogue.delete_case(case_id)  # its records' bytes go back to the tokens that imported them
     await st.tokens.forget_case(case_id)
     await anyio.to_thread.run_sync(st.store.delete_case, case_id)
     await st.audit.record(who, "case.delete", case_id)

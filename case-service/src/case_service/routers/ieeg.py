@@ -2,20 +2,23 @@
 
 from __future__ import annotations
 
+import functools
 import io
+import json
 import logging
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import anyio
 import numpy as np
+import numpy.typing as npt
 from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import FileResponse, JSONResponse
 from starlette.datastructures import UploadFile
 
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest
-from stereotax_proto.models.ieeg import FeatureSeries, IeegRecord, Traces
+from stereotax_proto.models.ieeg import FeatureSeries, IeegRecord, Traces, TracesHeader
 from stereotax_proto.models.volumes import StoredVolume
 
 from ..catalogue import new_id
@@ -31,6 +34,13 @@ MAX_POINTS = 20_000
 MAX_CHANNELS = 256
 MAX_NPY_VALUES = 200_000_000  # a windowed npy answer: 400 MB of float16 at most
 FRAME_SLAB = 1 << 16
+TRACES_BINARY = "application/vnd.stereotax.traces"
+
+
+class SignalTooLarge(InvalidRequest):
+    """A /signal request for more values than STEREOTAX_MAX_SIGNAL_VALUES (like FastAPI's own bounds: 422)."""
+
+    status = 422
 
 
 @router.post("", status_code=201, response_model=IeegRecord)
@@ -62,7 +72,7 @@ async def import_recording(
         def work(staged: Path) -> IeegRecord:
             return import_ieeg(uploads, req, volumes, staged, ieeg_id=ieeg_id, case_id=case_id, created_by=who.name)
 
-        record = await import_record(st, case_id, "ieeg", ieeg_id, work)
+        record = await import_record(st, who, case_id, "ieeg", ieeg_id, work)
     finally:
         await form.close()
     log.info("case %s: iEEG %s imported by %s", case_id, ieeg_id, who.name)
@@ -197,7 +207,11 @@ async def get_features(
     return await anyio.to_thread.run_sync(compute)
 
 
-@router.get("/{ieeg_id}/signal", response_model=Traces)
+@router.get(
+    "/{ieeg_id}/signal",
+    response_model=Traces,
+    responses={200: {"content": {TRACES_BINARY: {}}, "description": "format=json: Traces; binary: see TracesHeader"}},
+)
 async def get_signal(
     case_id: str,
     ieeg_id: str,
@@ -205,20 +219,72 @@ async def get_signal(
     t0: float | None = Query(None, ge=0),
     t1: float | None = Query(None, ge=0),
     max_points: int = Query(2000, ge=2, le=MAX_POINTS),
+    format: str = Query(
+        "json", pattern="^(json|binary)$", description="json (Traces) or binary (float32, TracesHeader's layout)"
+    ),
     who: Principal = Depends(principal),
     st: State = Depends(state),
 ) -> Response:
-    """Raw traces (µV) for the trace strip: every sample if they fit in max_points, else min/max per bucket."""
+    """Raw traces (µV) for the trace strip: every sample if they fit in max_points, else min/max per bucket.
+
+    Channels × max_points is capped by STEREOTAX_MAX_SIGNAL_VALUES (422 signal_too_large, naming the largest
+    request allowed). The answer is built in a worker thread, the JSON row by row, so the event loop (health checks,
+    other requests) gets the GIL back between rows.
+    """
     record = await _record(st, who, case_id, ieeg_id)
     start, end = _window(record, t0, t1)
     cols = _channels(record, channels)
+    _check_size(len(cols), max_points, st.settings.max_signal_values)
     folder = st.store.record_dir(case_id, "ieeg", ieeg_id)
 
     def compute() -> Response:
         data = np.load(folder / "signal.npy", mmap_mode="r")
         out = traces.decimate(data, load_levels(folder), record.sampling_rate_hz, cols, start, end, max_points)
         names = [record.channels[c].name for c in cols]
-        # Sent as built (up to 256 channels × 2 × 20 000 numbers): Traces documents it, validating it costs seconds.
-        return JSONResponse({"channels": names, "units": "µV", "t0": start, "t1": end} | out)
+        head = {"channels": names, "units": "µV", "t0": start, "t1": end}
+        head |= {k: v for k, v in out.items() if k not in ("values", "min", "max")}
+        arrays: dict[str, npt.NDArray[np.float64]] = {k: out[k] for k in ("values", "min", "max") if k in out}
+        if format == "binary":
+            return Response(_binary(head, arrays), media_type=TRACES_BINARY)
+        # Sent as built: Traces documents it (key order included); validating millions of numbers costs seconds.
+        return Response(_json(head, arrays), media_type="application/json")
 
     return await anyio.to_thread.run_sync(compute)
+
+
+def _check_size(n_channels: int, max_points: int, cap: int) -> None:
+    if n_channels * max_points > cap:
+        most = cap // n_channels
+        raise SignalTooLarge(
+            "signal_too_large",
+            f"{n_channels} channels × {max_points:,} points ask for {n_channels * max_points:,} values; at most "
+            f"{cap:,} values are sent per request (STEREOTAX_MAX_SIGNAL_VALUES): with {n_channels} channels at most "
+            f"{most:,} points (max_points), or fewer channels",
+            max_values=cap,
+            max_points=most,
+        )
+
+
+_dump = functools.partial(json.dumps, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+
+
+def _json(head: dict[str, Any], arrays: dict[str, npt.NDArray[np.float64]]) -> bytes:
+    """The Traces JSON, byte for byte as JSONResponse writes it, encoded one row at a time: each row is a short C
+    call, after which the GIL can pass to the event loop (one json.dumps of millions of numbers holds it for
+    seconds: the health check stalled for as long)."""
+    parts = [_dump(head)[:-1].encode()]
+    for name, rows in arrays.items():
+        parts.append(f',"{name}":['.encode())
+        parts.append(b",".join(_dump(row.tolist()).encode() for row in rows))
+        parts.append(b"]")
+    parts.append(b"}")
+    return b"".join(parts)
+
+
+def _binary(head: dict[str, Any], arrays: dict[str, npt.NDArray[np.float64]]) -> bytes:
+    """TracesHeader's layout: uint32 header length, the JSON header (space padded to 4 bytes), float32 samples."""
+    samples = np.stack([a.astype("<f4") for a in arrays.values()])
+    meta = {"arrays": list(arrays), "dtype": "<f4", "shape": samples.shape}
+    text = TracesHeader.model_validate(head | meta).model_dump_json().encode()
+    text += b" " * (-len(text) % 4)
+    return len(text).to_bytes(4, "little") + text + samples.tobytes()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import anyio
 import numpy as np
@@ -17,9 +17,12 @@ from stereotax_proto.errors import InvalidRequest, NotFound
 from stereotax_proto.models.volumes import Manifest, StoredLevel, StoredVolume, Volume
 
 from ..catalogue import new_id
+from ..checks import Report
 from ..deps import State, principal, state
-from ..importer import FORMAT, VolumeRequest, import_nifti
-from ..records import delete_record, import_record, list_records, visible_record
+from ..importer import FORMAT, VolumeRequest, import_nifti, limits_from
+from ..nifti.header import open_stream, parse_header
+from ..records import Declared, delete_record, import_record, list_records, visible_record
+from ..settings import Settings
 
 router = APIRouter(prefix="/api/v1/cases/{case_id}/volumes", tags=["volumes"])
 log = logging.getLogger(__name__)
@@ -59,10 +62,24 @@ async def import_volume(
             filename=file.filename,
         )
 
-    record = await import_record(st, case_id, "volumes", volume_id, work)
+    declared = await anyio.to_thread.run_sync(_declared, file.file, image is not None, frame, st.settings)
+    record = await import_record(st, who, case_id, "volumes", volume_id, work, declared)
     log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record.modality)
     await st.audit.record(who, "volume.import", case_id, record=volume_id)
     return Volume.of(record)
+
+
+def _declared(upload: BinaryIO, paired: bool, frame: int | None, settings: Settings) -> Declared | None:
+    """The voxels of the chosen frame as the header declares them (level 0 stores exactly those), read before the
+    rest is decompressed; None when the header does not parse (the import then says why)."""
+    try:
+        stream, compressed = open_stream(upload)
+        p = parse_header(stream, compressed, Report(), limits_from(settings), frame, paired_image=paired)
+    except Exception:  # the importer refuses it with the reason
+        return None
+    finally:
+        upload.seek(0)
+    return Declared(p.frame_bytes, f"{'×'.join(map(str, p.shape))} {p.dtype.name} voxels")
 
 
 @router.get("", response_model=list[Volume])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import ConfigDict, Field
 
-from .base import Model
+from .base import Model, absent
 from .ieeg import IeegRecord
 from .volumes import Volume
 
@@ -28,11 +28,24 @@ class StoredCase(Model):
     description: str | None
 
 
+class Storage(Model):
+    """What a case holds in the data directory, and its quota (STEREOTAX_CASE_QUOTA_BYTES)."""
+
+    used_bytes: int = Field(
+        ge=0, description="bytes of the case's records on disk: voxels, pyramid levels, bricks, traces, features"
+    )
+    importing_bytes: int = Field(ge=0, description="bytes reserved by imports into the case still running")
+    quota_bytes: int | None = Field(description="most bytes the case may hold; null: unlimited")
+
+
 class Case(StoredCase):
     """``GET /cases/{id}`` (and the 201 of ``POST /cases``): the case with its public volume and iEEG records."""
 
     volumes: list[Volume]
     ieeg: list[IeegRecord]
+    storage: Storage | None = Field(
+        None, exclude_if=absent, description="always sent by the case service; absent from services before quotas"
+    )
 
 
 class CaseListItem(StoredCase):

@@ -121,3 +121,23 @@ class Traces(Model):
     source_factor: int | None = Field(None, exclude_if=absent)
     min: list[list[float]] | None = Field(None, exclude_if=absent)
     max: list[list[float]] | None = Field(None, exclude_if=absent)
+
+
+class TracesHeader(Model):
+    """``GET …/signal?format=binary`` (``application/vnd.stereotax.traces``): the same traces as :class:`Traces`,
+    as float32. The body is a little-endian uint32 ``n``, then ``n`` bytes of this header (UTF-8 JSON, padded with
+    spaces so that the samples start 4-byte aligned), then the samples: little-endian float32 in C order, of shape
+    ``shape`` = (arrays, channels, points). ``arrays`` names the first axis: ``["values"]`` in mode raw,
+    ``["min", "max"]`` in mode minmax; each number is the JSON answer's, as float32."""
+
+    channels: list[str]
+    units: str
+    t0: float
+    t1: float
+    mode: Literal["raw", "minmax"]
+    start_s: float
+    step_s: float
+    source_factor: int | None = Field(None, exclude_if=absent)
+    arrays: list[Literal["values", "min", "max"]]
+    dtype: Literal["<f4"]
+    shape: tuple[int, int, int]
