@@ -50,14 +50,17 @@ def test_case_lifecycle(client: TestClient, settings: Settings) -> None:
 
 
 def test_errors_have_code_and_message(client: TestClient) -> None:
-    r = client.get("/api/v1/cases/nope")
+    r = client.get("/api/v1/cases/0123456789abcdef")
     assert r.status_code == 404
-    assert r.json() == {"detail": {"code": "case_not_found", "message": "case 'nope' does not exist"}}
+    assert r.json() == {"detail": {"code": "case_not_found", "message": "case '0123456789abcdef' does not exist"}}
+    r = client.get("/api/v1/cases/nope")
+    assert r.status_code == 422, "not an id: refused by its format before any lookup"
+    assert r.json()["detail"]["code"] == "invalid_request" and "case_id" in r.json()["detail"]["message"]
     r = client.post("/api/v1/cases", json={"label": ""})
     assert r.status_code == 422
     assert r.json()["detail"]["code"] == "invalid_request"
     assert "label" in r.json()["detail"]["message"]
-    r = client.post("/api/v1/cases/nope/volumes", files={"file": ("x.nii", b"")}, data={"modality": "MR"})
+    r = client.post("/api/v1/cases/0123456789abcdef/volumes", files={"file": ("x.nii", b"")}, data={"modality": "MR"})
     assert r.status_code == 404
 
 
@@ -208,7 +211,7 @@ def test_healthz(client: TestClient) -> None:
 def test_token_roles_round_trip(client: TestClient, role: str) -> None:
     token = make_token(client, role)
     assert client.get("/api/v1/cases", headers=bearer(token)).status_code == 200
-    assert upload(client, "nope", b"").status_code == 404
+    assert upload(client, "0123456789abcdef", b"").status_code == 404
 
 
 def test_metrics_count_imports_by_outcome_and_report_redis(client: TestClient, case_id: str) -> None:

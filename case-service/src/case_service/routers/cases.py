@@ -6,6 +6,7 @@ import anyio
 from fastapi import APIRouter, Depends
 
 from stereotax_proto.auth import Principal, Role
+from stereotax_proto.ids import CaseId
 from stereotax_proto.models.cases import Case, CaseCreate, CaseListItem, Storage
 from stereotax_proto.models.ieeg import IeegRecord
 from stereotax_proto.models.volumes import StoredVolume, Volume
@@ -44,7 +45,7 @@ async def list_cases(who: Principal = Depends(principal), st: State = Depends(st
 
 
 @router.get("/{case_id}", response_model=Case)
-async def get_case(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> Case:
+async def get_case(case_id: CaseId, who: Principal = Depends(principal), st: State = Depends(state)) -> Case:
     who.require_read(case_id)
     view = await case_view(st, case_id)
     await st.audit.record(who, "case.open", case_id, once_per_s=60)
@@ -52,7 +53,7 @@ async def get_case(case_id: str, who: Principal = Depends(principal), st: State 
 
 
 @router.delete("/{case_id}", status_code=204)
-async def delete_case(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> None:
+async def delete_case(case_id: CaseId, who: Principal = Depends(principal), st: State = Depends(state)) -> None:
     who.require_read(case_id)
     who.require_role(Role.ADMIN)
     await st.catalogue.delete_case(case_id)  # its records' bytes go back to the tokens that imported them

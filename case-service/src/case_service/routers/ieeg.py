@@ -18,6 +18,7 @@ from starlette.datastructures import UploadFile
 
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest
+from stereotax_proto.ids import CaseId, IeegId
 from stereotax_proto.models.ieeg import FeatureSeries, IeegRecord, Traces, TracesHeader
 from stereotax_proto.models.volumes import StoredVolume
 
@@ -45,7 +46,7 @@ class SignalTooLarge(InvalidRequest):
 
 @router.post("", status_code=201, response_model=IeegRecord)
 async def import_recording(
-    case_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
+    case_id: CaseId, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> IeegRecord:
     """Multipart: every file of one BIDS iEEG recording (any field names), optional space_volume_id and label."""
     who.require_import(case_id)
@@ -82,7 +83,7 @@ async def import_recording(
 
 @router.get("", response_model=list[IeegRecord])
 async def list_recordings(
-    case_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+    case_id: CaseId, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> list[IeegRecord]:
     return await list_records(st, who, case_id, "ieeg", IeegRecord)
 
@@ -93,14 +94,14 @@ async def _record(st: State, who: Principal, case_id: str, ieeg_id: str) -> Ieeg
 
 @router.get("/{ieeg_id}", response_model=IeegRecord)
 async def get_recording(
-    case_id: str, ieeg_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+    case_id: CaseId, ieeg_id: IeegId, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> IeegRecord:
     return await _record(st, who, case_id, ieeg_id)
 
 
 @router.delete("/{ieeg_id}", status_code=204)
 async def delete_recording(
-    case_id: str, ieeg_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+    case_id: CaseId, ieeg_id: IeegId, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> None:
     await delete_record(st, who, case_id, "ieeg", ieeg_id)
 
@@ -140,8 +141,8 @@ def _window(record: IeegRecord, t0: float | None, t1: float | None) -> tuple[flo
     responses={200: {"content": {"application/x-npy": {}}, "description": "format=json: the series; npy: float16"}},
 )
 async def get_features(
-    case_id: str,
-    ieeg_id: str,
+    case_id: CaseId,
+    ieeg_id: IeegId,
     request: Request,
     feature: str = Query("hg_power", description="line_length or hg_power"),
     t0: float | None = Query(None, ge=0),
@@ -213,8 +214,8 @@ async def get_features(
     responses={200: {"content": {TRACES_BINARY: {}}, "description": "format=json: Traces; binary: see TracesHeader"}},
 )
 async def get_signal(
-    case_id: str,
-    ieeg_id: str,
+    case_id: CaseId,
+    ieeg_id: IeegId,
     channels: str = Query(description="comma-separated channel names"),
     t0: float | None = Query(None, ge=0),
     t1: float | None = Query(None, ge=0),

@@ -14,6 +14,7 @@ from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest, NotFound
+from stereotax_proto.ids import CaseId, VolumeId
 from stereotax_proto.models.volumes import Manifest, StoredLevel, StoredVolume, Volume
 
 from ..catalogue import new_id
@@ -35,7 +36,7 @@ NPY: dict[int | str, dict[str, Any]] = {
 
 @router.post("", status_code=201, response_model=Volume)
 async def import_volume(
-    case_id: str,
+    case_id: CaseId,
     file: UploadFile = File(description="a .nii or .nii.gz file (NIfTI-1 or NIfTI-2)"),
     modality: str = Form(description="CT, MR, PET or OTHER"),
     label: str | None = Form(None, max_length=200),
@@ -83,7 +84,9 @@ def _declared(upload: BinaryIO, paired: bool, frame: int | None, settings: Setti
 
 
 @router.get("", response_model=list[Volume])
-async def list_volumes(case_id: str, who: Principal = Depends(principal), st: State = Depends(state)) -> list[Volume]:
+async def list_volumes(
+    case_id: CaseId, who: Principal = Depends(principal), st: State = Depends(state)
+) -> list[Volume]:
     return [Volume.of(v) for v in await list_records(st, who, case_id, "volumes", StoredVolume)]
 
 
@@ -93,14 +96,14 @@ async def _record(st: State, who: Principal, case_id: str, volume_id: str) -> St
 
 @router.get("/{volume_id}", response_model=Volume)
 async def get_volume(
-    case_id: str, volume_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+    case_id: CaseId, volume_id: VolumeId, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> Volume:
     return Volume.of(await _record(st, who, case_id, volume_id))
 
 
 @router.delete("/{volume_id}", status_code=204)
 async def delete_volume(
-    case_id: str, volume_id: str, who: Principal = Depends(principal), st: State = Depends(state)
+    case_id: CaseId, volume_id: VolumeId, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> None:
     await delete_record(st, who, case_id, "volumes", volume_id)
 
@@ -117,7 +120,11 @@ def not_modified(request: Request, etag: str) -> Response | None:
     responses={200: {"content": {"application/octet-stream": {}}, "description": "a single-file NIfTI"}},
 )
 async def get_nifti(
-    case_id: str, volume_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
+    case_id: CaseId,
+    volume_id: VolumeId,
+    request: Request,
+    who: Principal = Depends(principal),
+    st: State = Depends(state),
 ) -> Response:
     """The stored volume as a single-file NIfTI: same world geometry and scaled values as imported."""
     record = await _record(st, who, case_id, volume_id)
@@ -157,7 +164,11 @@ async def get_nifti(
 
 @router.get("/{volume_id}/data", response_model=Manifest)
 async def get_data(
-    case_id: str, volume_id: str, request: Request, who: Principal = Depends(principal), st: State = Depends(state)
+    case_id: CaseId,
+    volume_id: VolumeId,
+    request: Request,
+    who: Principal = Depends(principal),
+    st: State = Depends(state),
 ) -> Response:
     """Manifest of what a render worker loads: levels of detail (each with its bricks), scaling and statistics."""
     record = await _record(st, who, case_id, volume_id)
@@ -196,8 +207,8 @@ def _brick_urls(level: StoredLevel, base: str) -> dict[str, Any]:
 
 @router.get("/{volume_id}/data/levels/{level}", response_class=Response, responses=NPY)
 async def get_level(
-    case_id: str,
-    volume_id: str,
+    case_id: CaseId,
+    volume_id: VolumeId,
     level: int,
     request: Request,
     who: Principal = Depends(principal),
@@ -214,8 +225,8 @@ async def get_level(
 
 @router.get("/{volume_id}/data/levels/{level}/bricks/{which}", response_class=Response, responses=NPY)
 async def get_level_bricks(
-    case_id: str,
-    volume_id: str,
+    case_id: CaseId,
+    volume_id: VolumeId,
     level: int,
     which: str,
     request: Request,
