@@ -178,3 +178,15 @@ def test_health_stays_responsive_while_the_largest_answer_is_built(service: str,
           f"{statistics.median(d for _, d in latencies) * 1000:.1f} ms, slowest per answer "
           f"{', '.join(f'{w * 1000:.0f}' for w in worst_each)} ms")  # fmt: skip
     assert worst < 0.3, f"/healthz took {worst * 1000:.0f} ms while the traces were built"
+
+
+def test_feature_series_json_is_capped_like_the_traces(
+    client: TestClient, case_id: str, recording: dict[str, Any], settings: Settings
+) -> None:
+    """The features route's JSON answer is bounded by the same setting (it was not: 256 × 20 000 values allowed)."""
+    url = f"/api/v1/cases/{case_id}/ieeg/{recording['id']}/features"
+    settings.max_signal_values = 1000
+    r = client.get(url, params={"max_points": 20_000})
+    assert r.status_code == 422 and r.json()["detail"]["code"] == "signal_too_large", r.text
+    assert client.get(url, params={"max_points": 50}).status_code == 200
+    assert client.get(url, params={"format": "npy"}).status_code == 200, "the whole series for render workers"

@@ -19,7 +19,7 @@ from starlette.datastructures import UploadFile
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidRequest
 from stereotax_proto.ids import CaseId, IeegId
-from stereotax_proto.models.ieeg import FeatureSeries, IeegRecord, Traces, TracesHeader
+from stereotax_proto.models.ieeg import TRACES_BINARY, FeatureSeries, IeegRecord, Traces, TracesHeader
 from stereotax_proto.models.volumes import StoredVolume
 
 from ..catalogue import new_id
@@ -35,7 +35,6 @@ MAX_POINTS = 20_000
 MAX_CHANNELS = 256
 MAX_NPY_VALUES = 200_000_000  # a windowed npy answer: 400 MB of float16 at most
 FRAME_SLAB = 1 << 16
-TRACES_BINARY = "application/vnd.stereotax.traces"
 
 
 class SignalTooLarge(InvalidRequest):
@@ -175,6 +174,8 @@ async def get_features(
         )
     start, end = _window(record, t0, t1)
     cols = _channels(record, channels)
+    if format == "json":  # the same bound on an answer's values as the traces (npy has its own, in frames)
+        _check_size(len(cols), min(max_points, int(np.ceil((end - start) * rate)) + 1), st.settings.max_signal_values)
 
     def compute() -> Response:
         values = np.load(feature_path(folder, feature), mmap_mode="r")  # channels × frames, float16

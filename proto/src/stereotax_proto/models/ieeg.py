@@ -123,6 +123,9 @@ class Traces(Model):
     max: list[list[float]] | None = Field(None, exclude_if=absent)
 
 
+TRACES_BINARY = "application/vnd.stereotax.traces"  # the media type of format=binary traces
+
+
 class TracesHeader(Model):
     """``GET …/signal?format=binary`` (``application/vnd.stereotax.traces``): the same traces as :class:`Traces`,
     as float32. The body is a little-endian uint32 ``n``, then ``n`` bytes of this header (UTF-8 JSON, padded with

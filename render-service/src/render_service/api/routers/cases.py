@@ -17,7 +17,7 @@ from stereotax_proto.auth import Principal
 from stereotax_proto.errors import UpstreamUnavailable
 from stereotax_proto.ids import CaseId, IeegId, case_path
 from stereotax_proto.models.cases import Case, CaseListItem
-from stereotax_proto.models.ieeg import FeatureSeries, Traces
+from stereotax_proto.models.ieeg import TRACES_BINARY, FeatureSeries, Traces
 
 log = logging.getLogger("render_service.forward")
 router = APIRouter(prefix="/api/v1/cases", tags=["cases (forwarded)"])
@@ -59,7 +59,11 @@ async def get_features(
     return await _forward(request, services, case_path(case_id, "ieeg", ieeg_id, "features"))
 
 
-@router.get("/{case_id}/ieeg/{ieeg_id}/signal", response_model=Traces)
+@router.get(
+    "/{case_id}/ieeg/{ieeg_id}/signal",
+    response_model=Traces,
+    responses={200: {"content": {TRACES_BINARY: {}}, "description": "format=json: Traces; binary: TracesHeader's"}},
+)
 async def get_signal(
     case_id: CaseId, ieeg_id: IeegId, request: Request, services: ServicesDep, _: Principal = Depends(principal)
 ) -> Response:
