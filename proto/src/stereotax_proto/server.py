@@ -14,7 +14,8 @@ import os
 
 from uvicorn.protocols.http.h11_impl import H11Protocol, RequestResponseCycle
 
-HEADER_TIMEOUT_S = 10.0  # the default of STEREOTAX_HEADER_TIMEOUT_S
+from .settings import HEADER_TIMEOUT_S
+
 log = logging.getLogger("stereotax.server")
 
 
