@@ -58,7 +58,7 @@ def _pass(url: str, token: str, config: Path, report: Path, examples: int, *filt
     cmd = [sys.executable, "-m", "schemathesis.cli", "--config-file", str(config), "--no-color", "run",
            f"{url}/openapi.json", "-H", f"Authorization: Bearer {token}", "-n", str(examples), "--checks", CHECKS,
            "--workers", "1", "--report", "json", "--report-json-path", str(report), "--seed", "14",
-           "--request-timeout", "60", *filters]  # fmt: skip
+           "--request-timeout", "60", "--generation-database", "none", *filters]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
     if not report.exists():
         raise AssertionError(

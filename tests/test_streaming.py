@@ -393,4 +393,5 @@ def test_a_slow_3d_snapshot_does_not_stall_a_stream(services: tuple[str, str], t
     assert rendered[0] >= 1
     assert busy.fps >= MIN_FPS_FRACTION * alone.fps, (alone.summary(), busy.summary())
     health = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()
-    assert len(health["snapshot_workers"]) == 1 and health["snapshot_workers"][0]["pid"] != health["worker_pid"]
+    assert len(health["snapshot_workers"]) == 2, "one for 3D snapshots, one for cheap (planar) ones"
+    assert all(w["pid"] != health["worker_pid"] for w in health["snapshot_workers"])

@@ -66,7 +66,9 @@ def test_every_failure_is_one_typed_answer() -> None:
     unknown = process.answer({"kind": "forget"}, frames, None, None, None)
     assert isinstance(unknown, WorkerFailure) and unknown.code == "bad_request"
     crashed = process.answer(FrameRequest("c1", "cardboard", 64, 32, Controls(), None, "s"), frames, None, None, None)
-    assert crashed == WorkerFailure("render_failed", "rendering failed: no GL here", 500)
+    assert isinstance(crashed, WorkerFailure) and (crashed.code, crashed.status) == ("render_failed", 500)
+    assert crashed.message.startswith("rendering failed; the render worker logged it as ")
+    assert "no GL here" not in crashed.message, "the exception's text stays in the worker's log"
     failing: Any = FakeFrames(NotFound("case_not_found", "no case"))
     refused = process.answer(ForgetRequest("x"), failing, None, None, None)
     assert refused == WorkerFailure("case_not_found", "no case", 404)

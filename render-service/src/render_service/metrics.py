@@ -2,19 +2,53 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Mapping
+from typing import TYPE_CHECKING
+
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.registry import Collector
+
+if TYPE_CHECKING:
+    from render_service.worker.scheduling import LaneStats
+
+SnapshotStats = Callable[[], Mapping[str, "LaneStats"]]
 
 # 1 ms to 500 ms, denser where frame deadlines live (8–33 ms).
 BUCKETS = (0.001, 0.002, 0.004, 0.006, 0.008, 0.010, 0.0125, 0.016, 0.020, 0.025, 0.033, 0.040, 0.050, 0.066,
            0.083, 0.100, 0.150, 0.200, 0.300, 0.500)  # fmt: skip
 
 
-class Metrics:
-    """One registry per app, so tests can run several apps in one process."""
+class SnapshotCollector(Collector):
+    """The snapshot lanes ("cheap", "dear"), read at each scrape: waiting and rendering snapshots, and how many were
+    served, refused (queue full) and timed out in the queue since start."""
 
-    def __init__(self) -> None:
+    def __init__(self, stats: SnapshotStats) -> None:
+        self.stats = stats
+
+    def collect(self) -> Iterator[Metric]:
+        waiting = GaugeMetricFamily("stereotax_snapshots_waiting", "Snapshots waiting for a worker.", labels=["lane"])
+        rendering = GaugeMetricFamily("stereotax_snapshots_rendering", "Snapshots rendering.", labels=["lane"])
+        done = CounterMetricFamily("stereotax_snapshots", "Snapshots by lane and outcome (served: rendered or "
+                                   "failed in the worker; refused: queue full; timed_out: waited too long).",
+                                   labels=["lane", "outcome"])  # fmt: skip
+        for lane, s in self.stats().items():
+            waiting.add_metric([lane], s.waiting)
+            rendering.add_metric([lane], s.rendering)
+            for outcome, count in (("served", s.served), ("refused", s.refused), ("timed_out", s.timed_out)):
+                done.add_metric([lane, outcome], count)
+        yield from (waiting, rendering, done)
+
+
+class Metrics:
+    """One registry per app, so tests can run several apps in one process. ``snapshots``: the worker pool's
+    ``snapshot_stats``, read at each scrape."""
+
+    def __init__(self, snapshots: SnapshotStats | None = None) -> None:
         self.registry = CollectorRegistry()
         r = self.registry
+        if snapshots is not None:
+            r.register(SnapshotCollector(snapshots))
         self.render = Histogram("stereotax_frame_render_seconds", "Render worker time per frame (render and read-back).", buckets=BUCKETS, registry=r)  # fmt: skip
         self.encode = Histogram("stereotax_frame_encode_seconds", "Video encoding time per frame.", buckets=BUCKETS, registry=r)  # fmt: skip
         self.pose_to_send = Histogram("stereotax_pose_to_send_seconds", "From a pose's arrival to its frame going to the sender.", buckets=BUCKETS, registry=r)  # fmt: skip

@@ -29,6 +29,38 @@ class Settings(ServiceSettings):
     snapshot_niceness: int = Field(
         10, ge=0, le=19, description="How much lower (os.nice) the snapshot workers' CPU priority is."
     )
+    snapshot_cheap_workers: int = Field(
+        1,
+        ge=0,
+        le=8,
+        description="Worker processes for cheap snapshots only (see STEREOTAX_SNAPSHOT_CHEAP_COST), so they never "
+        "wait behind a dear one (0: cheap ones take turns with the dear ones on the snapshot workers, served first).",
+    )
+    snapshot_cheap_niceness: int = Field(
+        5, ge=0, le=19, description="How much lower (os.nice) the cheap snapshot workers' CPU priority is."
+    )
+    snapshot_cheap_cost: float = Field(
+        2_000_000,
+        ge=0,
+        description="Largest estimated cost of a cheap snapshot: width × height, times 24 for 3D composite and MIP "
+        "and 128 for 3D iso (planar 1). The default (about 0.2 s on llvmpipe) takes planar views up to 1414² and 3D "
+        "composite up to 288².",
+    )
+    snapshot_queue: int = Field(
+        4,
+        ge=0,
+        description="Dear snapshots that may wait for a snapshot worker; more are refused at once with 503 "
+        "snapshot_busy and Retry-After.",
+    )
+    snapshot_cheap_queue: int = Field(
+        32, ge=0, description="Cheap snapshots that may wait for a worker; more get 503 snapshot_busy."
+    )
+    snapshot_queue_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        description="A snapshot that waited this long for a worker gets 503 snapshot_queue_timeout (its render, once "
+        "started, is bounded by STEREOTAX_WORKER_TIMEOUT_S).",
+    )
     worker_timeout_s: float = Field(120.0, gt=0, description="A render request taking longer restarts the worker.")
     fetch_timeout_s: float = Field(
         60.0, gt=0, description="Reading a volume from the case service (below the worker timeout)."

@@ -21,6 +21,7 @@ from render_service.api.routers import sessions as sessions_router
 from render_service.api.services import Services
 from render_service.settings import Settings
 from render_service.worker.pool import WorkerPool, WorkerSpec
+from render_service.worker.scheduling import SnapshotPolicy
 from stereotax_proto import http as errors
 from stereotax_proto.docs import install_docs
 from stereotax_proto.requestlimits import Limits, RequestLimits
@@ -38,7 +39,7 @@ def limits_for(scope: Scope) -> Limits:
 def workers(cfg: Settings) -> WorkerPool:
     spec = WorkerSpec(cfg.case_service_url, cfg.admin_secret(), cfg.gl_device_index, cfg.max_texture_bytes,
                       cfg.worker_timeout_s, cfg.fetch_timeout_s)  # fmt: skip
-    return WorkerPool(cfg.workers, spec, cfg.snapshot_workers, cfg.snapshot_niceness)
+    return WorkerPool(cfg.workers, spec, cfg.snapshot_workers, cfg.snapshot_niceness, SnapshotPolicy.of(cfg))
 
 
 async def supervise(worker: WorkerPool) -> None:

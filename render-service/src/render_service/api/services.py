@@ -43,7 +43,7 @@ class Services:
         return cls(
             cfg=cfg, redis=redis, worker=worker, tokens=TokenStore(redis, cfg.admin_secret(), cfg.key_prefix),
             audit=AuditLog(redis, cfg.key_prefix, "render-service"),
-            sessions=SessionStore(redis, cfg.key_prefix, cfg.session_ttl_s), metrics=Metrics(),
+            sessions=SessionStore(redis, cfg.key_prefix, cfg.session_ttl_s), metrics=Metrics(worker.snapshot_stats),
             case_http=httpx.AsyncClient(base_url=cfg.case_service_url,
                                         headers={"Authorization": f"Bearer {cfg.admin_secret()}"}, timeout=10),
         )  # fmt: skip

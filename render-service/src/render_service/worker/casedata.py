@@ -70,7 +70,8 @@ class CaseData:
         try:
             r = self.http.get(path)
         except httpx.HTTPError as exc:
-            raise UpstreamError("case_service_unreachable", f"the case service cannot be reached: {exc}") from exc
+            log.warning("the case service cannot be reached for %s: %r", path, exc)
+            raise UpstreamError("case_service_unreachable", "the case service cannot be reached; try again") from exc
         if r.status_code == 404:
             try:
                 message = r.json()["detail"]["message"]

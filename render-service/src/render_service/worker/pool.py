@@ -1,6 +1,6 @@
 """The main process's side of the render workers: ``WorkerClient`` (one process, restarted when it dies; one typed
 request at a time, off the event loop) and ``WorkerPool`` (the stream workers sessions are pinned to, and the
-snapshot workers that keep slow snapshots off them)."""
+snapshot workers that keep slow snapshots off them, scheduled by cost: worker/scheduling.py)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,12 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing as mp
+import signal
 import threading
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
@@ -28,6 +32,7 @@ from render_service.worker.protocol import (
     WorkerError,
     WorkerFailure,
 )
+from render_service.worker.scheduling import LaneStats, SnapshotPolicy, SnapshotScheduler
 from stereotax_proto.errors import StereotaxError
 from stereotax_proto.models.render import RendererInfo, WorkerStatus
 
@@ -40,6 +45,18 @@ class WorkerUnavailable(StereotaxError, RuntimeError):
     """The render worker died or did not answer in time; it is being restarted."""
 
     status = 503
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread: a process started meanwhile inherits the mask (across spawn's exec), so a
+    Ctrl-C while it imports stays pending until it ignores SIGINT (``worker_main``), as multiprocessing's resource
+    tracker does."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 @dataclass(frozen=True)
@@ -74,7 +91,9 @@ class WorkerClient:
         parent, child = spawn.Pipe()
         self._proc = spawn.Process(target=worker_main, args=(child, *self._args), daemon=True,
                                    name=f"stereotax-{self.role}-worker")  # fmt: skip
-        self._proc.start()
+        resource_tracker.ensure_running()  # started first: starting, it unblocks SIGINT in the calling thread
+        with _sigint_blocked():
+            self._proc.start()
         child.close()
         self._conn = parent
         try:
@@ -84,7 +103,8 @@ class WorkerClient:
         except (EOFError, OSError, TimeoutError) as exc:
             self.stop()
             raise WorkerUnavailable(
-                "worker_start", f"the render worker did not start (no GL context within {START_TIMEOUT_S} s)"
+                "worker_start",
+                f"the render worker did not start (it exited, or had no GL context within {START_TIMEOUT_S} s)",
             ) from exc
         assert isinstance(hello, Ready)
         self.renderer = hello.renderer
@@ -153,23 +173,31 @@ class WorkerClient:
 class WorkerPool:
     """Stream workers (``STEREOTAX_WORKERS``), each with its own GL context: a session is pinned to the least
     loaded one, and when its worker dies it moves to another at once (the dead one is restarted when next asked),
-    so its client sees a short gap and keeps its connection. Snapshots run on their own lower-priority workers
-    (``STEREOTAX_SNAPSHOT_WORKERS``; 0: on the stream workers, taking turns), so a slow 3D snapshot never holds a
-    stream worker."""
+    so its client sees a short gap and keeps its connection. Snapshots run on their own lower-priority workers, so a
+    slow 3D snapshot never holds a stream worker: dear ones on ``STEREOTAX_SNAPSHOT_WORKERS`` (0: on the stream
+    workers), cheap ones on ``STEREOTAX_SNAPSHOT_CHEAP_WORKERS`` (or an idle dear one), so they never wait behind a
+    dear one; see ``SnapshotScheduler``."""
 
-    def __init__(self, count: int, spec: WorkerSpec, snapshot_workers: int = 0, snapshot_niceness: int = 10) -> None:
+    def __init__(self, count: int, spec: WorkerSpec, snapshot_workers: int = 0, snapshot_niceness: int = 10,
+                 policy: SnapshotPolicy | None = None) -> None:  # fmt: skip
+        self.policy = policy if policy is not None else SnapshotPolicy()
         self.workers = [WorkerClient(spec) for _ in range(count)]
-        self.snapshot_workers = [WorkerClient(spec, snapshot_niceness, "snapshot") for _ in range(snapshot_workers)]
+        dear = [WorkerClient(spec, snapshot_niceness, "snapshot") for _ in range(snapshot_workers)]
+        cheap = [WorkerClient(spec, self.policy.cheap_niceness, "cheap-snapshot")
+                 for _ in range(self.policy.cheap_workers)]  # fmt: skip
+        self.snapshot_workers = dear + cheap  # every snapshot-only process (health lists them)
+        self.scheduler = SnapshotScheduler(dear or self.workers, cheap, self.policy)
         self.assigned: dict[str, int] = {}
-        self._next = 0
 
     @property
     def everyone(self) -> list[WorkerClient]:
         return self.workers + self.snapshot_workers
 
     def start(self) -> None:
-        for worker in self.everyone:
-            worker.start()
+        """Start every worker process at once (each waits for its GL context); the first failure is raised."""
+        with ThreadPoolExecutor(len(self.everyone)) as starting:
+            for done in [starting.submit(worker.start) for worker in self.everyone]:
+                done.result()
 
     def stop(self) -> None:
         for worker in self.everyone:
@@ -207,11 +235,17 @@ class WorkerPool:
         return min(alive, key=lambda i: loads[i])
 
     async def snapshot(self, request: SnapshotRequest) -> SnapshotAnswer:
-        """A snapshot on the snapshot workers (or the stream workers when there are none), taking turns."""
-        chosen = self.snapshot_workers or self.workers
-        worker = chosen[self._next % len(chosen)]
-        self._next += 1
-        return await worker.call(request, SnapshotAnswer)
+        """A snapshot on a worker of its cost's lane; SnapshotBusy (503) when too many wait or it waited too long."""
+        lane, cost = self.policy.lane(request)
+        worker = await self.scheduler.acquire(lane, cost)
+        try:
+            return await worker.call(request, SnapshotAnswer)
+        finally:
+            self.scheduler.release(worker)
+
+    def snapshot_stats(self) -> dict[str, LaneStats]:
+        """Waiting, rendering, served, refused and timed-out snapshots per lane ("cheap", "dear"): for the metrics."""
+        return dict(self.scheduler.stats().items())
 
     async def frame(self, request: FrameRequest, session_id: str) -> FrameAnswer:
         """A session frame on the session's stream worker; a dead worker moves the session to another."""

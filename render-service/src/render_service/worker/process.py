@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import logging
 import os
+import secrets
+import signal
 from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any
 
@@ -28,8 +30,13 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
                 fetch_timeout_s: float = 60.0, niceness: int = 0) -> None:  # fmt: skip
     """Create the context, say which renderer it got, then serve requests until None or the pipe closes.
 
+    Ctrl-C in a terminal signals the whole foreground process group, this worker too: it ignores SIGINT and lets
+    the main process stop it (None on the pipe, or the pipe closing), so nothing prints a KeyboardInterrupt. (It
+    starts with SIGINT blocked, ``pool._sigint_blocked``, so a Ctrl-C while the interpreter imports waits until now.)
     ``niceness`` lowers this process's CPU priority before the context exists, so the renderer's threads
     (llvmpipe's among them) inherit it: a snapshot worker yields the cores to the stream workers."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # then a Ctrl-C pending since the start is dropped
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the parent while it started this
     if niceness:
         os.nice(niceness)
     from render_service.gpu.context import create_context
@@ -48,11 +55,15 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
     while True:
         try:
             request = conn.recv()
-        except EOFError:
+        except (EOFError, OSError):
             return
         if request is None:
             return
-        conn.send(answer(request, frames, cases, mpr, caster))
+        result = answer(request, frames, cases, mpr, caster)
+        try:
+            conn.send(result)
+        except OSError:  # the main process went away (killed) or gave up on this answer (timeout): just exit
+            return
 
 
 def answer(request: Any, frames: SessionFrames, cases: Any, mpr: Any, caster: Any) -> Answer:
@@ -69,6 +80,8 @@ def answer(request: Any, frames: SessionFrames, cases: Any, mpr: Any, caster: An
                 return serve(request, cases, mpr, caster)
         return WorkerFailure("bad_request", f"not a worker request: {type(request).__name__}", 500)
     except Exception as exc:
-        if not isinstance(exc, StereotaxError):  # a refusal (an unknown case) is no worker fault
-            log.exception("render request failed")
-        return WorkerFailure.of(exc)
+        if isinstance(exc, StereotaxError):  # a refusal (an unknown case) is no worker fault
+            return WorkerFailure.of(exc)
+        ref = secrets.token_hex(4)
+        log.exception("render request failed (%s)", ref)
+        return WorkerFailure("render_failed", f"rendering failed; the render worker logged it as {ref}", 500)

@@ -117,10 +117,10 @@ class WorkerFailure:
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def of(cls, exc: Exception) -> WorkerFailure:
-        if isinstance(exc, StereotaxError):
-            return cls(exc.code, exc.message, exc.status, dict(exc.extra))
-        return cls("render_failed", f"rendering failed: {exc}", 500)
+    def of(cls, exc: StereotaxError) -> WorkerFailure:
+        """A refusal, as the worker's domain error says it (anything else is logged, and answered without its
+        text: ``process.handle``)."""
+        return cls(exc.code, exc.message, exc.status, dict(exc.extra))
 
 
 class WorkerError(StereotaxError):

@@ -27,7 +27,7 @@ async def create(body: NewSession, services: ServicesDep, who: Principal = Depen
     cfg = services.cfg
     check_size(body.client, body.width, body.height, cfg.max_session_pixels)
     r = await services.case_http.get(case_path(body.case_id))
-    if r.status_code == 404:
+    if r.status_code in (404, 422):  # 422: not even the format of a case id
         raise NotFound("case_not_found", f"no case {body.case_id!r}")
     case = Case.model_validate_json(r.content) if r.status_code == 200 else None
     if case is None or not case.volumes:
