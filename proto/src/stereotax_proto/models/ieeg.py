@@ -106,9 +106,8 @@ class FeatureSeries(Model):
     values: list[list[float]]
 
 
-class Traces(Model):
-    """``GET …/signal``: traces in µV, either every sample (``mode`` raw: ``values``) or min/max per bucket
-    (``mode`` minmax: ``min``, ``max``, ``source_factor``); the other mode's fields are absent."""
+class _TraceAxes(Model):
+    """What the JSON and the binary traces share: the channels and the time axis."""
 
     channels: list[str]
     units: str
@@ -117,6 +116,12 @@ class Traces(Model):
     mode: Literal["raw", "minmax"]
     start_s: float
     step_s: float
+
+
+class Traces(_TraceAxes):
+    """``GET …/signal``: traces in µV, either every sample (``mode`` raw: ``values``) or min/max per bucket
+    (``mode`` minmax: ``min``, ``max``, ``source_factor``); the other mode's fields are absent."""
+
     values: list[list[float]] | None = Field(None, exclude_if=absent)
     source_factor: int | None = Field(None, exclude_if=absent)
     min: list[list[float]] | None = Field(None, exclude_if=absent)
@@ -126,20 +131,13 @@ class Traces(Model):
 TRACES_BINARY = "application/vnd.stereotax.traces"  # the media type of format=binary traces
 
 
-class TracesHeader(Model):
+class TracesHeader(_TraceAxes):
     """``GET …/signal?format=binary`` (``application/vnd.stereotax.traces``): the same traces as :class:`Traces`,
     as float32. The body is a little-endian uint32 ``n``, then ``n`` bytes of this header (UTF-8 JSON, padded with
     spaces so that the samples start 4-byte aligned), then the samples: little-endian float32 in C order, of shape
     ``shape`` = (arrays, channels, points). ``arrays`` names the first axis: ``["values"]`` in mode raw,
     ``["min", "max"]`` in mode minmax; each number is the JSON answer's, as float32."""
 
-    channels: list[str]
-    units: str
-    t0: float
-    t1: float
-    mode: Literal["raw", "minmax"]
-    start_s: float
-    step_s: float
     source_factor: int | None = Field(None, exclude_if=absent)
     arrays: list[Literal["values", "min", "max"]]
     dtype: Literal["<f4"]
