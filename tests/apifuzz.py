@@ -69,9 +69,12 @@ def _pass(url: str, token: str, config: Path, report: Path, examples: int, *filt
     return result
 
 
-def fuzz(service: str, url: str, token: str, ids: dict[str, str], tmp: Path, examples: int) -> Outcome:
-    """Every operation but DELETE with ``examples`` test cases each, then DELETE."""
+def fuzz(service: str, url: str, token: str, ids: dict[str, str], tmp: Path, examples: int,
+         max_time_s: int | None = None) -> Outcome:  # fmt: skip
+    """Every operation but DELETE with ``examples`` test cases each (with ``max_time_s``: fuzzing goes on until that
+    time is spent), then DELETE."""
     config, started = _config(tmp, ids), time.monotonic()
-    passes = [_pass(url, token, config, tmp / f"{service}-main.json", examples, "--exclude-method", "DELETE")]
+    budget = ["--max-time", str(max_time_s)] if max_time_s else []
+    passes = [_pass(url, token, config, tmp / f"{service}-main.json", examples, "--exclude-method", "DELETE", *budget)]
     passes.append(_pass(url, token, config, tmp / f"{service}-delete.json", examples, "--include-method", "DELETE"))
     return Outcome(service, passes, time.monotonic() - started)

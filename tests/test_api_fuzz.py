@@ -14,6 +14,7 @@ from apifuzz import fuzz
 from stack import ADMIN, add_shaft, marker_case, service_stack
 
 EXAMPLES = int(os.environ.get("STEREOTAX_API_FUZZ_EXAMPLES", "12"))
+MAX_TIME_S = int(os.environ.get("STEREOTAX_API_FUZZ_MAX_TIME_S", "0")) or None  # the long run: fuzz for this long
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
 
 
@@ -36,7 +37,9 @@ def prepared(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterat
 def test_no_5xx_and_every_answer_as_declared(prepared: tuple[str, str, dict[str, str]], service: str,
                                              tmp_path: Path) -> None:  # fmt: skip
     case_url, render_url, ids = prepared
-    outcome = fuzz(service, case_url if service == "case-service" else render_url, ADMIN, ids, tmp_path, EXAMPLES)
+    outcome = fuzz(
+        service, case_url if service == "case-service" else render_url, ADMIN, ids, tmp_path, EXAMPLES, MAX_TIME_S
+    )
     summary = outcome.summary()
     print(f"api fuzz {service}: {summary}")
     assert summary["operations_tested"] >= (15 if service == "case-service" else 8), summary
