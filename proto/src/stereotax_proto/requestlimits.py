@@ -69,16 +69,19 @@ class RequestLimits:
         if declared is not None and declared.isdigit() and int(declared) > limits.max_bytes:
             await _answer(send, too_large(limits, int(declared), declared=True))
             return
-        started, seen, first = False, 0, time.monotonic()
+        started, seen, first, complete = False, 0, time.monotonic(), False
 
         async def guarded_receive() -> Message:
-            nonlocal seen
+            nonlocal seen, complete
+            if complete or started:  # the body is in (or the answer is going out): waiting for a disconnect
+                return await receive()
             with anyio.move_on_after(limits.body_idle_s) as waited:
                 message = await receive()
             if waited.cancel_called:
                 raise Refused(408, "request_timeout", f"no part of the request body arrived for {limits.body_idle_s:g} "
                                f"s after {human_bytes(seen)} (STEREOTAX_BODY_IDLE_S)")  # fmt: skip
             if message["type"] == "http.request":
+                complete = not message.get("more_body", False)
                 seen += len(message.get("body", b""))
                 if seen > limits.max_bytes:
                     raise too_large(limits, seen, declared=False)
