@@ -22,10 +22,23 @@ MODELS: dict[str, Any] = {"pose": models.Pose, "control": models.Control, "frame
                           "state": models.State, "error": models.Error}  # fmt: skip
 TYPES = tuple(MODELS)  # the message types, each with its schema in schemas/
 MAX_MESSAGE_BYTES = 16 * 1024  # no valid message comes near this; larger ones are refused unread
+MAX_REASON = 1000  # a refusal goes back as an ``error`` message, whose text holds at most 2000 characters
+MAX_SHOWN = 80  # a bad value is quoted up to this length, its start and its end
 
 
 class BadMessage(InvalidRequest):
-    """A data-channel message that is not JSON, too large, of an unknown type, or not valid for its schema."""
+    """A data-channel message that is not JSON, too large, of an unknown type, or not valid for its schema.
+
+    Its text never exceeds ``MAX_REASON`` characters, so it always fits the ``error`` message that answers it."""
+
+    def __init__(self, code: str, message: str, **extra: Any) -> None:
+        super().__init__(code, message if len(message) <= MAX_REASON else message[: MAX_REASON - 1] + "…", **extra)
+
+
+def _shown(value: Any) -> str:
+    """A bad value as the reason quotes it: its repr, the middle left out when long."""
+    text = repr(value)
+    return text if len(text) <= MAX_SHOWN else f"{text[: MAX_SHOWN - 20]}…{text[-16:]}"
 
 
 @functools.cache
@@ -58,7 +71,9 @@ def _describe(kind: str, error: ValidationError) -> str:
     while best.context:  # oneOf: pick the branch whose failure went deepest
         best = max(_branch(list(best.context)), key=lambda e: (len(e.absolute_path), -len(e.context or ())))
     path = ".".join(str(p) for p in best.absolute_path)
-    return f"{kind}{'.' + path if path else ''}: {best.message}"
+    shown = _shown(best.instance)
+    reason = best.message.replace(repr(best.instance), shown, 1) if shown != repr(best.instance) else best.message
+    return f"{kind}{'.' + path if path else ''}: {reason}"
 
 
 def _no_constants(name: str) -> Any:
@@ -106,7 +121,7 @@ def _parse(data: str | bytes, allowed: tuple[str, ...]) -> tuple[dict[str, Any],
         raise BadMessage("bad_message", f"a message is a JSON object, got {type(message).__name__}")
     kind = message.get("type")
     if kind not in allowed:
-        raise BadMessage("bad_message", f"type {kind!r} is not one of {', '.join(allowed)}")
+        raise BadMessage("bad_message", f"type {_shown(kind)} is not one of {', '.join(allowed)}")
     errors = sorted(_validator(kind).iter_errors(message), key=lambda e: len(e.absolute_path), reverse=True)
     if errors:
         raise BadMessage("bad_message", _describe(kind, errors[0]))

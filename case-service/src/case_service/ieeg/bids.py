@@ -48,16 +48,65 @@ def read_tsv(raw: bytes, name: str, required: tuple[str, ...], report: Report) -
 
 
 def read_json(raw: bytes, name: str, report: Report) -> dict[str, Any]:
+    """A JSON sidecar as a dict; refuses invalid JSON, and by field what parses but cannot be kept."""
     try:
-        data = json.loads(_text(raw, name, report))
+        data = json.loads(_text(raw, name, report), parse_int=_int)
     except json.JSONDecodeError as exc:
         report.refuse("bad_json", f"{name} is not valid JSON ({exc.msg} at line {exc.lineno})")
     except RecursionError:
         report.refuse("bad_json", f"{name} nests too deeply to be a BIDS sidecar")
     if not isinstance(data, dict):
         report.refuse("bad_json", f"{name} must hold a JSON object")
+    _check_values(data, name, report)
     result: dict[str, Any] = data
     return result
+
+
+MAX_INT_DIGITS = 100  # far beyond any sidecar value; Python refuses to convert more than 4300 digits
+MAX_DEPTH = 32  # BIDS sidecars nest two or three levels; deeper values would strain every reader after this one
+
+
+class _LongInt(str):
+    """An integer literal too long to be a sidecar value, kept as its text until its field is named."""
+
+
+def _int(text: str) -> int | _LongInt:
+    return int(text) if len(text) <= MAX_INT_DIGITS else _LongInt(text)
+
+
+def _check_values(data: dict[str, Any], name: str, report: Report) -> None:
+    """Refuse, by field, what parses but cannot be kept: nesting deeper than any sidecar's, over-long integers, and
+    strings holding lone surrogates (``\\ud800`` escapes, not text)."""
+    stack: list[tuple[str, int, Any]] = [("", 0, data)]
+    while stack:  # iterative: a sidecar nested as deep as the JSON reader allows must not exhaust the stack
+        path, depth, value = stack.pop()
+        shown = path if len(path) <= 120 else f"{path[:60]}…{path[-60:]}"
+        if depth > MAX_DEPTH:
+            report.refuse("bad_json", f"{name} {shown}: nested {depth} levels deep; a BIDS sidecar needs a few")
+        if isinstance(value, dict):
+            for key, item in value.items():
+                if not _is_text(key):
+                    report.refuse(
+                        "bad_json", f"{name} {shown or 'top level'}: the key {key[:60]!r} is not Unicode text"
+                    )
+                stack.append((f"{path}.{key}" if path else key, depth + 1, item))
+        elif isinstance(value, list):
+            stack.extend((f"{path}[{i}]", depth + 1, item) for i, item in enumerate(value))
+        elif isinstance(value, _LongInt):
+            digits = len(value.lstrip("-"))
+            report.refuse(
+                "bad_json", f"{name} {shown}: the integer {value[:20]}… has {digits} digits, too many for any value"
+            )
+        elif isinstance(value, str) and not _is_text(value):
+            report.refuse("bad_json", f"{name} {shown}: {value[:60]!r} is not Unicode text (a lone surrogate escape)")
+
+
+def _is_text(value: str) -> bool:
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 def number(value: str, what: str, report: Report) -> float | None:

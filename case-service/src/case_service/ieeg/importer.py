@@ -14,7 +14,7 @@ from stereotax_proto.models.ieeg import Channel, Electrode, IeegRecord
 from stereotax_proto.models.volumes import StoredVolume
 
 from ..checks import Report, info, warning
-from . import bids, names, placement, signal
+from . import bids, headers, names, placement, signal
 
 # Upload pieces, recognised by how their file name ends (BIDS suffixes).
 KINDS = (
@@ -99,13 +99,13 @@ def save_signal_files(found: dict[str, tuple[str, BinaryIO]], folder: Path, repo
         paths["edf"] = _copy(found["edf"][1], folder / "recording.edf")
         return paths
     vhdr_bytes = found["vhdr"][1].read()
-    data_name, _marker_name, has_comment = signal.brainvision_names(vhdr_bytes)
+    data_name, _marker_name, has_comment = headers.brainvision_names(vhdr_bytes)
     if not data_name:
         report.refuse("bad_vhdr", "the .vhdr file names no DataFile in its [Common Infos] section")
     # The reader opens whatever DataFile/MarkerFile name: point them at our own copies, never at a path
     # the uploader chose.
     paths["vhdr"] = folder / "recording.vhdr"
-    paths["vhdr"].write_bytes(signal.pin_brainvision_files(vhdr_bytes, "recording.eeg", "recording.vmrk"))
+    paths["vhdr"].write_bytes(headers.pin_brainvision_files(vhdr_bytes, "recording.eeg", "recording.vmrk"))
     paths["eeg"] = _copy(found["eeg"][1], folder / "recording.eeg")
     paths["vmrk"] = _copy(found["vmrk"][1], folder / "recording.vmrk")
     if has_comment:
@@ -128,6 +128,26 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
     """Check the sidecars, place the electrodes, stream the signal into ``staged``; returns the record."""
     report = Report()
     found = classify(uploads, report)
+    sidecars = read_sidecars(found, request, volumes, report)
+    stored = read_signal(found, request, staged, report)
+    return build_record(sidecars, stored, request, report, ieeg_id=ieeg_id, case_id=case_id, created_by=created_by)
+
+
+@dataclass(frozen=True)
+class Sidecars:
+    """The checked sidecars and the electrodes placed in the chosen volume's world."""
+
+    coordsys: dict[str, Any]
+    electrodes: list[bids.Electrode]
+    channels: list[bids.Channel]
+    events: bytes | None  # read once the recording's duration is known
+    target: StoredVolume
+    positions: dict[str, tuple[float, float, float]]
+
+
+def read_sidecars(found: dict[str, tuple[str, BinaryIO]], request: IeegRequest, volumes: list[StoredVolume],
+                  report: Report) -> Sidecars:  # fmt: skip
+    """coordsystem.json, electrodes.tsv and channels.tsv checked, and the positions placed (before any signal)."""
     read = {k: found[k][1].read() for k in ("electrodes", "coordsystem", "channels", "events") if k in found}
     # Messages name the file by its role, not its upload name (names can carry identifying text).
     coordsys = bids.read_json(read["coordsystem"], "coordsystem.json", report)
@@ -140,7 +160,13 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
     target = placement.choose_volume(coordsys, volumes, request.space_volume_id, report)
     positions = placement.check_positions(elecs, factor, volumes, report)
     _space_name_check(found["electrodes"][0], coordsys, report)
+    return Sidecars(coordsys, elecs, chans, read.get("events"), target, positions)
 
+
+def read_signal(
+    found: dict[str, tuple[str, BinaryIO]], request: IeegRequest, staged: Path, report: Report
+) -> signal.Stored:
+    """The signal file's header checks, then its samples streamed into ``staged`` (traces, min/max, features)."""
     upload_dir = staged / UPLOAD_DIR
     try:
         paths = save_signal_files(found, upload_dir, report)
@@ -149,21 +175,30 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
         _drop_identifying(raw, "edf" in paths, report)
         stored = signal.stream(raw, staged, report)
         stored.resampled_from = resampled
+        stored.format = "EDF" if "edf" in paths else "BrainVision"
         del raw
     finally:
         shutil.rmtree(upload_dir, ignore_errors=True)
+    return stored
 
+
+def build_record(sidecars: Sidecars, stored: signal.Stored, request: IeegRequest, report: Report, *, ieeg_id: str,
+                 case_id: str, created_by: str) -> IeegRecord:  # fmt: skip
+    """events.tsv (checked against the recording's duration), channels matched to electrodes, and the record."""
+    coordsys = sidecars.coordsys
     duration = stored.n_samples / stored.sfreq
-    events = bids.events(read["events"], "events.tsv", duration, report) if "events" in read else []
+    events = bids.events(sidecars.events, "events.tsv", duration, report) if sidecars.events is not None else []
     if len(events) > MAX_ROWS:
         report.refuse("too_many_rows", f"events.tsv lists {len(events):,} events; at most {MAX_ROWS:,} are accepted")
-    channel_records, electrode_records = _match(stored, chans, elecs, positions, report)
+    channel_records, electrode_records = _match(
+        stored, sidecars.channels, sidecars.electrodes, sidecars.positions, report
+    )
     return IeegRecord.model_validate(
         {
             "id": ieeg_id,
             "case_id": case_id,
             "label": (request.label or "").strip()[:200] or "iEEG recording",
-            "signal_format": "EDF" if "edf" in paths else "BrainVision",
+            "signal_format": stored.format,
             "coordinate_system": {
                 "name": _text(coordsys.get("iEEGCoordinateSystem")),
                 "units": _text(coordsys.get("iEEGCoordinateUnits")),
@@ -171,7 +206,7 @@ def import_ieeg(uploads: list[tuple[str, BinaryIO]], request: IeegRequest, volum
                 "intended_for": placement.intended_names(coordsys),
                 "converted_to": "mm, in the world (RAS) of space_volume_id",
             },
-            "space_volume_id": target.id,
+            "space_volume_id": sidecars.target.id,
             "electrodes": electrode_records,
             "channels": channel_records,
             "sampling_rate_hz": stored.sfreq,

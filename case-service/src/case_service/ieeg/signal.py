@@ -6,9 +6,9 @@ a 2-hour, 128-channel recording), whatever the recording length.
 
 from __future__ import annotations
 
-import configparser
 import itertools
 import os
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +18,7 @@ import numpy.typing as npt
 from scipy import signal as sps
 
 from ..checks import Report, warning
+from . import headers
 
 DISPLAY_RATE = 50.0  # feature frames per second
 HIGH_GAMMA = (70.0, 150.0)
@@ -40,9 +41,11 @@ def open_raw(files: dict[str, Path], report: Report) -> Any:
     import mne  # imported here: heavy, and only import needs it
 
     if "vhdr" in files:
-        n_ch = _vhdr_channel_count(files["vhdr"].read_bytes())
+        n_ch = headers.vhdr_channel_count(files["vhdr"].read_bytes())
         if n_ch is not None and n_ch > 100_000:
             report.refuse("too_many_channels", f"the .vhdr declares {n_ch:,} channels")
+    else:
+        headers.edf(files["edf"], report)  # before MNE, which silently repairs some fields (a 0 s record: 1 s)
     try:
         if "edf" in files:
             return mne.io.read_raw_edf(files["edf"], preload=False, stim_channel=None, verbose="error")
@@ -60,30 +63,6 @@ def _short(exc: BaseException, files: dict[str, Path] | None = None) -> str:
     return text[:300]
 
 
-def _vhdr_channel_count(vhdr: bytes) -> int | None:
-    for line in vhdr.decode("utf-8", errors="replace").splitlines():
-        key, _, value = line.partition("=")
-        if key.strip().lower() == "numberofchannels":
-            try:
-                return int(value.strip())
-            except ValueError:
-                return None
-    return None
-
-
-def pin_brainvision_files(vhdr: bytes, data_file: str, marker_file: str) -> bytes:
-    """The .vhdr with DataFile and MarkerFile replaced by fixed names in the same folder."""
-    out = []
-    for line in vhdr.decode("utf-8", errors="replace").splitlines():
-        key = line.partition("=")[0].strip().lower()
-        if key == "datafile":
-            line = f"DataFile={data_file}"
-        elif key == "markerfile":
-            line = f"MarkerFile={marker_file}"
-        out.append(line)
-    return ("\r\n".join(out) + "\r\n").encode("utf-8")
-
-
 def check_header(raw: Any, files: dict[str, Path], limits: Any, report: Report) -> dict[str, float]:
     """Refuse what no display can use or the service will not hold; warn about what the reader changed.
 
@@ -91,6 +70,8 @@ def check_header(raw: Any, files: dict[str, Path], limits: Any, report: Report) 
     """
     sfreq = float(raw.info["sfreq"])
     n_ch, n = len(raw.ch_names), int(raw.n_times)
+    if n_ch == 0:
+        report.refuse("no_channels", "the recording holds no signal channel")
     if not np.isfinite(sfreq) or not MIN_SFREQ <= sfreq <= MAX_SFREQ:
         report.refuse(
             "bad_sampling_rate",
@@ -114,53 +95,27 @@ def check_header(raw: Any, files: dict[str, Path], limits: Any, report: Report) 
         )
     if "edf" not in files:
         return {}
-    import edfio  # header only (lazy): per-channel rates and labels as the file states them
-
-    header = edfio.read_edf(files["edf"], lazy_load_data=True)
-    labels = [s.label for s in header.signals]
-    dupes = sorted({x for x in labels if labels.count(x) > 1})
+    header = headers.edf(files["edf"], report)
+    dupes = sorted(label for label, n in Counter(header.labels).items() if n > 1)
     if dupes:
         report.refuse(
             "duplicate_channels",
             f"the EDF holds several channels named {', '.join(dupes[:5])}; channel names must be unique",
         )
-    declared = _declared_records(files["edf"])
-    if declared is not None and declared > header.num_data_records:
-        secs = header.data_record_duration
+    if header.declared > header.records:
+        secs = header.record_s
         report.add(
             warning(
                 "truncated_edf",
-                f"the EDF header declares {declared * secs:g} s but the file holds only {header.num_data_records * secs:g} s; the part present was imported",
+                f"the EDF header declares {header.declared * secs:g} s but the file holds only {header.records * secs:g} s; the part present was imported",
                 "copy the file again from the recording system",
             )
         )
-    rates = {s.label: float(s.sampling_frequency) for s in header.signals}
-    resampled = {name: rate for name, rate in rates.items() if abs(rate - sfreq) > 1e-9 and name in raw.ch_names}
+    resampled = {name: rate for name, rate in header.rates.items() if abs(rate - sfreq) > 1e-9 and name in raw.ch_names}
     if resampled:
         report.add(warning("channels_resampled", f"{len(resampled)} channel(s) were sampled slower than {sfreq:g} Hz and are shown resampled: "
                            + ", ".join(f"{k} ({v:g} Hz)" for k, v in list(resampled.items())[:6]), "their high-gamma power is not meaningful"))  # fmt: skip
     return resampled
-
-
-def _declared_records(edf: Path) -> int | None:
-    """The record count field of the EDF header (bytes 236–244), as written before any repair."""
-    with edf.open("rb") as f:
-        f.seek(236)
-        field = f.read(8).decode("ascii", errors="replace").strip()
-    return int(field) if field.lstrip("-").isdigit() and int(field) >= 0 else None
-
-
-def brainvision_names(vhdr: bytes) -> tuple[str | None, str | None, bool]:
-    """DataFile and MarkerFile named in a .vhdr, and whether it carries a [Comment] section."""
-    text = vhdr.decode("utf-8", errors="replace")
-    body = text.split("\n", 1)[1] if "\n" in text else ""
-    parser = configparser.ConfigParser(interpolation=None, strict=False)
-    try:
-        parser.read_string(body.split("[Comment]")[0])
-    except configparser.Error:
-        return None, None, "[Comment]" in text
-    common = parser["Common Infos"] if parser.has_section("Common Infos") else {}
-    return common.get("DataFile"), common.get("MarkerFile"), "[Comment]" in text
 
 
 @dataclass
@@ -174,6 +129,7 @@ class Stored:
     resampled_from: dict[str, float] = field(default_factory=dict)
     feature_stats: dict[str, dict[str, list[float]]] = field(default_factory=dict)
     features: list[str] = field(default_factory=list)
+    format: str = "EDF"  # or "BrainVision": the signal file it came from
 
 
 class _Npy:

@@ -25,6 +25,7 @@ UNIT_NAMES = {1: "metres", 2: "millimetres", 3: "micrometres"}
 
 Affine = npt.NDArray[np.float64]
 MIN_VOXEL_MM, MAX_VOXEL_MM = 1e-4, 1e3
+MAX_ORIGIN_MM = 1e9  # 1000 km: no image lies that far from its world's origin; beyond it, sums overflow
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,15 @@ def _usable(affine: Affine) -> str | None:
 
 
 def choose(hdr: nib.Nifti1Header, shape: tuple[int, int, int], report: Report, tolerance_mm: float) -> Geometry:
-    """Pick the affine by the standard's rules: sform if its code > 0, else qform, else pixdim."""
+    """Pick the affine by the standard's rules: sform if its code > 0, else qform, else pixdim.
+
+    Header floats can be anything (NIfTI-2's up to 1.8e308): the arithmetic runs with IEEE results (inf, 0) and the
+    checks refuse what is out of range, rather than numpy warning (or raising, when strict) halfway."""
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore", under="ignore"):
+        return _choose(hdr, shape, report, tolerance_mm)
+
+
+def _choose(hdr: nib.Nifti1Header, shape: tuple[int, int, int], report: Report, tolerance_mm: float) -> Geometry:
     s_code, q_code = int(hdr["sform_code"]), int(hdr["qform_code"])
     codes = []
     for name, code in (("sform_code", s_code), ("qform_code", q_code)):
@@ -69,13 +78,12 @@ def choose(hdr: nib.Nifti1Header, shape: tuple[int, int, int], report: Report, t
         codes.append(code)
     s_code, q_code = codes
     hdr = _standard_pixdim(hdr, report)
-    with np.errstate(all="ignore"):
-        sform = np.asarray(hdr.get_sform(), dtype=np.float64)
-        try:
-            qform = np.asarray(hdr.get_qform(), dtype=np.float64) if q_code > 0 else None
-        except (nib.spatialimages.HeaderDataError, ValueError) as exc:
-            report.add(warning("bad_qform", f"qform (code {q_code}) cannot be computed ({exc}); it was ignored"))
-            qform = None
+    sform = np.asarray(hdr.get_sform(), dtype=np.float64)
+    try:
+        qform = np.asarray(hdr.get_qform(), dtype=np.float64) if q_code > 0 else None
+    except (nib.spatialimages.HeaderDataError, ValueError) as exc:
+        report.add(warning("bad_qform", f"qform (code {q_code}) cannot be computed ({exc}); it was ignored"))
+        qform = None
 
     chosen: Geometry | None = None
     if s_code > 0:
@@ -160,14 +168,22 @@ def _to_mm(hdr: nib.Nifti1Header, geo: Geometry, report: Report) -> Geometry:
 
 
 def _note_shape(geo: Geometry, report: Report) -> Geometry:
-    """Refuse absurd voxel sizes; report oblique and sheared axes (kept exactly: the renderer uses the full affine)."""
+    """Refuse absurd voxel sizes and origins; report oblique and sheared axes (kept exactly: the renderer uses the
+    full affine)."""
     m = geo.affine[:3, :3]
     sizes = np.linalg.norm(m, axis=0)
-    if sizes.min() < MIN_VOXEL_MM or sizes.max() > MAX_VOXEL_MM:
+    if not np.all(np.isfinite(sizes)) or sizes.min() < MIN_VOXEL_MM or sizes.max() > MAX_VOXEL_MM:
         shown = ", ".join(f"{v:.3g}" for v in sizes)
         report.refuse(
             "implausible_voxel_size",
             f"voxel sizes {shown} mm are not plausible for a medical image (expected {MIN_VOXEL_MM:g} to {MAX_VOXEL_MM:g} mm)",
+            "check the units and the voxel-to-world transform of the file",
+        )
+    origin = float(np.max(np.abs(geo.affine[:3, 3])))
+    if not origin <= MAX_ORIGIN_MM:
+        report.refuse(
+            "implausible_origin",
+            f"the voxel-to-world transform puts the first voxel {origin:.3g} mm from the origin (at most {MAX_ORIGIN_MM:g} mm)",
             "check the units and the voxel-to-world transform of the file",
         )
     cols = m / np.linalg.norm(m, axis=0)
