@@ -76,12 +76,3 @@ class Report:
     @property
     def public_checks(self) -> list[CheckModel]:
         return [c.public() for c in self.checks]
-
-
-def human_bytes(n: float) -> str:
-    """Bytes in the unit a person reads (KiB/MiB/GiB)."""
-    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB"):
-        if abs(n) < 1024 or unit == "TiB":
-            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}".replace(".0 ", " ")
-        n /= 1024
-    raise AssertionError("unreachable")

@@ -12,9 +12,9 @@ import anyio
 
 from stereotax_proto.auth import Principal, Role
 from stereotax_proto.errors import InputTooLarge, StereotaxError
+from stereotax_proto.units import human_bytes
 
 from .catalogue import Kind, R, new_id
-from .checks import human_bytes
 from .deps import State
 from .store import write_json
 from .trim import release_memory

@@ -17,6 +17,8 @@ import anyio
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from .units import human_bytes
+
 
 @dataclass(frozen=True)
 class Limits:
@@ -36,15 +38,6 @@ class Refused(StarletteHTTPException):
     def __init__(self, status: int, code: str, message: str) -> None:
         super().__init__(status, message, headers={"Connection": "close"})
         self.status, self.code, self.message = status, code, message
-
-
-def human_bytes(n: float) -> str:
-    """Bytes in the unit a person reads (KiB/MiB/GiB)."""
-    for unit in ("bytes", "KiB", "MiB", "GiB"):
-        if abs(n) < 1024:
-            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}".replace(".0 ", " ")
-        n /= 1024
-    return f"{n:.1f} TiB".replace(".0 ", " ")
 
 
 def too_large(limits: Limits, size: int, declared: bool) -> Refused:

@@ -14,7 +14,9 @@ import nibabel as nib
 import numpy as np
 from isal import igzip, isal_zlib
 
-from ..checks import Report, error, human_bytes, info, warning
+from stereotax_proto.units import human_bytes
+
+from ..checks import Report, error, info, warning
 
 GZIP_MAGIC = b"\x1f\x8b"
 # What a damaged or cut gzip stream raises while being read.

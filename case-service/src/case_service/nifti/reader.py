@@ -9,7 +9,9 @@ import numpy as np
 import numpy.typing as npt
 from nibabel import orientations
 
-from ..checks import Report, human_bytes, info, warning
+from stereotax_proto.units import human_bytes
+
+from ..checks import Report, info, warning
 from .geometry import Affine
 from .header import DECOMPRESS_ERRORS, ParsedHeader, describe_extensions, read_exact, skip
 
