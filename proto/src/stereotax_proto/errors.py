@@ -25,6 +25,11 @@ class StereotaxError(Exception):
         """The ``{"detail": ...}`` body sent to clients."""
         return {"detail": {"code": self.code, "message": self.message, **self.extra}}
 
+    @property
+    def headers(self) -> dict[str, str]:
+        """Headers the answer carries: the bearer challenge of a 401 (a subclass may add its own, e.g. Retry-After)."""
+        return {"WWW-Authenticate": "Bearer"} if self.status == 401 else {}
+
 
 class ImportRefused(StereotaxError, ValueError):
     """An uploaded file cannot be imported; nothing was stored."""

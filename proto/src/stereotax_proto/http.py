@@ -31,8 +31,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StereotaxError)
     async def _domain(_: Request, exc: StereotaxError) -> JSONResponse:
-        headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else getattr(exc, "headers", None)
-        return JSONResponse(exc.body(), status_code=exc.status, headers=headers)
+        return JSONResponse(exc.body(), status_code=exc.status, headers=exc.headers)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -54,10 +53,8 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
-        code = {404: "not_found", 405: "method_not_allowed", 413: "request_too_large"}.get(
-            exc.status_code, "http_error"
-        )
-        code = exc.code if isinstance(exc, Refused) else code
+        codes = {404: "not_found", 405: "method_not_allowed", 413: "request_too_large"}
+        code = exc.code if isinstance(exc, Refused) else codes.get(exc.status_code, "http_error")
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         return JSONResponse({"detail": {"code": code, "message": message}}, status_code=exc.status_code,
                             headers=exc.headers)  # fmt: skip
@@ -112,7 +109,7 @@ class _AuthGate:
         try:
             principal = await self.tokens().authenticate(header)
         except StereotaxError as exc:
-            response = JSONResponse(exc.body(), status_code=exc.status, headers={"WWW-Authenticate": "Bearer"})
+            response = JSONResponse(exc.body(), status_code=exc.status, headers=exc.headers)
             await response(scope, receive, send)
             return
         except (RedisConnectionError, RedisTimeoutError) as exc:
