@@ -20,7 +20,7 @@ from stereotax_proto.auth import Principal, TokenStore
 from stereotax_proto.docs import install_docs
 from stereotax_proto.models.health import Health, Liveness
 from stereotax_proto.models.tokens import Role
-from stereotax_proto.requestlimits import Limits, RequestLimits
+from stereotax_proto.requestlimits import Limits, RequestLimits, limits
 
 from . import __version__
 from .catalogue import Catalogue
@@ -36,11 +36,8 @@ UPLOAD_ROUTE = re.compile(r"^/api/v1/cases/[^/]+/(volumes|ieeg)/?$")
 
 def limits_for(scope: Scope) -> Limits:
     cfg: Settings = scope["app"].state.stx.settings
-    if scope["method"] == "POST" and UPLOAD_ROUTE.match(scope["path"]):
-        return Limits(cfg.max_upload_bytes, "STEREOTAX_MAX_UPLOAD_BYTES", "upload_too_large", cfg.body_idle_s,
-                      cfg.min_body_rate)  # fmt: skip
-    return Limits(cfg.max_request_bytes, "STEREOTAX_MAX_REQUEST_BYTES", "request_too_large", cfg.body_idle_s,
-                  cfg.min_body_rate)  # fmt: skip
+    upload = scope["method"] == "POST" and UPLOAD_ROUTE.match(scope["path"])
+    return limits(cfg, cfg.max_upload_bytes if upload else None)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -17,6 +17,7 @@ import anyio
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from .settings import ServiceSettings
 from .units import human_bytes
 
 
@@ -29,6 +30,17 @@ class Limits:
     code: str  # the refusal's code: upload_too_large on import routes, request_too_large elsewhere
     body_idle_s: float
     min_body_rate: float  # bytes per second, averaged over the body so far
+
+
+def limits(cfg: ServiceSettings, upload_bytes: int | None = None) -> Limits:
+    """A route's limits from the settings: an import's (``upload_bytes``, STEREOTAX_MAX_UPLOAD_BYTES) or, by default,
+    those of every other route (STEREOTAX_MAX_REQUEST_BYTES); the body's pace is bounded alike on all."""
+    if upload_bytes is not None:
+        return Limits(
+            upload_bytes, "STEREOTAX_MAX_UPLOAD_BYTES", "upload_too_large", cfg.body_idle_s, cfg.min_body_rate
+        )
+    return Limits(cfg.max_request_bytes, "STEREOTAX_MAX_REQUEST_BYTES", "request_too_large", cfg.body_idle_s,
+                  cfg.min_body_rate)  # fmt: skip
 
 
 class Refused(StarletteHTTPException):

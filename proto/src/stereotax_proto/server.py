@@ -11,24 +11,28 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
+from typing import Annotated
 
+from pydantic import TypeAdapter, ValidationError
 from uvicorn.protocols.http.h11_impl import H11Protocol, RequestResponseCycle
 
-from .settings import HEADER_TIMEOUT_S
+from .settings import ServiceSettings
 
 log = logging.getLogger("stereotax.server")
 
 
 def header_timeout_s() -> float:
-    """The configured bound, refused at start-up when it is not a positive number of seconds."""
-    text = os.environ.get("STEREOTAX_HEADER_TIMEOUT_S", str(HEADER_TIMEOUT_S))
+    """The configured bound, checked by the setting's own declaration (``ServiceSettings.header_timeout_s``: the
+    protocol is built before any app reads its settings), refused at start-up when it does not fit."""
+    field = ServiceSettings.model_fields["header_timeout_s"]
+    text = os.environ.get("STEREOTAX_HEADER_TIMEOUT_S")
+    if text is None:
+        return float(field.default)
     try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not 0 < value < 3600:
-        raise ValueError(f"STEREOTAX_HEADER_TIMEOUT_S must be seconds between 0 and 3600; got {text!r}")
-    return value
+        return TypeAdapter(Annotated[float, field]).validate_python(text)
+    except ValidationError as exc:
+        problem = exc.errors()[0]["msg"]
+        raise ValueError(f"STEREOTAX_HEADER_TIMEOUT_S: {problem}; got {text!r}") from None
 
 
 class Protocol(H11Protocol):

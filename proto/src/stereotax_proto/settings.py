@@ -5,7 +5,6 @@ from __future__ import annotations
 from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-HEADER_TIMEOUT_S = 10.0  # STEREOTAX_HEADER_TIMEOUT_S's default (read by stereotax_proto.server, before any app)
 DEV_ADMIN_TOKEN = "stx-dev-admin-token"  # noqa: S105 - only ever used with STEREOTAX_DEV_MODE=1
 
 
@@ -30,7 +29,7 @@ class ServiceSettings(BaseSettings):
         description="Largest request body of every route that is not an import (JSON, signalling): 413 beyond it.",
     )
     header_timeout_s: float = Field(
-        HEADER_TIMEOUT_S,
+        10.0,
         gt=0,
         lt=3600,
         description="A connection whose request headers are not complete this long after it opened (or after the "

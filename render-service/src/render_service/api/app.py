@@ -24,7 +24,7 @@ from render_service.worker.pool import WorkerPool, WorkerSpec
 from render_service.worker.scheduling import SnapshotPolicy
 from stereotax_proto import http as errors
 from stereotax_proto.docs import install_docs
-from stereotax_proto.requestlimits import Limits, RequestLimits
+from stereotax_proto.requestlimits import Limits, RequestLimits, limits
 
 log = logging.getLogger("render_service")
 
@@ -32,8 +32,7 @@ log = logging.getLogger("render_service")
 def limits_for(scope: Scope) -> Limits:
     """Every body here is small (session requests, SDP offers): STEREOTAX_MAX_REQUEST_BYTES for all routes."""
     cfg: Settings = scope["app"].state.services.cfg
-    return Limits(cfg.max_request_bytes, "STEREOTAX_MAX_REQUEST_BYTES", "request_too_large", cfg.body_idle_s,
-                  cfg.min_body_rate)  # fmt: skip
+    return limits(cfg)
 
 
 def workers(cfg: Settings) -> WorkerPool:
