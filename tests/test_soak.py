@@ -47,7 +47,7 @@ def record(name: str, result: dict[str, object]) -> None:
 
 
 def test_connect_disconnect_cycles_leave_nothing_behind(stack: tuple[str, str, int], tmp_path: Path) -> None:
-    """Each cycle creates a session, connects over WebRTC, streams a moment, hangs up and deletes it. After a warm-up,
+    """Each cycle creates a session, connects over WebRTC, streams at least 0.3 s and until its first frame is decoded (10 s at most), hangs up and deletes it. After a warm-up,
     the render service's file descriptors, threads and memory stay within stated bounds."""
     case_url, render_url, pid = stack
     case_id = marker_case(case_url, tmp_path)
@@ -55,7 +55,7 @@ def test_connect_disconnect_cycles_leave_nothing_behind(stack: tuple[str, str, i
     async def cycles(n: int) -> list[int]:
         decoded = []
         for _ in range(n):
-            rep = await refclient.run(render_url, ADMIN, case_id, "cardboard", 64, 32, seconds=0.3)
+            rep = await refclient.run(render_url, ADMIN, case_id, "cardboard", 64, 32, seconds=0.3, min_frames=1)
             decoded.append(rep.frames_decoded)
         return decoded
 

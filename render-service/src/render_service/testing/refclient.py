@@ -161,10 +161,11 @@ class _Connection:
 async def run(url: str, token: str, case_id: str, client: str = "cardboard", width: int = 320, height: int = 180,
               seconds: float = 5.0, pose_hz: float = 60.0, controls: list[dict[str, Any]] | None = None,
               session: dict[str, Any] | None = None, keep: bool = False, codec: str | None = None,
-              control_interval_s: float = 0.2) -> Report:  # fmt: skip
+              control_interval_s: float = 0.2, min_frames: int = 0, patience_s: float = 10.0) -> Report:  # fmt: skip
     """One session (created here unless ``session`` gives one to reconnect to) streamed for ``seconds``;
     ``codec`` ('VP8', 'H264') offers only that codec, as a browser without the other would; ``control_interval_s``
-    0 sends the controls all at once (a flood)."""
+    0 sends the controls all at once (a flood). With ``min_frames`` the stream goes on past ``seconds`` until that many
+    frames are decoded or ``patience_s`` more has passed (a loaded machine is slow to the first frame, not wrong)."""
     auth = {"Authorization": f"Bearer {token}"}
     async with httpx.AsyncClient(base_url=url, headers=auth, timeout=30) as http:
         if session is None:
@@ -177,6 +178,10 @@ async def run(url: str, token: str, case_id: str, client: str = "cardboard", wid
         jobs = (conn.decode(track), conn.poses(pose_hz), conn.send_controls(controls or [], control_interval_s))
         tasks = [asyncio.ensure_future(job) for job in jobs]
         await asyncio.sleep(seconds)
+        waited = 0.0
+        while report.frames_decoded < min_frames and waited < patience_s:
+            await asyncio.sleep(0.05)
+            waited += 0.05
         conn.stop.set()
         report.seconds = time.perf_counter() - conn.started
         for task in tasks:
