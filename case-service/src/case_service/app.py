@@ -25,7 +25,8 @@ from stereotax_proto.requestlimits import Limits, RequestLimits, limits
 from . import __version__
 from .catalogue import Catalogue
 from .deps import State, principal
-from .routers import audit, cases, ieeg, tokens, volumes
+from .jobs import Jobs
+from .routers import audit, cases, ieeg, jobs, tokens, volumes
 from .settings import Settings
 from .store import DataStore
 
@@ -61,17 +62,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             store=store,
             import_limiter=anyio.CapacityLimiter(cfg.import_concurrency),
             audit=AuditLog(redis, cfg.key_prefix, "case-service"),
+            jobs=Jobs(redis, cfg.key_prefix),
         )
+        await app.state.stx.jobs.recover()  # jobs a previous process left running fail as interrupted
         log.info("case service ready: data in %s, redis %s", cfg.data_dir, cfg.redis_url.split("@")[-1])
         try:
             yield
         finally:
+            await app.state.stx.jobs.shutdown()  # running jobs fail as interrupted while Redis is still open
             await redis.aclose()
 
     app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None)
     errors.install(app)
     install_docs(app)
-    for r in (cases.router, volumes.router, ieeg.router, tokens.router, audit.router):
+    for r in (cases.router, volumes.router, ieeg.router, tokens.router, audit.router, jobs.router):
         app.include_router(r)
 
     @app.get("/healthz", tags=["ops"], response_model=Liveness,

@@ -13,6 +13,7 @@ from stereotax_proto.auth import Principal, TokenStore
 from stereotax_proto.http import gated_principal
 
 from .catalogue import Catalogue
+from .jobs import Jobs
 from .metrics import CaseMetrics
 from .settings import Settings
 from .store import DataStore
@@ -29,6 +30,7 @@ class State:
     store: DataStore
     import_limiter: anyio.CapacityLimiter
     audit: AuditLog
+    jobs: Jobs
     metrics: CaseMetrics = field(default_factory=CaseMetrics)
 
 

@@ -70,6 +70,41 @@ def import_nifti(
     report = Report()
     modality = check_modality(request.modality, report)
     v = _decode(raw, image, request, settings, report)
+    bids_name = filename if filename and BIDS_NAME.match(filename) else None
+    if bids_name is None:
+        report.drop("original file name (not stored)")
+    voxels = Voxels(v.data, v.affine, v.slope, v.inter, v.nans, v.infs, v.geo.source, v.geo.space, v.geo.code)
+    ids = RecordIds(volume_id, case_id, created_by)
+    return store_volume(voxels, modality, request.label, _source(v, bids_name), report, staged, ids)
+
+
+@dataclass(frozen=True)
+class Voxels:
+    """A decoded volume ready to store: voxels in RAS order, voxel→RAS affine, scaling, non-finite counts, where the
+    geometry came from (``code``: the NIfTI xform code the stored header carries)."""
+
+    data: Any
+    affine: Any
+    slope: float
+    inter: float
+    nans: int
+    infs: int
+    geometry_source: str
+    space: str
+    code: int
+
+
+@dataclass(frozen=True)
+class RecordIds:
+    volume_id: str
+    case_id: str
+    created_by: str
+
+
+def store_volume(v: Voxels, modality: str, label: str | None, source: dict[str, Any], report: Report,
+                 staged: Path, ids: RecordIds) -> StoredVolume:  # fmt: skip
+    """Statistics, pyramid and bricks of ``v``, written with its stored header into ``staged``; returns the record.
+    Every importer (NIfTI, DICOM) ends here, so every volume gets the same render data, checks and warnings."""
     data, affine, slope, inter = v.data, v.affine, v.slope, v.inter
     # The passes read the same arrays and release the GIL in numpy: statistics, pyramid and level-0 bricks side by
     # side, then the (8× and more smaller) pyramid levels' bricks as soon as the pyramid is there.
@@ -96,16 +131,12 @@ def import_nifti(
         np.save(staged / f"level{n}_bricks_min.npy", bmin)
         np.save(staged / f"level{n}_bricks_max.npy", bmax)
     window = (stats["percentiles"]["1"], stats["percentiles"]["99"])
-    header = writer.stored_header(data.shape, data.dtype, affine, v.geo.code, slope, inter, window)
+    header = writer.stored_header(data.shape, data.dtype, affine, v.code, slope, inter, window)
     (staged / "nifti_header.bin").write_bytes(header)
-    bids_name = filename if filename and BIDS_NAME.match(filename) else None
-    if bids_name is None:
-        report.drop("original file name (not stored)")
-
     record = {
-        "id": volume_id,
-        "case_id": case_id,
-        "label": (request.label or "").strip()[:200] or modality,
+        "id": ids.volume_id,
+        "case_id": ids.case_id,
+        "label": (label or "").strip()[:200] or modality,
         "modality": modality,
         "shape": list(data.shape),
         "spacing_mm": _spacing(affine),
@@ -114,17 +145,17 @@ def import_nifti(
         "scale": {"slope": slope, "inter": inter},
         "stats": stats,
         "nonfinite": {"nan": v.nans, "inf": v.infs},
-        "geometry_source": v.geo.source,
-        "space": v.geo.space,
+        "geometry_source": v.geometry_source,
+        "space": v.space,
         "warnings": report.warnings,
         "checks": report.public_checks,
         "deidentification": {"dropped": report.dropped},
-        "source": _source(v, bids_name),
+        "source": source,
         "levels": _levels(data, affine, levels, [bmin.shape for bmin, _ in level_bricks]),
         "format": FORMAT,
         "header_bytes": len(header),
         "created_at": time.time(),
-        "created_by": created_by,
+        "created_by": ids.created_by,
     }
     return StoredVolume.model_validate(record)
 

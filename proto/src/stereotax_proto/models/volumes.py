@@ -52,15 +52,24 @@ class Nonfinite(Model):
 
 
 class Source(Model):
-    """What the uploaded file was (no identifying content)."""
+    """What the uploaded file was (no identifying content); the DICOM fields are absent on NIfTI imports."""
 
-    format: str  # "NIfTI-1" | "NIfTI-2"
+    format: str  # "NIfTI-1" | "NIfTI-2" | "DICOM"
     compressed: bool
     big_endian: bool
     axcodes: str  # original voxel axis codes, e.g. "LPI"
-    frames: int
-    frame: int
+    frames: int  # volumes the file (or series) holds
+    frame: int  # the one imported
     bids_name: str | None
+    transfer_syntax: str | None = Field(None, exclude_if=absent, description="DICOM: its name, e.g. 'JPEG 2000'")
+    files: int | None = Field(None, exclude_if=absent, description="DICOM: files of the series")
+    slices: int | None = Field(None, exclude_if=absent, description="DICOM: slices stacked (before resampling)")
+    series_key: str | None = Field(
+        None,
+        exclude_if=absent,
+        description="DICOM: a salted hash of the series' instance UID (and echo/frame), to refuse a second import of "
+        "the same series into a case; the UID itself is not stored",
+    )
 
 
 class Bricks(Model):
@@ -115,7 +124,7 @@ class _VolumeCore(Model):
     scale: Scale
     stats: Stats
     nonfinite: Nonfinite
-    geometry_source: Literal["sform", "qform", "fallback"]
+    geometry_source: Literal["sform", "qform", "dicom", "fallback"]
     space: Space
     warnings: list[Warning_]
     checks: list[Check]
