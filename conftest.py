@@ -1,4 +1,4 @@
-"""Fixtures shared by every test package: a real Redis server and numpy's strict error mode."""
+"""Fixtures shared by every test package: a real Redis server, a real Orthanc PACS and numpy's strict error mode."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from stereotax_proto.orthanc_server import OrthancServer
 from stereotax_proto.redis_server import RedisServer
 
 
@@ -20,6 +21,14 @@ def redis_url() -> Iterator[str]:
         return
     with RedisServer() as server:
         yield server.url
+
+
+@pytest.fixture(scope="session")
+def orthanc() -> Iterator[OrthancServer]:
+    """A private Orthanc PACS (DICOMweb plugin, HTTP basic auth, free port of 127.0.0.1) started for this test run.
+    Shared by every test: load series with unique identifiers rather than expecting an empty PACS."""
+    with OrthancServer() as server:
+        yield server
 
 
 @pytest.fixture(autouse=True)

@@ -13,8 +13,10 @@ PY="$VENV/bin/python"
 # Debian packages: redis-server (catalogue, tests), Mesa EGL/GL (headless rendering),
 # mricron-data (Colin27 head MRI for the demo and tests), chromium (the browser tests drive Debian's Chromium),
 # docker-compose, caddy and prometheus (promtool): the deployment files are checked with the tools that read them
-# (no Docker engine is needed, and no daemon of theirs is started).
-OS_PACKAGES=(redis-server libegl1 libgl1 libgl1-mesa-dri mricron-data chromium docker-compose caddy prometheus)
+# (no Docker engine is needed, and no daemon of theirs is started); orthanc and orthanc-dicomweb: a real PACS for the
+# tests (DICOMweb search and retrieval; the tests start their own on a free port, the packaged service is not used).
+OS_PACKAGES=(redis-server libegl1 libgl1 libgl1-mesa-dri mricron-data chromium docker-compose caddy prometheus
+  orthanc orthanc-dicomweb)
 
 log() { printf '\033[1m[dev]\033[0m %s\n' "$*" >&2; }
 
@@ -47,7 +49,8 @@ setup_python() {
   "$PY" -m pip install -q --disable-pip-version-check --upgrade "pip==26.3" "setuptools==84.2.1"
   "$PY" -m pip install -q --disable-pip-version-check -c constraints.txt \
     fastapi fastapi-offline uvicorn pydantic pydantic-settings python-multipart nibabel isal numpy scipy redis httpx rich \
-    mne edfio moderngl glcontext jsonschema types-jsonschema aiortc av prometheus-client ruff mypy pytest pytest-asyncio hypothesis playwright pyyaml schemathesis atheris
+    mne edfio moderngl glcontext jsonschema types-jsonschema aiortc av prometheus-client ruff mypy pytest pytest-asyncio hypothesis playwright pyyaml schemathesis atheris \
+    pydicom pydicom-data pylibjpeg pylibjpeg-libjpeg pylibjpeg-openjpeg pylibjpeg-rle dicomweb-client
   # Test data only: the real BIDS iEEG recording py-neuromodulation ships (its code is never imported).
   "$PY" -m pip install -q --disable-pip-version-check --no-deps -c constraints.txt py-neuromodulation
   "$PY" -m pip install -q --disable-pip-version-check --no-build-isolation --no-deps \

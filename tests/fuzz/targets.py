@@ -29,9 +29,11 @@ import numpy as np
 from pydantic import BaseModel
 
 from case_service.checks import Report
+from case_service.dicom import archive, convert, series
+from case_service.dicom.scan import FileSkip, scan
 from case_service.ieeg import signal
 from case_service.ieeg.importer import IeegLimits, IeegRequest, build_record, classify, read_sidecars, read_signal
-from case_service.importer import VolumeRequest, import_nifti
+from case_service.importer import RecordIds, VolumeRequest, import_nifti
 from case_service.settings import Settings
 from stereotax_proto import messages
 from stereotax_proto.errors import ImportRefused
@@ -52,7 +54,8 @@ NAMES = {"electrodes": "sub-01_electrodes.tsv", "coordsystem": "sub-01_coordsyst
 # Longest input per target: room for a few times the seeds, and for length-dependent inputs (Python's 4300-digit
 # integer limit, a refusal longer than the 2000 characters an error message holds).
 MAX_LEN = {"nifti": 8192, "edf": 8192, "vhdr": 4096, "vmrk": 4096, "electrodes_tsv": 8192, "channels_tsv": 8192,
-           "coordsystem_json": 8192, "events_tsv": 8192, "messages": 8192}  # fmt: skip
+           "coordsystem_json": 8192, "events_tsv": 8192, "messages": 8192, "dicom": 8192,
+           "dicom_zip": 4096}  # fmt: skip
 
 
 # --- scratch space and the valid pieces each target completes ------------------------------------------------
@@ -237,6 +240,41 @@ def _sent_back(exc: messages.BadMessage) -> None:
     json.dumps(messages.check(messages.dump(error)), allow_nan=False).encode("utf-8")
 
 
+def dicom(data: bytes) -> None:
+    """One uploaded DICOM file: header scan, classification, series grouping, stacking, pixel decoding (every
+    installed decoder), scaling and the record; a file that is no image is skipped with a reason."""
+    with np.errstate(all="raise", under="ignore"), _scratch() as staged:
+        path = staged / "upload"
+        path.write_bytes(data)
+        found = scan(path)
+        if isinstance(found, FileSkip):
+            return
+        for n, frames in enumerate(series.group(found)):
+            try:
+                one = series.volume_of(frames, None)
+                out = staged / f"v{n}"
+                out.mkdir()
+                record = convert.import_series(one, "k", _settings(staged), convert.Options(force_burned_in=True), out,
+                                               RecordIds(f"v{n}", "fuzz", "fuzz"))  # fmt: skip
+            except ImportRefused:
+                continue
+            _kept(record)
+
+
+def dicom_zip(data: bytes) -> None:
+    """A zip of an upload inflated: member names never used as paths, sizes and counts bounded, unsafe paths,
+    bombs and damage refused."""
+    with _scratch() as staged:
+        path = staged / "u000000"
+        path.write_bytes(data)
+        try:
+            files = archive.expand([path], staged, max_files=16, max_bytes=1 << 20)
+        except ImportRefused:
+            return
+        outside = [p for p in files if p.parent != staged]
+        assert not outside, f"inflated outside the upload folder: {outside}"
+
+
 TARGETS: dict[str, Callable[[bytes], None]] = {
     "nifti": nifti,
     "edf": edf,
@@ -247,4 +285,6 @@ TARGETS: dict[str, Callable[[bytes], None]] = {
     "coordsystem_json": _sidecar("coordsystem"),
     "events_tsv": _sidecar("events"),
     "messages": message,
+    "dicom": dicom,
+    "dicom_zip": dicom_zip,
 }

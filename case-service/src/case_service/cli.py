@@ -1,4 +1,5 @@
-"""The ``stereotax`` command: import a folder of NIfTI files into a new case, manage tokens, run the demo.
+"""The ``stereotax`` command: import a folder (NIfTI, DICOM) into a new case, search and retrieve from the PACS,
+manage tokens, run the demo.
 
 It talks to a running case service over HTTP (``--url`` / ``STEREOTAX_URL``) with a bearer token
 (``--token`` / ``STEREOTAX_TOKEN``, else ``STEREOTAX_ADMIN_TOKEN``), so imports go through the
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import httpx
 
+from . import pacscli
 from .uploader import Client, CliError, console, import_folder
 
 
@@ -31,7 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
 
     imp = sub.add_parser(
-        "import", help="import a folder (NIfTI files; a BIDS subject folder with its iEEG) into a new case"
+        "import",
+        help="import a folder (NIfTI files, DICOM files or zips of them; a BIDS subject folder with its iEEG) into a new "
+        "case",
     )
     imp.add_argument("folder", type=Path)
     imp.add_argument("--label", help="case label (default: the folder name)")
@@ -50,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     revoke = tsub.add_parser("revoke")
     revoke.add_argument("token_id")
 
+    pacscli.add_parser(sub)
+
     demo = sub.add_parser("demo", help="start Redis and the case service locally and import a real head MRI")
     demo.add_argument("--once", action="store_true", help="import, print the summary and stop (for tests)")
     demo.add_argument("--port", type=int, default=8000)
@@ -63,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.token:
             raise CliError("no token: pass --token or set STEREOTAX_TOKEN")
         client = Client(args.url, args.token)
+        if args.command == "pacs":
+            return pacscli.run(client, args)
         if args.command == "import":
             out = import_folder(client, args.folder, args.label, args.modality, args.frame)
             refused = [f for f in out["files"] if f["status"] == "refused"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, SecretStr
 
 from stereotax_proto.settings import DEV_ADMIN_TOKEN, ServiceSettings
 
@@ -61,6 +61,28 @@ class Settings(ServiceSettings):
         description="Most channels × max_points in one /signal request (a min/max answer holds two numbers per "
         "point): 422 signal_too_large beyond it. The default allows 256 channels at 3,906 points (about 15 MB of "
         "JSON, 8 MB binary); the workstation's trace strip (8 channels × its width in pixels) stays far below it.",
+    )
+    max_dicom_files: int = Field(
+        10_000,
+        gt=0,
+        description="Most files in one DICOM upload or PACS retrieval, zip members included (413 too_many_files "
+        "beyond it): a 0.5 mm head CT is 300-600 files, a whole multi-series MR study a few thousand.",
+    )
+    max_unzipped_bytes: int = Field(
+        4 * GIB,
+        gt=0,
+        description="Most bytes the zip files of one DICOM upload may inflate to (413 zip_bomb beyond it, checked "
+        "from the declared sizes and again while inflating).",
+    )
+    dicomweb_url: str | None = Field(
+        None, description="The hospital PACS's DICOMweb root (QIDO-RS/WADO-RS), e.g. https://pacs/dicom-web."
+    )
+    dicomweb_username: str | None = Field(None, description="HTTP basic user for the PACS (optional).")
+    dicomweb_password: SecretStr | None = Field(None, description="HTTP basic password for the PACS (a secret).")
+    uid_salt: SecretStr | None = Field(
+        None,
+        description="Salt of the hashed DICOM series UIDs (refusing a second import of one series). Default: a random "
+        "salt kept in the data directory (uid-salt), made on first use.",
     )
     fsync: bool = Field(True, description="fsync imported files before they become visible (durability).")
     import_concurrency: int = Field(2, ge=1, description="Imports processed at the same time.")

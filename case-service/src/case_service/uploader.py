@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn, TransferSpeedColumn
 
 from .bidsfolder import RecordingFiles, find_recordings
+from .dicomfolder import Body, find_dicom, series_summary
 
 console = Console(stderr=True, soft_wrap=True)  # long lines stay whole (logs, tests, copy-paste)
 
@@ -115,6 +116,15 @@ class Client:
         progress.update(task, completed=total)
         return response
 
+    def upload_dicom(self, case_id: str, files: list[Path], progress: Progress,
+                     fields: dict[str, str]) -> httpx.Response:  # fmt: skip
+        body = Body(files, fields)
+        task = progress.add_task(f"DICOM: {len(files)} file(s)", total=body.total)
+        response = self.http.post(f"/api/v1/cases/{case_id}/dicom", content=body.parts(lambda n: progress.advance(task, n)),
+                                  headers={"Content-Type": body.content_type})  # fmt: skip
+        progress.update(task, completed=body.total)
+        return response
+
 
 class CliError(Exception):
     """A failure to report in one line and exit 1."""
@@ -126,6 +136,26 @@ def _detail(r: httpx.Response) -> str:
         return f"{d['code']}: {d['message']}" if isinstance(d, dict) else str(d)
     except (ValueError, KeyError, TypeError):
         return r.text[:300]
+
+
+def _dicom_results(r: httpx.Response, files: int, progress: Progress) -> list[dict[str, Any]]:
+    """One entry per volume made of the DICOM files and one per group of skipped files."""
+    if r.status_code != 201:
+        progress.console.print(f"  [red]refused[/] DICOM ({files} files): {_detail(r)}")
+        return [{"file": f"DICOM ({files} files)", "status": "refused", "error": _detail(r)}]
+    out: list[dict[str, Any]] = []
+    for vol in r.json()["volumes"]:
+        out.append({"file": f"DICOM series ({vol['source']['files']} files)", "status": "imported",
+                    "volume_id": vol["id"], "modality": vol["modality"], "warnings": vol["warnings"]})  # fmt: skip
+        progress.console.print(f"  [green]imported[/] {vol['label']} ({vol['source']['files']} files)")
+        for w in vol["warnings"]:
+            progress.console.print(f"  [yellow]warning[/] {vol['label']}: {w['message']}")
+    for s in r.json()["skipped"]:
+        out.append(
+            {"file": f"DICOM ({s['files']} files)", "status": "skipped", "error": f"{s['reason']}: {s['message']}"}
+        )
+        progress.console.print(f"  [yellow]skipped[/] {s['files']} file(s): {s['message']}")
+    return out
 
 
 def import_folder(
@@ -143,8 +173,11 @@ def import_folder(
         raise CliError(f"{folder} is not a folder")
     items = find_volumes(folder)
     recordings = find_recordings(folder)
-    if not items:
-        raise CliError(f"no NIfTI files (.nii, .nii.gz, .hdr/.img) found under {folder}")
+    dicom = find_dicom(folder)
+    if not items and not dicom:
+        raise CliError(f"no NIfTI files (.nii, .nii.gz, .hdr/.img) or DICOM files found under {folder}")
+    for line in series_summary(dicom) if dicom else []:
+        console.print(f"  {line}")
     body = {"label": label or folder.name} | ({"description": description} if description else {})
     case = client.call("POST", "/api/v1/cases", json=body)
     results = []
@@ -156,6 +189,9 @@ def import_folder(
         TimeRemainingColumn(),
     )
     with Progress(*columns, console=console, transient=False) as progress:
+        if dicom:
+            fields = {"frame": str(frame)} if frame is not None else {}
+            results += _dicom_results(client.upload_dicom(case["id"], dicom, progress, fields), len(dicom), progress)
         for item in items:
             mod = modality or guess_modality(item.path)
             rel = str(item.path.relative_to(folder))

@@ -1,0 +1,2 @@
+"""DICOM import: files and zips scanned, grouped into series, each image series stacked into one volume, nothing
+identifying kept."""
