@@ -18,8 +18,6 @@ from .frames import Frame, first_item, floats, functional, integer, number, volu
 # pydicom's warnings about malformed values quote the values: header content must never reach a log.
 pydicom.config.settings.reading_validation_mode = pydicom.config.IGNORE
 COLOUR = ("RGB", "YBR", "PALETTE")
-DEFER = 1 << 16  # values this long (the pixel data) are located, not read
-PIXELS = ("PixelData", "FloatPixelData", "DoubleFloatPixelData")
 LOSSY_SYNTAXES = {"1.2.840.10008.1.2.4.50", "1.2.840.10008.1.2.4.51"}  # JPEG baseline and extended
 SCREENSHOT_TYPES = {"SCREEN SAVE", "SCREENSHOT", "CAPTURE", "SECONDARY CAPTURE", "DISPLAY"}
 
@@ -32,16 +30,15 @@ class FileSkip:
 
 
 def read_header(path: Path) -> Dataset | FileSkip:
-    """The header (pixel data located, not read), or not_dicom when the file is not DICOM or ends inside its
-    header."""
+    """The header (no pixel data read), or not_dicom when the file is not DICOM or ends inside its header."""
     try:
-        return pydicom.dcmread(path, defer_size=DEFER)
+        return pydicom.dcmread(path, stop_before_pixels=True)
     except InvalidDicomError:
         pass
     except Exception:  # pydicom raises many kinds on a cut or garbled header
         return FileSkip("not_dicom", "not a DICOM file, or one cut before its header ends")
     try:  # an old file without the 128-byte preamble and 'DICM'
-        ds = pydicom.dcmread(path, defer_size=DEFER, force=True)
+        ds = pydicom.dcmread(path, stop_before_pixels=True, force=True)
     except Exception:
         ds = None
     if ds is not None and "SOPClassUID" in ds and "Rows" in ds:
@@ -77,7 +74,7 @@ def classify(ds: Dataset) -> FileSkip | str:
         return FileSkip("localizer", "localizer (scout): not a volume")
     if image_type & SCREENSHOT_TYPES:
         return FileSkip("secondary_capture", "a derived screenshot, not a volume")
-    if "Rows" not in ds or "Columns" not in ds or not any(k in ds for k in PIXELS):
+    if "Rows" not in ds or "Columns" not in ds:  # an image's header ends with them, before its pixels
         return FileSkip("not_dicom", f"{name} that ends before its pixel data: the file is cut or damaged")
     if not (integer(ds.get("Rows")) or 0) > 0 < (integer(ds.get("Columns")) or 0):
         return FileSkip("unsupported", "an image with no rows or no columns")
