@@ -13,7 +13,7 @@ from redis.asyncio import Redis
 
 from case_service.catalogue import Catalogue
 from case_service.settings import DEV_ADMIN_TOKEN, Settings
-from case_service.store import STALE_S, DataStore
+from case_service.store import INCOMING_STALE_S, STALE_S, DataStore
 from stereotax_proto.errors import Conflict
 from stereotax_proto.models.volumes import StoredVolume
 
@@ -57,6 +57,21 @@ def test_sweep_clears_stale_staging_and_keeps_unknown_records_as_orphans(tmp_pat
     assert recent_unknown.exists(), "a record being registered right now is left alone"
     assert [Path(m).name for m in moved] == ["c1-volumes-v2"]
     assert (tmp_path / "orphans" / "c1-volumes-v2" / "level0.npy").read_bytes() == b"data", "nothing is deleted"
+
+
+def test_sweep_removes_raw_dicom_leftovers_sooner(tmp_path: Path) -> None:
+    """Raw uploads (identifying headers) left by a stopped service go at start-up after 10 minutes untouched, not
+    an hour; one written to a moment ago is left to its import."""
+    store = DataStore(tmp_path)
+    leftover, busy, staged = store.incoming(), store.incoming(), store.staging()
+    (leftover / "u000000").write_bytes(b"DICM")
+    then = time.time() - INCOMING_STALE_S - 10
+    for p in (leftover, staged):
+        os.utime(p, (then, then))
+    store.sweep({})
+    assert not leftover.exists(), "raw DICOM left over for more than 10 minutes was kept"
+    assert busy.exists(), "an upload in progress lost its files"
+    assert staged.exists(), "a staging folder younger than an hour went with the DICOM leftovers"
 
 
 def test_record_added_to_a_deleted_case_is_refused(redis_url: str) -> None:

@@ -15,6 +15,8 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 STALE_S = 3600.0  # a tmp entry this old belongs to no running import
+INCOMING = "incoming-"  # raw DICOM of an upload or retrieval in progress (identifying headers)
+INCOMING_STALE_S = 600.0  # an upload or retrieval writes all the time: 10 minutes untouched is a leftover
 
 
 class DataStore:
@@ -32,6 +34,14 @@ class DataStore:
     def staging(self) -> Path:
         """A fresh directory under tmp/ for one import."""
         path = self.root / "tmp" / uuid.uuid4().hex
+        path.mkdir()
+        return path
+
+    def incoming(self) -> Path:
+        """A fresh directory under tmp/ for the raw files of one DICOM upload or PACS retrieval: they carry
+        identifying headers, so they live only until their import ends (and a start-up removes leftovers sooner than
+        other tmp entries, see ``sweep``)."""
+        path = self.root / "tmp" / f"{INCOMING}{uuid.uuid4().hex}"
         path.mkdir()
         return path
 
@@ -81,7 +91,8 @@ class DataStore:
         now = time.time() if now is None else now
         moved: list[str] = []
         for entry in (self.root / "tmp").iterdir():
-            if now - entry.stat().st_mtime > STALE_S:
+            stale = INCOMING_STALE_S if entry.name.startswith(INCOMING) else STALE_S
+            if now - entry.stat().st_mtime > stale:
                 shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink()
         for case_dir in (self.root / "cases").iterdir():
             for record_dir in _records(case_dir):

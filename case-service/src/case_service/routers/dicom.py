@@ -62,7 +62,7 @@ async def import_dicom(case_id: CaseId, request: Request, who: Principal = Depen
     """Import a DICOM study: each image series becomes one volume; the rest is listed in ``skipped`` with why."""
     who.require_import(case_id)
     await st.catalogue.case(case_id)
-    incoming = st.store.staging()
+    incoming = st.store.incoming()
     try:
         got = await upload.receive(request.headers.get("content-type", ""), request.stream(), incoming,
                                    st.settings.max_dicom_files)  # fmt: skip
@@ -124,7 +124,7 @@ async def retrieve_pacs(case_id: CaseId, body: PacsRetrieve, who: Principal = De
     chosen = convert.Options(force_burned_in=body.force_burned_in)
 
     async def work(report: Progress) -> DicomImport:
-        incoming = st.store.staging()
+        incoming = st.store.incoming()
         try:
             await anyio.to_thread.run_sync(_retrieve, url, auth, body, incoming, report, st)
             files = sorted(incoming.iterdir())
