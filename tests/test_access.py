@@ -14,6 +14,8 @@ import pytest
 from apps import PUBLIC, app_of, fill, route_paths
 from stack import ADMIN, add_shaft, marker_case, service_stack
 
+from stereotax_proto.orthanc_server import OrthancServer
+
 CASE_ROUTES = route_paths(app_of("case_service.app"))
 RENDER_ROUTES = route_paths(app_of("render_service.app"))
 
@@ -23,10 +25,13 @@ def auth(token: str) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[dict[str, str]]:
-    """Two cases with a volume and an sEEG recording each, a viewer of case A, and the admin's session on case B."""
+def world(tmp_path_factory: pytest.TempPathFactory, redis_url: str, orthanc: OrthancServer) -> Iterator[dict[str, str]]:
+    """Two cases with a volume and an sEEG recording each, a viewer of case A, and the admin's session and PACS
+    retrieval job on case B."""
     tmp = tmp_path_factory.mktemp("access")
-    with service_stack(tmp, redis_url) as (case_url, render_url, _):
+    pacs = {"STEREOTAX_DICOMWEB_URL": orthanc.dicomweb_url, "STEREOTAX_DICOMWEB_USERNAME": orthanc.username,
+            "STEREOTAX_DICOMWEB_PASSWORD": orthanc.password}  # fmt: skip
+    with service_stack(tmp, redis_url, **pacs) as (case_url, render_url, _):
         ids: dict[str, str] = {"case_url": case_url, "render_url": render_url}
         for name in ("a", "b"):
             case_id = marker_case(case_url, tmp)
@@ -41,13 +46,18 @@ def world(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[
                              json={"case_id": ids["case_b"], "client": "workstation", "width": 64, "height": 64})  # fmt: skip
         assert session.status_code == 201, session.text
         ids["session_b"], ids["session_secret"] = session.json()["session_id"], session.json()["secret"]
+        job = httpx.post(f"{case_url}/api/v1/cases/{ids['case_b']}/pacs", headers=auth(ADMIN),
+                         json={"study_instance_uid": "1.2.826.0.1.3680043.1"})  # fmt: skip
+        assert job.status_code == 202, job.text
+        ids["job_b"] = job.json()["job_id"]
         yield ids
 
 
 def concrete(path: str, w: dict[str, str]) -> str:
     """The path with case B's identifiers."""
     return fill(path, {"case_id": w["case_b"], "volume_id": w["volume_b"], "ieeg_id": w["ieeg_b"], "level": "0",
-                       "which": "min", "token_id": w["viewer_id"], "session_id": w["session_b"]})  # fmt: skip
+                       "which": "min", "token_id": w["viewer_id"], "session_id": w["session_b"],
+                       "job_id": w["job_b"]})  # fmt: skip
 
 
 def every_route(w: dict[str, str]) -> list[tuple[str, str, str, str]]:
@@ -88,8 +98,8 @@ def test_a_viewer_of_case_a_reaches_nothing_of_case_b(world: dict[str, str]) -> 
     answers a viewer of case A with 403 or 404, never with data."""
     leaks = []
     for base, method, route, path in every_route(world):
-        names_b = any(p in route for p in ("{case_id}", "{session_id}", "{token_id}"))
-        admin_only = route.startswith(("/api/v1/tokens", "/api/v1/audit"))
+        names_b = any(p in route for p in ("{case_id}", "{session_id}", "{token_id}", "{job_id}"))
+        admin_only = route.startswith(("/api/v1/tokens", "/api/v1/audit", "/api/v1/pacs"))
         if not (names_b or admin_only):
             continue
         r = call(base, method, path, auth(world["viewer"]))

@@ -31,7 +31,10 @@ def plan(frames: list[Frame], report: Report) -> Plan:
         return _fallback(frames, report)
     row_mm, col_mm = _pixel_spacing(frames, report)
     o = np.asarray(frames[0].orientation, dtype=np.float64)
-    r, c = o[:3] / np.linalg.norm(o[:3]), o[3:] / np.linalg.norm(o[3:])
+    norms = np.linalg.norm(o[:3]), np.linalg.norm(o[3:])
+    if min(norms) < 1e-3:
+        report.refuse("inconsistent_series", "ImageOrientationPatient holds a zero direction")
+    r, c = o[:3] / norms[0], o[3:] / norms[1]
     n = np.cross(r, c)
     if not 0.99 < np.linalg.norm(n) < 1.01:
         report.refuse(
@@ -54,8 +57,10 @@ def _pixel_spacing(frames: list[Frame], report: Report) -> tuple[float, float]:
                            "re-export the series with its pixel spacing"))  # fmt: skip
         return 1.0, 1.0
     values = np.array(list(spacings), dtype=np.float64)
-    if (values <= 0).any() or np.ptp(values, axis=0).max() > 1e-4 * values.max():
-        report.refuse("inconsistent_series", "the slices' PixelSpacing values differ or are not positive")
+    if (values < 1e-3).any() or (values > 1e3).any():
+        report.refuse("inconsistent_series", f"PixelSpacing {values[0].tolist()} mm is not a pixel size")
+    if np.ptp(values, axis=0).max() > 1e-4 * values.max():
+        report.refuse("inconsistent_series", "the slices' PixelSpacing values differ")
     return float(values[0][0]), float(values[0][1])
 
 
