@@ -5,6 +5,7 @@ import { ApiError, askToken, forgetToken, openCatalogue } from "../shared/api.js
 import { caseExtent, centre, contactAt, finestSpacing, orbitBasis, sliceNormal, viewPixelToWorld } from "../shared/geometry.js";
 import { StreamClient } from "../shared/stream.js";
 import { Panel } from "./panel.js";
+import { PacsPanel } from "./pacs.js";
 import { TimeBar } from "./timebar.js";
 
 const $ = (id) => document.getElementById(id);
@@ -68,7 +69,7 @@ async function openCase(caseId) {
     return setStatus("failed", `The case could not be opened: ${exc.message}`);
   }
   $("case-label").textContent = ui.caseRecord.description ? ui.caseRecord.description.split("\n")[0] : "";
-  if (!ui.caseRecord.volumes?.length) return setStatus("failed", "This case has no volumes yet: nothing to show.");
+  if (!ui.caseRecord.volumes?.length) return setStatus("failed", "This case has no volumes yet: import a study (Import from PACS) to see it.");
   ui.extent = caseExtent(ui.caseRecord);
   ui.spacing = finestSpacing(ui.caseRecord);
   const stage = $("stage");
@@ -386,4 +387,6 @@ window.addEventListener("pagehide", () => ui.stream?.stop());
 
 ui.panel = new Panel({ setLayer, layerWindow, control, centreOn, selectContact: (c, add) => ui.timebar.selectContact(c, add) });
 ui.timebar = new TimeBar({ control, redraw: draw });
+ui.pacs = new PacsPanel({ api: () => ui.api, reload: openCase,
+  currentCase: () => (ui.api && ui.caseRecord?.id === $("case-picker").value ? ui.caseRecord : null) });
 boot();

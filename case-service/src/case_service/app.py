@@ -14,6 +14,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from redis.asyncio import Redis
 from starlette.types import Scope
 
+from stereotax_proto import accesslog
 from stereotax_proto import http as errors
 from stereotax_proto.audit import AuditLog
 from stereotax_proto.auth import Principal, TokenStore
@@ -72,6 +73,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await app.state.stx.jobs.shutdown()  # running jobs fail as interrupted while Redis is still open
             await redis.aclose()
 
+    accesslog.install()  # PACS search queries name patients: never in the access log
     app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None)
     errors.install(app)
     install_docs(app)

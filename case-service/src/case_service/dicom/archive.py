@@ -52,7 +52,7 @@ def _unsafe(name: str) -> bool:
 def _inflate(path: Path, dest: Path, room: int, budget: list[int]) -> list[Path]:
     try:
         archive = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as exc:
+    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as exc:  # names that do not decode too
         raise ImportRefused("bad_zip", "a zip file of the upload is damaged or of an unsupported kind (its index "
                             "does not read)") from exc  # fmt: skip
     with archive:
@@ -87,7 +87,7 @@ def _member(archive: zipfile.ZipFile, m: zipfile.ZipInfo, target: Path, budget: 
                 if written > m.file_size or written > budget[0]:
                     raise InputTooLarge("zip_bomb", "a zip member inflates past its declared size: refused")
                 out.write(chunk)
-    except (zipfile.BadZipFile, EOFError, OSError, NotImplementedError, zlib.error) as exc:
+    except (zipfile.BadZipFile, EOFError, OSError, NotImplementedError, zlib.error, UnicodeDecodeError) as exc:
         raise ImportRefused("bad_zip", "a zip member does not inflate (damaged, or an unsupported method)") from exc
     budget[0] -= written
     return target

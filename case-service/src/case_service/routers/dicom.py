@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import anyio
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Depends, Query, Request, Response
 
 from stereotax_proto.auth import Principal, Role
 from stereotax_proto.errors import InvalidParameter, NotFound
@@ -91,6 +91,7 @@ def _hashed(value: str | None) -> str:
 
 @router.get("/api/v1/pacs/studies", response_model=list[PacsStudy])
 async def search_pacs(
+    response: Response,
     patient_id: str | None = Query(None, max_length=64),
     accession_number: str | None = Query(None, max_length=16),
     study_date: str | None = Query(None, pattern=r"^\d{8}(-\d{8})?$", description="YYYYMMDD or a range A-B"),
@@ -101,6 +102,7 @@ async def search_pacs(
     """Search the PACS (QIDO-RS): studies with their series. Shows identifying data to admins and importers; it is
     never stored, cached or logged, and the audit log keeps only hashes of the query's values."""
     who.require_role(Role.ADMIN, Role.IMPORTER)
+    response.headers["Cache-Control"] = "no-store"  # identifying: no browser or proxy keeps a copy
     url, auth = _pacs(st)
     query = {"patient_id": patient_id, "accession_number": accession_number, "study_date": study_date,
              "modality": modality}  # fmt: skip

@@ -16,12 +16,13 @@ from starlette.types import Scope
 
 from render_service import __version__
 from render_service.api.routers import cases as cases_router
-from render_service.api.routers import ops, pages, snapshots
+from render_service.api.routers import ops, pacs, pages, snapshots
 from render_service.api.routers import sessions as sessions_router
 from render_service.api.services import Services
 from render_service.settings import Settings
 from render_service.worker.pool import WorkerPool, WorkerSpec
 from render_service.worker.scheduling import SnapshotPolicy
+from stereotax_proto import accesslog
 from stereotax_proto import http as errors
 from stereotax_proto.docs import install_docs
 from stereotax_proto.requestlimits import Limits, RequestLimits, limits
@@ -75,6 +76,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await anyio.to_thread.run_sync(worker.stop)
             await redis.aclose()
 
+    accesslog.install()  # the forwarded PACS search: its query names a patient
     app = FastAPI(title="Stereotax render service", version=__version__, lifespan=lifespan, docs_url=None,
                   redoc_url=None)  # fmt: skip
     errors.install(app)
@@ -82,6 +84,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(RequestLimits, limits_for=limits_for)
     errors.install_auth_gate(app, lambda: app.state.services.tokens)
     errors.install_cors(app, lambda: app.state.services.cfg.cors_origins)  # outermost: preflights carry no token
-    for router in (ops.router, sessions_router.router, pages.router, cases_router.router, snapshots.router):
+    for router in (
+        ops.router,
+        sessions_router.router,
+        pages.router,
+        cases_router.router,
+        pacs.router,
+        snapshots.router,
+    ):
         app.include_router(router)
     return app
