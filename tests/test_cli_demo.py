@@ -107,6 +107,34 @@ def test_cli_import_prints_the_case_as_it_is_after_the_import(service: str, tmp_
     assert out["case"]["storage"]["used_bytes"] > 0
 
 
+def test_cli_imports_a_dicom_export_folder(service: str, tmp_path: Path) -> None:
+    """A CD-export-like folder: a CT series as extension-less files in nested folders, an MR series zipped, a
+    localizer and a text file. The CLI shows the series it found (no names or ids), sends everything in one request,
+    and reports two volumes and the skipped files; no original file name reaches the service."""
+    sys.path.insert(0, str(ROOT / "case-service" / "tests"))
+    from dicomgen import SeriesSpec, write_series, zip_folder
+
+    folder = tmp_path / "CD-export"
+    write_series(SeriesSpec(shape=(12, 10, 6), modality="CT", series_description="DOE^JOHN head"), folder / "A" / "B")
+    for p in (folder / "A" / "B").iterdir():
+        p.rename(p.with_name(f"IM{p.stem[-4:]}"))  # as exported: no extension
+    mr = write_series(SeriesSpec(shape=(10, 8, 5), modality="MR"), tmp_path / "mr")
+    zip_folder(mr, folder / "MR.zip")
+    write_series(SeriesSpec(shape=(10, 10, 1), image_type=["ORIGINAL", "PRIMARY", "LOCALIZER"]), folder / "scout")
+    (folder / "readme.txt").write_text("exported by the PACS viewer")
+    done = stereotax("import", str(folder), "--label", "DICOM study", url=service)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    imported = [f for f in out["files"] if f["status"] == "imported"]
+    assert sorted(f["modality"] for f in imported) == ["CT", "MR"], out["files"]
+    skipped = [f for f in out["files"] if f["status"] == "skipped"]
+    assert any("localizer" in f["error"] for f in skipped), skipped
+    assert "CT" in done.stderr and "6 file(s)" in done.stderr, done.stderr  # the series summary
+    assert "DOE" not in done.stderr + done.stdout, "a header's description was printed"
+    shapes = sorted(v["shape"] for v in out["case"]["volumes"])
+    assert shapes == [[10, 8, 5], [12, 10, 6]], shapes
+
+
 def test_cli_token_commands(service: str) -> None:
     created = stereotax("token", "create", "--name", "reader", "--role", "viewer", url=service)
     assert created.returncode == 0, created.stderr
