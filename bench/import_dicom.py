@@ -52,13 +52,14 @@ SERIES = {"uncompressed": ct.OUT / "dicom_ct_512x512x400", "j2k": ct.OUT / "dico
 RESULTS = ct.OUT / "import_dicom.json"
 
 
-def slice_dataset(k: int, pixels: np.ndarray, series_uid: str, compress: bool) -> Dataset:
+def slice_dataset(k: int, pixels: np.ndarray, uids: tuple[str, str], compress: bool) -> Dataset:
     ds = Dataset()
     ds.file_meta = FileMetaDataset()
     ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
     ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID = CTImageStorage
     ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID = generate_uid()
-    ds.SeriesInstanceUID, ds.StudyInstanceUID, ds.Modality = series_uid, series_uid + ".1", "CT"
+    ds.StudyInstanceUID, ds.SeriesInstanceUID = uids
+    ds.Modality = "CT"
     ds.PatientID, ds.PatientName = "BENCH", "Bench^Phantom"
     ds.Rows, ds.Columns = pixels.shape
     ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
@@ -81,7 +82,7 @@ def ensure_series() -> None:
     if all((folder / "done").exists() for folder in SERIES.values()):
         return
     rng = np.random.default_rng(ct.SEED)
-    uids = {name: generate_uid() for name in SERIES}
+    uids = {name: (generate_uid(), generate_uid()) for name in SERIES}
     for folder in SERIES.values():
         folder.mkdir(parents=True, exist_ok=True)
     for z0 in range(0, ct.SHAPE[2], ct.SLAB):

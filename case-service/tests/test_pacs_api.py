@@ -156,7 +156,7 @@ def test_a_job_running_when_the_service_stops_reads_failed_after_restart(pacs_se
                                                                          orthanc: OrthancServer) -> None:  # fmt: skip
     """The service stops while a retrieval runs; the same job, read from a new service process's app, is failed
     ``interrupted`` with a reason, not running for ever."""
-    _, study_uid, _ = load_study(orthanc, slices=40)
+    _, study_uid, _ = load_study(orthanc, slices=120)
     headers = {"Authorization": f"Bearer {ADMIN}"}
     with TestClient(create_app(pacs_settings), headers=headers) as c:
         case_id = new_case(c)

@@ -1,5 +1,4 @@
 """The PACS client over DICOMweb: QIDO-RS search of studies and their series, WADO-RS retrieval of series to files.
-
 Synchronous (``requests`` through ``dicomweb-client``): the callers run these functions in a worker thread or a job.
 
 What a PACS answers is identifying (patient names and ids, accession numbers, dates, UIDs). It is returned to the
@@ -365,8 +364,8 @@ def retrieve(
 ) -> int:
     """Retrieve the named series of a study (all its series when None) into ``dest`` as DICOM files ``000001.dcm``, …
 
-    Instances are listed (QIDO-RS), then fetched one at a time (WADO-RS, any transfer syntax: as stored) and written
-    before the next is asked for, so memory holds one instance. ``progress(done, total)`` is called after each file.
+    Instances are listed (QIDO-RS), then each series fetched as one streamed answer (WADO-RS, any transfer syntax:
+    as stored), each instance written as it arrives (memory: about one); a request per instance took 5× longer. ``progress(done, total)`` is called after each file.
     Refused (``pacs_too_large``) with more than ``max_files`` instances, before any is fetched, or more than
     ``max_bytes`` written; on any failure the files written so far are removed. Returns the number of files written.
     """
@@ -380,16 +379,18 @@ def retrieve(
     try:
         with _pacs(url, auth, hooks=[budget]) as client:
             instances = _list_instances(client, host, study_instance_uid, series_instance_uids, max_files)
-            for n, (series_uid, sop_uid) in enumerate(instances, start=1):
-                fetch = partial(
-                    client.retrieve_instance, study_instance_uid, series_uid, sop_uid, media_types=ANY_TRANSFER_SYNTAX
-                )
-                dataset = _call(host, fetch)
-                path = dest / f"{n:06d}.dcm"
-                written.append(path)
-                budget.add(_write(dataset, path))
-                del dataset
-                progress(n, len(instances))
+            total = len(instances)
+            for series_uid in dict.fromkeys(series for series, _ in instances):  # one streamed answer per series
+                fetch = partial(client.iter_series, study_instance_uid, series_uid, media_types=ANY_TRANSFER_SYNTAX)
+                stream = _call(host, fetch)
+                while (dataset := _call(host, partial(next, stream, None))) is not None:  # errors mid-stream too
+                    if len(written) == max(total, max_files):
+                        raise InputTooLarge("pacs_too_large", "the PACS sends more instances than it listed")
+                    path = dest / f"{len(written) + 1:06d}.dcm"
+                    written.append(path)
+                    budget.add(_write(dataset, path))
+                    del dataset
+                    progress(len(written), max(total, len(written)))
     except BaseException:
         for path in written:
             path.unlink(missing_ok=True)
