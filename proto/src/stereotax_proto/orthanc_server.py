@@ -17,10 +17,11 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import httpx
+
+from .serverprocess import ServerProcess
 
 ORTHANC_BINARY = Path("/usr/sbin/Orthanc")
 # Where Debian's orthanc-dicomweb package puts the plugin (the versioned library the symlink names).
@@ -37,7 +38,7 @@ def _free_port() -> int:
         return port
 
 
-class OrthancServer:
+class OrthancServer(ServerProcess):
     """An ``Orthanc`` child process with the DICOMweb plugin, on a free port, in a private directory."""
 
     def __init__(self) -> None:
@@ -147,26 +148,8 @@ class OrthancServer:
         if self._http is not None:
             self._http.close()
             self._http = None
-        if self._proc is not None and self._proc.poll() is None:
-            self._proc.terminate()
-            try:
-                self._proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait()
-        self._proc = None
+        self._end_process()
 
     def stop(self) -> None:
         self._stop_process()
         shutil.rmtree(self.directory, ignore_errors=True)
-
-    def __enter__(self) -> OrthancServer:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()

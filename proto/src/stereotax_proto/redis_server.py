@@ -11,12 +11,13 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from types import TracebackType
 
 import redis
 
+from .serverprocess import ServerProcess
 
-class RedisServer:
+
+class RedisServer(ServerProcess):
     """A ``redis-server`` child process on a Unix socket in a private directory."""
 
     def __init__(self, directory: Path | None = None, *, persistent: bool = False) -> None:
@@ -77,24 +78,6 @@ class RedisServer:
         raise RuntimeError("redis-server did not accept connections within 10 s")
 
     def stop(self) -> None:
-        if self._proc is not None and self._proc.poll() is None:
-            self._proc.terminate()
-            try:
-                self._proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait()
-        self._proc = None
+        self._end_process()
         if self._own_dir:
             shutil.rmtree(self.directory, ignore_errors=True)
-
-    def __enter__(self) -> RedisServer:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
