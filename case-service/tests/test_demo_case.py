@@ -11,10 +11,13 @@ import mne
 import nibabel as nib
 import numpy as np
 import pytest
+from dicom_helpers import level0, one_volume
+from fastapi.testclient import TestClient
 from scipy import ndimage as ndi
 from scipy import signal
 
 from case_service.demo_case import BAD_CHANNEL, COLIN27, CONTACT_SPACING_MM, SHAFTS, DemoSubject, build_demo_subject
+from case_service.demo_case.dicomexport import export_ct
 
 DURATION_S = 30.0
 SFREQ = 512.0
@@ -220,3 +223,26 @@ def test_bad_channel_has_a_50_hz_peak(raw: mne.io.BaseRaw) -> None:
     assert at_50 > 50 * around
     f, good = signal.welch(raw.get_data(picks=["RH3"])[0] * 1e6, fs=SFREQ, nperseg=1024)
     assert at_50 > 50 * good[np.argmin(np.abs(f - 50))]
+
+
+def test_demo_ct_as_dicom_imports_as_the_nifti_does(subject: DemoSubject, client: TestClient, tmp_path: Path) -> None:
+    """The demo CT (oblique, anisotropic) exported as a DICOM series and imported through the DICOM route gives the
+    NIfTI import's volume: the same stored values in the same order, the same world values, and the 8 corner voxels
+    within 0.01 mm of nibabel's geometry of the NIfTI (two independent paths: nibabel's affine, our stacking of the
+    DICOM tags)."""
+    nifti = subject.ct
+    files = export_ct(nifti, tmp_path / "dicom-ct")
+    assert len(files) == nib.load(nifti).shape[2]
+    case = client.post("/api/v1/cases", json={"label": "demo dicom"}).json()["id"]
+    with nifti.open("rb") as f:
+        a = client.post(f"/api/v1/cases/{case}/volumes", files={"file": (nifti.name, f)}, data={"modality": "CT"})
+    assert a.status_code == 201, a.text
+    b = one_volume(client, case, [(f"f{n}", p.read_bytes()) for n, p in enumerate(files)])
+    va, vb = a.json(), b
+    assert va["shape"] == vb["shape"], (va["shape"], vb["shape"])
+    corners = np.array([[i, j, k, 1] for i in (0, va["shape"][0] - 1) for j in (0, va["shape"][1] - 1)
+                        for k in (0, va["shape"][2] - 1)], dtype=float).T  # fmt: skip
+    err = np.abs((np.asarray(va["affine"]) @ corners) - (np.asarray(vb["affine"]) @ corners)).max()
+    assert err < 0.01, f"the DICOM corners are {err:.4f} mm from the NIfTI's"
+    assert np.array_equal(level0(client, va), level0(client, vb)), "stored values differ"
+    assert va["scale"] == vb["scale"] and va["stats"] == vb["stats"]

@@ -17,6 +17,7 @@ from stereotax_proto.redis_server import RedisServer
 from stereotax_proto.server import UVICORN_ARGS
 
 from .demo_case import COLIN27, build_demo_subject
+from .demo_case.dicomexport import export_ct
 from .settings import DEV_ADMIN_TOKEN
 from .uploader import Client, console, import_folder
 
@@ -41,6 +42,18 @@ def demo_subject(home: Path) -> tuple[Path, str]:
         provenance = "\n".join(f"{k}: {v}" for k, v in subject.provenance.items() if k != "seconds")
         stamp.write_text(f"{DEMO_VERSION}\n{provenance}\n")
     return root / "sub-demo", stamp.read_text().split("\n", 1)[1].strip()
+
+
+def _dicom_hint(home: Path, url: str, token: str) -> None:
+    """The demo CT as a DICOM folder (written once), and how to try the DICOM import with it."""
+    folder = home / "dicom-ct"
+    stamp = folder / ".stereotax-demo"
+    if not stamp.exists() or stamp.read_text().strip() != DEMO_VERSION:
+        shutil.rmtree(folder, ignore_errors=True)
+        export_ct(demo_subject(home)[0] / "anat" / "sub-demo_ct.nii.gz", folder)
+        stamp.write_text(f"{DEMO_VERSION}\n")
+    console.print(f"  try the DICOM import (the demo CT as {len(list(folder.glob('*.dcm')))} DICOM files): "
+                  f"STEREOTAX_TOKEN={token} stereotax --url {url} import {folder} --label 'Demo CT from DICOM'")  # fmt: skip
 
 
 def _uvicorn(module: str, port: int) -> list[str]:
@@ -125,6 +138,7 @@ def run_demo(port: int, once: bool) -> int:
         console.print(
             f"  try: curl -H 'Authorization: Bearer {env['STEREOTAX_ADMIN_TOKEN']}' {url}/api/v1/cases/{full['id']}"
         )
+        _dicom_hint(home, url, env["STEREOTAX_ADMIN_TOKEN"])
         if once:
             return 0
         console.print("  Ctrl-C stops the demo (data stay in .stereotax/demo).")
