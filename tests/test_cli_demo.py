@@ -161,6 +161,8 @@ def test_readme_demo_imports_a_real_head_mri(tmp_path: Path) -> None:
     assert "T1 (real: Colin27) — MR 181×217×181 uint8" in run.stderr
     assert "CT (synthetic, derived from the T1) — CT" in run.stderr
     assert "sEEG seizure (synthetic) — 110 contacts, 180 s, seizure onset at 60.0 s" in run.stderr
+    assert "CT, misaligned (synthetic): register it onto the T1 — CT" in run.stderr
+    assert "try the DICOM import (the demo CT as 139 DICOM files)" in run.stderr
     again = subprocess.run([sys.executable, "-m", "case_service.cli", "demo", "--once", "--port", port], env=env,
                            capture_output=True, text=True, timeout=120, cwd=ROOT)  # fmt: skip
     assert again.returncode == 0, again.stderr

@@ -6,6 +6,7 @@ import { caseExtent, centre, contactAt, finestSpacing, orbitBasis, sliceNormal, 
 import { StreamClient } from "../shared/stream.js";
 import { Panel } from "./panel.js";
 import { PacsPanel } from "./pacs.js";
+import { RegisterPanel } from "./register.js";
 import { TimeBar } from "./timebar.js";
 
 const $ = (id) => document.getElementById(id);
@@ -69,6 +70,7 @@ async function openCase(caseId) {
     return setStatus("failed", `The case could not be opened: ${exc.message}`);
   }
   $("case-label").textContent = ui.caseRecord.description ? ui.caseRecord.description.split("\n")[0] : "";
+  ui.register.show(ui);
   if (!ui.caseRecord.volumes?.length) return setStatus("failed", "This case has no volumes yet: import a study (Import from PACS) to see it.");
   ui.extent = caseExtent(ui.caseRecord);
   ui.spacing = finestSpacing(ui.caseRecord);
@@ -114,6 +116,7 @@ function onState(message) {
   $("maximise").value = ui.maximise;
   ui.panel.sync(ui);
   ui.timebar.sync(ui);
+  ui.register.sync(ui);
 }
 
 function onDisplayed({ meta, displayedAt, controlLatencyMs }) {
@@ -387,6 +390,7 @@ window.addEventListener("pagehide", () => ui.stream?.stop());
 
 ui.panel = new Panel({ setLayer, layerWindow, control, centreOn, selectContact: (c, add) => ui.timebar.selectContact(c, add) });
 ui.timebar = new TimeBar({ control, redraw: draw });
-ui.pacs = new PacsPanel({ api: () => ui.api, reload: openCase,
-  currentCase: () => (ui.api && ui.caseRecord?.id === $("case-picker").value ? ui.caseRecord : null) });
+const currentCase = () => (ui.api && ui.caseRecord?.id === $("case-picker").value ? ui.caseRecord : null);
+ui.pacs = new PacsPanel({ api: () => ui.api, reload: openCase, currentCase });
+ui.register = new RegisterPanel({ api: () => ui.api, reload: openCase, currentCase, setLayer });
 boot();

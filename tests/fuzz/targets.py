@@ -55,7 +55,7 @@ NAMES = {"electrodes": "sub-01_electrodes.tsv", "coordsystem": "sub-01_coordsyst
 # integer limit, a refusal longer than the 2000 characters an error message holds).
 MAX_LEN = {"nifti": 8192, "edf": 8192, "vhdr": 4096, "vmrk": 4096, "electrodes_tsv": 8192, "channels_tsv": 8192,
            "coordsystem_json": 8192, "events_tsv": 8192, "messages": 8192, "dicom": 8192,
-           "dicom_zip": 4096}  # fmt: skip
+           "dicom_zip": 4096, "nrrd": 8192}  # fmt: skip
 
 
 # --- scratch space and the valid pieces each target completes ------------------------------------------------
@@ -275,6 +275,13 @@ def dicom_zip(data: bytes) -> None:
         assert not outside, f"inflated outside the upload folder: {outside}"
 
 
+def nrrd(data: bytes) -> None:
+    """A 3D Slicer NRRD volume (``fuzz/nrrd_target.py``, which builds on this module's scratch space)."""
+    from fuzz.nrrd_target import nrrd as target
+
+    target(data)
+
+
 TARGETS: dict[str, Callable[[bytes], None]] = {
     "nifti": nifti,
     "edf": edf,
@@ -287,4 +294,5 @@ TARGETS: dict[str, Callable[[bytes], None]] = {
     "messages": message,
     "dicom": dicom,
     "dicom_zip": dicom_zip,
+    "nrrd": nrrd,
 }

@@ -27,7 +27,7 @@ from . import __version__
 from .catalogue import Catalogue
 from .deps import State, principal
 from .jobs import Jobs
-from .routers import audit, cases, dicom, ieeg, jobs, tokens, volumes
+from .routers import audit, cases, dicom, ieeg, jobs, registration, tokens, volumes
 from .settings import Settings
 from .store import DataStore
 
@@ -77,7 +77,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None)
     errors.install(app)
     install_docs(app)
-    for r in (cases.router, volumes.router, dicom.router, ieeg.router, tokens.router, audit.router, jobs.router):
+    for r in (cases.router, volumes.router, registration.router, dicom.router, ieeg.router, tokens.router,
+              audit.router, jobs.router):  # fmt: skip
         app.include_router(r)
 
     @app.get("/healthz", tags=["ops"], response_model=Liveness,

@@ -216,6 +216,22 @@ class Catalogue:
             except WatchError as exc:
                 raise Conflict("case_changed", f"case {case_id!r} was deleted during the import") from exc
 
+    async def replace_record(self, case_id: str, kind: Kind, record: StoredVolume | IeegRecord) -> None:
+        """Store a changed record (a registration's geometry) in place of the one with its id, only while that one
+        is still there (not deleted meanwhile)."""
+        key = self._records(case_id, kind)
+        async with self._r.pipeline(transaction=True) as pipe:
+            try:
+                await pipe.watch(key)
+                if not await pipe.hexists(key, record.id):
+                    raise NotFound(f"{kind[:-1] if kind == 'volumes' else kind}_not_found",
+                                   f"{record.id!r} was deleted while it changed")  # fmt: skip
+                pipe.multi()
+                pipe.hset(key, record.id, json.dumps(record.model_dump(mode="json")))
+                await pipe.execute()
+            except WatchError as exc:
+                raise Conflict("case_changed", f"the records of case {case_id!r} changed meanwhile; try again") from exc
+
     async def remove_record(self, case_id: str, kind: Kind, record_id: str) -> bool:
         """Unregister a record and give its bytes back to its case and its token; False when it was not there."""
         keys = (self._records(case_id, kind), self._case(case_id) + ":sizes", self._case(case_id) + ":bytes")

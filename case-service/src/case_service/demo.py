@@ -18,6 +18,8 @@ from stereotax_proto.server import UVICORN_ARGS
 
 from .demo_case import COLIN27, build_demo_subject
 from .demo_case.dicomexport import export_ct
+from .demo_case.misaligned import LABEL as MISALIGNED_LABEL
+from .demo_case.misaligned import write_misaligned
 from .settings import DEV_ADMIN_TOKEN
 from .uploader import Client, console, import_folder
 
@@ -42,6 +44,16 @@ def demo_subject(home: Path) -> tuple[Path, str]:
         provenance = "\n".join(f"{k}: {v}" for k, v in subject.provenance.items() if k != "seconds")
         stamp.write_text(f"{DEMO_VERSION}\n{provenance}\n")
     return root / "sub-demo", stamp.read_text().split("\n", 1)[1].strip()
+
+
+def _add_misaligned(client: Client, case_id: str, subject: Path, home: Path) -> None:
+    """The demo CT once more, moved off the T1 by a known transform, for the registration."""
+    path = write_misaligned(
+        subject / "anat" / "sub-demo_ct.nii.gz", home / "misaligned" / "sub-demo_acq-moved_ct.nii.gz"
+    )
+    with path.open("rb") as f:
+        client.call("POST", f"/api/v1/cases/{case_id}/volumes", files={"file": (path.name, f)},
+                    data={"modality": "CT", "label": MISALIGNED_LABEL})  # fmt: skip
 
 
 def _dicom_hint(home: Path, url: str, token: str) -> None:
@@ -113,6 +125,7 @@ def run_demo(port: int, once: bool) -> int:
         if case is None:
             subject, provenance = demo_subject(home)
             case = import_folder(client, subject, DEMO_LABEL, None, description=provenance, labels=PART_LABELS)["case"]
+            _add_misaligned(client, case["id"], subject, home)
         full = client.call("GET", f"/api/v1/cases/{case['id']}")
         console.print(f"\n[bold]Stereotax demo[/] — case service at {url} (API docs: {url}/docs)")
         console.print(f"  case {full['id']}: {full['label']}")

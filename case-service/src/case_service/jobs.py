@@ -24,15 +24,15 @@ from redis.exceptions import WatchError
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Conflict, NotFound, StereotaxError
 from stereotax_proto.models.base import ErrorDetail
-from stereotax_proto.models.dicom import DicomImport, Job
+from stereotax_proto.models.dicom import DicomImport, Job, JobKind
+from stereotax_proto.models.volumes import Volume
 
 from .catalogue import new_id
 
 log = logging.getLogger(__name__)
 
-JobKind = Literal["pacs_retrieve"]  # Job.kind
 Report = Callable[[float, str], None]  # progress 0..1 and a message for people; callable from any thread
-Work = Callable[[Report], Awaitable[DicomImport]]
+Work = Callable[[Report], Awaitable[DicomImport | Volume]]
 
 RETENTION_S = 7 * 24 * 3600  # a job is kept this long after its last change
 REPORT_INTERVAL_S = 0.2  # progress reports reach Redis at most 5 times a second (finishing is not throttled)
@@ -41,6 +41,7 @@ _TRIES = 50  # optimistic-transaction retries of one change
 UNFINISHED = ("queued", "running")
 RESTARTED = "the case service restarted while this job ran; start it again"
 STOPPED = "the case service stopped while this job ran; start it again"
+CANCELLED = "cancelled (the job was deleted) before it ended; nothing of it was kept"
 
 
 class Interrupted(Exception):
@@ -64,6 +65,7 @@ class Jobs:
         self._r = redis
         self._p = prefix
         self._tasks: dict[asyncio.Task[None], str] = {}  # running tasks (kept from the garbage collector) → job id
+        self._cancelled: set[str] = set()  # jobs deleted while they ran (read from work threads: a set is safe)
 
     def _key(self, job_id: str) -> str:
         return f"{self._p}:job:{job_id}"
@@ -112,7 +114,7 @@ class Jobs:
 
         return (await self._change(job_id, change)).public()
 
-    async def finish(self, job_id: str, result: DicomImport, message: str = "done") -> Job:
+    async def finish(self, job_id: str, result: DicomImport | Volume, message: str = "done") -> Job:
         """Done, with its result; a job already finished (failed as interrupted, say) is left as it is."""
 
         def change(job: StoredJob) -> StoredJob | None:
@@ -160,6 +162,26 @@ class Jobs:
         task.add_done_callback(self._forget)
         return task
 
+    def cancelling(self, job_id: str) -> bool:
+        """Whether the job was deleted while it ran (its work should stop at its next check)."""
+        return job_id in self._cancelled
+
+    async def cancel(self, job_id: str, who: Principal) -> Job:
+        """Delete (cancel) a job of the caller's: an unfinished one stops and ends failed ``cancelled``; a finished
+        one is left as it is. Returns the job as it is then."""
+        job = await self.visible(job_id, who)
+        if job.state not in UNFINISHED:
+            return job
+        self._cancelled.add(job_id)
+        tasks = [task for task, jid in self._tasks.items() if jid == job_id]
+        for task in tasks:
+            task.cancel()
+        if tasks:
+            await asyncio.wait(tasks, timeout=SHUTDOWN_GRACE_S)
+        with contextlib.suppress(NotFound):
+            await self.fail(job_id, "cancelled", CANCELLED)
+        return await self.get(job_id)
+
     async def shutdown(self, grace_s: float = SHUTDOWN_GRACE_S) -> None:
         """Cancel the running jobs; each becomes failed as interrupted, also one whose work does not end within
         ``grace_s`` (cleaning up after the cancellation, say). A worker thread of a cancelled job is not waited for
@@ -183,7 +205,10 @@ class Jobs:
             result = await work(reporter)
         except asyncio.CancelledError:
             await reporter.close(interrupted=True)
-            await self.fail(job.id, "interrupted", STOPPED)
+            if job.id in self._cancelled:
+                await self.fail(job.id, "cancelled", CANCELLED)
+            else:
+                await self.fail(job.id, "interrupted", STOPPED)
             raise
         except StereotaxError as exc:
             await reporter.close()

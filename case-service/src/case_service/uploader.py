@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import httpx
+import nrrd
 from rich.console import Console
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn, TransferSpeedColumn
 
@@ -33,7 +34,8 @@ class Upload:
 
 
 def find_volumes(folder: Path) -> list[Upload]:
-    """NIfTI files under ``folder`` (recursively, sorted); a .hdr is paired with its .img."""
+    """NIfTI and NRRD files under ``folder`` (recursively, sorted); a .hdr is paired with its .img, a .nhdr with the
+    data file it names."""
     found = []
     for path in sorted(p for p in folder.rglob("*") if p.is_file()):
         name = path.name.lower()
@@ -42,7 +44,21 @@ def find_volumes(folder: Path) -> list[Upload]:
         elif name.endswith(".hdr"):
             img = next((c for c in (path.with_suffix(".img"), path.with_suffix(".IMG")) if c.exists()), None)
             found.append(Upload(path, img))
+        elif name.endswith(".nrrd"):
+            found.append(Upload(path))
+        elif name.endswith(".nhdr"):
+            found.append(Upload(path, _nhdr_data(path)))
     return found
+
+
+def _nhdr_data(header: Path) -> Path | None:
+    """The detached data a .nhdr names, when it is a file beside it (the service checks the header itself)."""
+    try:
+        name = str(nrrd.read_header(str(header)).get("data file") or "")
+    except Exception:  # the service refuses the header with the reason
+        return None
+    candidate = (header.parent / name).resolve()
+    return candidate if name and candidate.is_file() and header.parent.resolve() in candidate.parents else None
 
 
 def guess_modality(path: Path) -> str:

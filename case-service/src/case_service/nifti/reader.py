@@ -113,16 +113,23 @@ def check_scaled_range(data: npt.NDArray[np.generic], slope: float, inter: float
     if data.dtype.kind in "iu":
         info_ = np.iinfo(data.dtype)  # type: ignore[type-var]
         lo, hi = float(info_.min), float(info_.max)
-    else:
-        lo, hi = -FLOAT32_MAX, FLOAT32_MAX
-    if max(abs(lo * slope + inter), abs(hi * slope + inter)) <= FLOAT32_MAX:
+    else:  # float64 voxels may themselves lie beyond float32
+        big = float(np.finfo(data.dtype).max)  # type: ignore[type-var]
+        lo, hi = -big, big
+    with np.errstate(over="ignore"):
+        bound = max(abs(lo * slope + inter), abs(hi * slope + inter))
+    if bound <= FLOAT32_MAX:
         return  # whatever the voxels hold, the scaled values fit
     with np.errstate(all="ignore"):  # the data's own range, only when the type's range does not settle it
         finite = data[np.isfinite(data)] if data.dtype.kind == "f" else data
         if finite.size == 0:
             return
         lo, hi = float(np.min(finite)), float(np.max(finite))
-    top = max(abs(lo * slope + inter), abs(hi * slope + inter))
+    with np.errstate(over="ignore"):
+        top = max(abs(lo * slope + inter), abs(hi * slope + inter))
+    if not top <= FLOAT32_MAX and slope == 1 and inter == 0:
+        report.refuse("values_out_of_range", f"voxel values reach {top:g}, beyond the largest 32-bit float "
+                      f"({FLOAT32_MAX:.3g}) the views and statistics use")  # fmt: skip
     if not top <= FLOAT32_MAX:
         report.refuse(
             "bad_scaling",

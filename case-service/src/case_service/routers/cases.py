@@ -12,6 +12,7 @@ from stereotax_proto.models.ieeg import IeegRecord
 from stereotax_proto.models.volumes import StoredVolume, Volume
 
 from ..deps import State, principal, state
+from ..registering import placed_in_current_world
 
 router = APIRouter(prefix="/api/v1/cases", tags=["cases"])
 
@@ -25,7 +26,7 @@ async def storage(st: State, case_id: str) -> Storage:
 async def case_view(st: State, case_id: str) -> Case:
     case = await st.catalogue.case(case_id)
     volumes = await st.catalogue.records(case_id, "volumes", StoredVolume)
-    ieeg = await st.catalogue.records(case_id, "ieeg", IeegRecord)
+    ieeg = [placed_in_current_world(r, volumes) for r in await st.catalogue.records(case_id, "ieeg", IeegRecord)]
     parts = {"volumes": [Volume.of(v) for v in volumes], "ieeg": ieeg, "storage": await storage(st, case_id)}
     return Case.model_validate(case.model_dump() | parts)
 

@@ -27,6 +27,7 @@ from ..deps import State, principal, state
 from ..ieeg import traces
 from ..ieeg.importer import IeegLimits, IeegRequest, feature_path, import_ieeg, load_levels
 from ..records import delete_record, import_record, list_records, visible_record
+from ..registering import placed_in_current_world
 from .volumes import IMMUTABLE, not_modified
 
 router = APIRouter(prefix="/api/v1/cases/{case_id}/ieeg", tags=["ieeg"])
@@ -84,7 +85,9 @@ async def import_recording(
 async def list_recordings(
     case_id: CaseId, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> list[IeegRecord]:
-    return await list_records(st, who, case_id, "ieeg", IeegRecord)
+    records = await list_records(st, who, case_id, "ieeg", IeegRecord)
+    volumes = await st.catalogue.records(case_id, "volumes", StoredVolume)
+    return [placed_in_current_world(r, volumes) for r in records]
 
 
 async def _record(st: State, who: Principal, case_id: str, ieeg_id: str) -> IeegRecord:
@@ -95,7 +98,8 @@ async def _record(st: State, who: Principal, case_id: str, ieeg_id: str) -> Ieeg
 async def get_recording(
     case_id: CaseId, ieeg_id: IeegId, who: Principal = Depends(principal), st: State = Depends(state)
 ) -> IeegRecord:
-    return await _record(st, who, case_id, ieeg_id)
+    record = await _record(st, who, case_id, ieeg_id)
+    return placed_in_current_world(record, await st.catalogue.records(case_id, "volumes", StoredVolume))
 
 
 @router.delete("/{ieeg_id}", status_code=204)

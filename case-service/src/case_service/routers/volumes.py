@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -23,12 +24,15 @@ from ..deps import State, principal, state
 from ..importer import FORMAT, VolumeRequest, import_nifti, limits_from
 from ..nifti.header import open_stream, parse_header
 from ..records import Declared, delete_record, import_record, list_records, visible_record
+from ..registering import geometry_tag
 from ..settings import Settings
+from ..slicer.nrrd import import_nrrd
 
 router = APIRouter(prefix="/api/v1/cases/{case_id}/volumes", tags=["volumes"])
 log = logging.getLogger(__name__)
 
-IMMUTABLE = "private, max-age=31536000, immutable"  # a volume id never changes content
+IMMUTABLE = "private, max-age=31536000, immutable"  # a volume's voxels never change
+REVALIDATE = "private, no-cache"  # what carries its geometry changes with a registration: asked again (ETag, 304)
 NPY: dict[int | str, dict[str, Any]] = {
     200: {"content": {"application/x-npy": {}}, "description": "a .npy array (little-endian, Fortran order)"}
 }
@@ -37,11 +41,13 @@ NPY: dict[int | str, dict[str, Any]] = {
 @router.post("", status_code=201, response_model=Volume)
 async def import_volume(
     case_id: CaseId,
-    file: UploadFile = File(description="a .nii or .nii.gz file (NIfTI-1 or NIfTI-2)"),
+    file: UploadFile = File(description="a .nii or .nii.gz file (NIfTI-1 or NIfTI-2), or a 3D Slicer .nrrd / .nhdr"),
     modality: str = Form(description="CT, MR, PET or OTHER"),
     label: str | None = Form(None, max_length=200),
     frame: int | None = Form(None, ge=0, description="which volume of a 4D file (default: the first)"),
-    image: UploadFile | None = File(None, description="the .img file when `file` is the .hdr of a pair"),
+    image: UploadFile | None = File(
+        None, description="the .img file when `file` is the .hdr of a pair; the detached data of a .nhdr"
+    ),
     who: Principal = Depends(principal),
     st: State = Depends(state),
 ) -> Volume:
@@ -49,6 +55,9 @@ async def import_volume(
     await st.catalogue.case(case_id)
     volume_id = new_id()
     request = VolumeRequest(modality=modality, label=label, frame=frame)
+
+    if (file.filename or "").lower().endswith((".nrrd", ".nhdr")):
+        return await _import_nrrd(st, who, case_id, file, image, request)
 
     def work(staged: Path) -> StoredVolume:
         return import_nifti(
@@ -67,6 +76,33 @@ async def import_volume(
     record = await import_record(st, who, case_id, "volumes", volume_id, work, declared)
     log.info("case %s: volume %s imported by %s (%s)", case_id, volume_id, who.name, record.modality)
     await st.audit.record(who, "volume.import", case_id, record=volume_id)
+    return Volume.of(record)
+
+
+async def _import_nrrd(st: State, who: Principal, case_id: str, file: UploadFile, image: UploadFile | None,
+                       request: VolumeRequest) -> Volume:  # fmt: skip
+    """A 3D Slicer NRRD (``file``: a .nrrd, or a .nhdr with its detached data as ``image``), read from files on
+    disk (the reader never follows the header's own data file name)."""
+    volume_id, incoming = new_id(), st.store.incoming()
+
+    def work(staged: Path) -> StoredVolume:
+        header = incoming / "volume.nhdr"
+        with header.open("wb") as out:
+            shutil.copyfileobj(file.file, out)
+        data = None
+        if image is not None:
+            data = incoming / "volume.raw"
+            with data.open("wb") as out:
+                shutil.copyfileobj(image.file, out)
+        return import_nrrd(header, data, request, st.settings, staged, volume_id=volume_id, case_id=case_id,
+                           created_by=who.name)  # fmt: skip
+
+    try:
+        record = await import_record(st, who, case_id, "volumes", volume_id, work)
+    finally:
+        await anyio.to_thread.run_sync(st.store.discard, incoming)
+    log.info("case %s: volume %s imported from NRRD by %s (%s)", case_id, volume_id, who.name, record.modality)
+    await st.audit.record(who, "volume.import", case_id, record=volume_id, format="NRRD")
     return Volume.of(record)
 
 
@@ -108,9 +144,9 @@ async def delete_volume(
     await delete_record(st, who, case_id, "volumes", volume_id)
 
 
-def not_modified(request: Request, etag: str) -> Response | None:
+def not_modified(request: Request, etag: str, cache: str = IMMUTABLE) -> Response | None:
     if etag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
-        return Response(status_code=304, headers={"ETag": etag, "Cache-Control": IMMUTABLE})
+        return Response(status_code=304, headers={"ETag": etag, "Cache-Control": cache})
     return None
 
 
@@ -129,8 +165,8 @@ async def get_nifti(
     """The stored volume as a single-file NIfTI: same world geometry and scaled values as imported."""
     record = await _record(st, who, case_id, volume_id)
     await st.audit.record(who, "volume.download", case_id, once_per_s=60, record=volume_id)
-    etag = f'"{volume_id}-nifti"'
-    if (cached := not_modified(request, etag)) is not None:
+    etag = f'"{volume_id}-nifti-{geometry_tag(record)}"'
+    if (cached := not_modified(request, etag, REVALIDATE)) is not None:
         return cached
     folder = st.store.record_dir(case_id, "volumes", volume_id)
     data_path = folder / "level0.npy"
@@ -156,7 +192,7 @@ async def get_nifti(
         headers={
             "Content-Length": str(size),
             "ETag": etag,
-            "Cache-Control": IMMUTABLE,
+            "Cache-Control": REVALIDATE,
             "Content-Disposition": f'attachment; filename="{name}"',
         },
     )
@@ -172,8 +208,9 @@ async def get_data(
 ) -> Response:
     """Manifest of what a render worker loads: levels of detail (each with its bricks), scaling and statistics."""
     record = await _record(st, who, case_id, volume_id)
-    etag = f'"{volume_id}-data-2"'  # -2: the manifest whose levels carry their bricks (immutable, so a new tag)
-    if (cached := not_modified(request, etag)) is not None:
+    # -2: the manifest whose levels carry their bricks; the geometry tag changes with a registration
+    etag = f'"{volume_id}-data-2-{geometry_tag(record)}"'
+    if (cached := not_modified(request, etag, REVALIDATE)) is not None:
         return cached
     base = f"/api/v1/cases/{case_id}/volumes/{volume_id}/data"
     folder = st.store.record_dir(case_id, "volumes", volume_id)
@@ -195,7 +232,7 @@ async def get_data(
         "levels": levels,
     }
     body = Manifest.model_validate(manifest).model_dump(mode="json")
-    return JSONResponse(body, headers={"ETag": etag, "Cache-Control": IMMUTABLE})
+    return JSONResponse(body, headers={"ETag": etag, "Cache-Control": REVALIDATE})
 
 
 def _brick_urls(level: StoredLevel, base: str) -> dict[str, Any]:

@@ -81,6 +81,15 @@ class PacsRetrieve(Model):
 
 
 JobState = Literal["queued", "running", "done", "failed"]
+JobKind = Literal["pacs_retrieve", "registration"]
+
+
+class RegistrationRequest(Model):
+    """``POST /api/v1/cases/{id}/volumes/{vid}/registration``: register this (moving) volume onto another of the
+    case."""
+
+    fixed_volume_id: str = Field(pattern=r"^[0-9a-f]{16}$")
+    method: Literal["rigid"] = "rigid"
 
 
 class JobAccepted(Model):
@@ -95,12 +104,14 @@ class Job(Model):
     reason after the restart, never ``running`` for ever."""
 
     id: str
-    kind: Literal["pacs_retrieve"]
+    kind: JobKind
     case_id: str
     state: JobState
     progress: float = Field(ge=0, le=1)
     message: str
-    result: DicomImport | None = None
+    result: DicomImport | Volume | None = Field(
+        None, description="a PACS retrieval: what it imported; a registration: the registered volume's record"
+    )
     error: ErrorDetail | None = None
     created_at: float
     updated_at: float

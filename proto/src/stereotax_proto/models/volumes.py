@@ -112,6 +112,20 @@ class ManifestLevel(Level):
     bricks: ManifestBricks | None = Field(None, exclude_if=absent)
 
 
+class Registration(Model):
+    """How a volume was brought into another's space: ``matrix`` maps its world (RAS mm, as imported) onto the
+    fixed volume's world; the record's ``affine`` is ``matrix`` × ``affine_original``."""
+
+    fixed_volume_id: str
+    method: Literal["rigid"]
+    matrix: Affine
+    metric: float = Field(description="the final Mattes mutual information (lower is better, SimpleITK's sign)")
+    overlap: float = Field(ge=0, le=1, description="how much of the moving volume lies in the fixed one at the end")
+    iterations: int
+    seconds: float
+    warnings: list[str]
+
+
 class _VolumeCore(Model):
     id: str
     case_id: str
@@ -124,12 +138,16 @@ class _VolumeCore(Model):
     scale: Scale
     stats: Stats
     nonfinite: Nonfinite
-    geometry_source: Literal["sform", "qform", "dicom", "fallback"]
+    geometry_source: Literal["sform", "qform", "dicom", "fallback", "nrrd"]
     space: Space
     warnings: list[Warning_]
     checks: list[Check]
     deidentification: Deidentification
     source: Source
+    registration: Registration | None = Field(None, exclude_if=absent)
+    affine_original: Affine | None = Field(
+        None, exclude_if=absent, description="the import's affine, while a registration replaces it"
+    )
 
     @model_validator(mode="before")
     @classmethod

@@ -16,7 +16,7 @@ from starlette.types import Scope
 
 from render_service import __version__
 from render_service.api.routers import cases as cases_router
-from render_service.api.routers import ops, pacs, pages, snapshots
+from render_service.api.routers import ops, pacs, pages, registration, snapshots
 from render_service.api.routers import sessions as sessions_router
 from render_service.api.services import Services
 from render_service.settings import Settings
@@ -90,6 +90,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         pages.router,
         cases_router.router,
         pacs.router,
+        registration.router,
         snapshots.router,
     ):
         app.include_router(router)

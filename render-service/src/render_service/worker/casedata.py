@@ -187,7 +187,10 @@ class CaseData:
         return {n: float(v) for n, v in zip(names, frame[:, 0], strict=True) if np.isfinite(v)}
 
     def _volume(self, rec: Volume) -> CachedVolume:
-        if rec.id not in self.volumes:
+        """The volume's manifest, fetched again when the record's geometry changed (a registration): the level
+        affines come from it, while the voxels (cached by volume and level) never change."""
+        cached = self.volumes.get(rec.id)
+        if cached is None or cached.record.affine != rec.affine:
             manifest = Manifest.model_validate_json(self._get(rec.data_url).content)
             self.volumes[rec.id] = CachedVolume(rec, manifest)
         return self.volumes[rec.id]

@@ -80,6 +80,8 @@ class SessionFrames:
 
     def render(self, request: FrameRequest) -> FrameAnswer:
         """One frame: the session's controls and latest pose in; RGB into shared memory, metadata out."""
+        if request.shm not in self._shm:  # a session's first frame: its case as it is now (a registration just done)
+            self._case.pop(request.case_id, None)
         case = self._case_record(request.case_id)
         controls = request.controls
         width, height = request.width, request.height

@@ -1,4 +1,5 @@
-"""The case service's PACS routes the workstation page's import panel needs, forwarded with the caller's own token.
+"""The case service's PACS and job routes the workstation page's import and registration panels need, forwarded
+with the caller's own token.
 
 As for the case routes (``cases.py``): behind the deployment's TLS proxy these paths go to the case service
 directly; forwarding them here keeps the page working without it (development, tests). The case service decides
@@ -28,7 +29,7 @@ JobId = Annotated[str, Path(pattern=RECORD_ID, description="a job id (16 hex dig
 SEARCH_TIMEOUT_S = 130.0  # the case service asks the PACS once per study found (60 s read timeout each)
 
 
-async def _forward(request: Request, services: ServicesDep, method: str, path: str, **send: Any) -> Response:
+async def forward(request: Request, services: ServicesDep, method: str, path: str, **send: Any) -> Response:
     """The case service's answer to the same call made with the caller's token: status, body and a few headers.
     ``send``: httpx's request arguments (params, a JSON ``content``, a timeout)."""
     headers = {"Authorization": request.headers.get("authorization", "")}
@@ -59,7 +60,7 @@ async def search_pacs(
     given = {"patient_id": patient_id, "accession_number": accession_number, "study_date": study_date,
              "modality": modality}  # fmt: skip
     params = {k: v for k, v in given.items() if v is not None}
-    answer = await _forward(request, services, "GET", "/api/v1/pacs/studies", params=params, timeout=SEARCH_TIMEOUT_S)
+    answer = await forward(request, services, "GET", "/api/v1/pacs/studies", params=params, timeout=SEARCH_TIMEOUT_S)
     answer.headers["Cache-Control"] = "no-store"
     return answer
 
@@ -70,7 +71,7 @@ async def retrieve_pacs(
 ) -> Response:
     """Retrieve a study (or the series named) from the PACS into the case, as a job: ``GET /api/v1/jobs/{job_id}``."""
     content = body.model_dump_json(exclude_unset=True)
-    return await _forward(request, services, "POST", case_path(case_id, "pacs"), content=content)
+    return await forward(request, services, "POST", case_path(case_id, "pacs"), content=content)
 
 
 @router.get("/api/v1/jobs/{job_id}", response_model=Job, tags=["jobs (forwarded)"])
@@ -78,4 +79,13 @@ async def get_job(
     job_id: JobId, request: Request, services: ServicesDep, _: Principal = Depends(principal)
 ) -> Response:
     """A job's state, progress 0..1, message, and its result once done or its error once failed."""
-    return await _forward(request, services, "GET", "/api/v1/jobs/" + quote(job_id, safe=""))
+    return await forward(request, services, "GET", "/api/v1/jobs/" + quote(job_id, safe=""))
+
+
+@router.delete("/api/v1/jobs/{job_id}", response_model=Job, tags=["jobs (forwarded)"])
+async def cancel_job(
+    job_id: JobId, request: Request, services: ServicesDep, _: Principal = Depends(principal)
+) -> Response:
+    """Cancel a job of the caller's: an unfinished one ends ``failed`` with code ``cancelled``; a finished one is
+    answered as it is."""
+    return await forward(request, services, "DELETE", "/api/v1/jobs/" + quote(job_id, safe=""))
