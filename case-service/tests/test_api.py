@@ -169,10 +169,12 @@ def test_render_data_manifest_levels_and_bricks(client: TestClient, case_id: str
 def test_data_and_nifti_are_cacheable(client: TestClient, case_id: str) -> None:
     rec = imported(client, case_id, to_bytes(make(pattern((8, 8, 8)), AFFINE)))
     bricks = f"{rec['data_url']}/levels/0/bricks"
-    for url in (rec["data_url"], rec["nifti_url"], f"{rec['data_url']}/levels/0", f"{bricks}/min", f"{bricks}/max"):
+    geometry = (rec["data_url"], rec["nifti_url"])  # they carry the affine, which a registration changes
+    for url in (*geometry, f"{rec['data_url']}/levels/0", f"{bricks}/min", f"{bricks}/max"):
         first = client.get(url)
         etag = first.headers["etag"]
-        assert "immutable" in first.headers["cache-control"]
+        want = "no-cache" if url in geometry else "immutable"
+        assert want in first.headers["cache-control"], (url, first.headers["cache-control"])
         again = client.get(url, headers={"If-None-Match": etag})
         assert again.status_code == 304, url
         assert again.content == b""

@@ -8,7 +8,8 @@ the fixed one. The method is ITK's registration framework, used as documented:
 2. Overlap check in the stored worlds (``overlap``): volumes that do not overlap enough are refused (``no_overlap``)
    before anything is optimised; registration refines a placement, it does not search the whole space.
 3. Initial transform (``search``): ``CenteredTransformInitializer`` in MOMENTS mode (centres of intensity mass),
-   then ITK's exhaustive optimiser over rotations of ±30° about each axis, keeping the best start.
+   then ITK's exhaustive optimiser over rotations of ±30° about each axis; the four best rotations get a short
+   six-parameter descent on 4 mm copies and the best of them is the start.
 4. Mattes mutual information (``Options.bins`` bins, ``Options.sampling`` random samples, seeded), linear
    interpolation, regular-step gradient descent with scales from physical shift, one ITK Execute per level of the
    pyramid (``Options.shrink``, ``Options.smoothing_mm`` in mm). ITK samples the volume with the coarser voxels and
@@ -169,7 +170,7 @@ def register(fixed: Grid, moving: Grid, options: Options = Options(),
         ) from None
     _refuse_bad(transform, metric, final, options)
     matrix = to_ras(itk_matrix(transform), inverse=a is f)
-    warnings = [*f.notes, *m.notes, *_warnings(matrix, final, last_level_iterations, options)]
+    warnings = [*f.notes, *m.notes, *_warnings(matrix, _centre_ras(m), final, last_level_iterations, options)]
     if samples < FEW_SAMPLES:
         warnings.append(f"few samples were compared at the finest level ({samples}): the result may be imprecise")
     if start_overlap < 0.6:
@@ -332,14 +333,21 @@ def rotation_deg(matrix: F64) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
 
 
-def _warnings(matrix: F64, final: float, last_iterations: int, options: Options) -> list[str]:
+def _centre_ras(p: Prepared) -> F64:
+    """World RAS position of the centre of a prepared volume's grid."""
+    size = p.image.GetSize()
+    lps = p.image.TransformContinuousIndexToPhysicalPoint([(n - 1) / 2.0 for n in size])
+    return np.array([-lps[0], -lps[1], lps[2]], dtype=np.float64)
+
+
+def _warnings(matrix: F64, centre: F64, final: float, last_iterations: int, options: Options) -> list[str]:
     out: list[str] = []
     angle = rotation_deg(matrix)
-    shift = float(np.linalg.norm(matrix[:3, 3]))
+    shift = float(np.linalg.norm(matrix[:3, :3] @ centre + matrix[:3, 3] - centre))
     if angle > LARGE_ROTATION_DEG:
         out.append(f"a large rotation was found ({angle:.1f}°): check the overlay before accepting")
     if shift > LARGE_TRANSLATION_MM:
-        out.append(f"a large translation was found ({shift:.0f} mm at the world origin): check the overlay")
+        out.append(f"the moving volume's centre moved {shift:.0f} mm: check the overlay before accepting")
     if last_iterations >= options.max_iterations:
         out.append(f"the finest level stopped at the iteration limit ({options.max_iterations}) before converging")
     if final < 0.6:
