@@ -70,6 +70,18 @@ def service_stack(tmp: Path, redis_url: str, **env_extra: str) -> Iterator[tuple
             p.wait(timeout=20)
 
 
+def wait_job(url: str, job_id: str, token: str, timeout_s: float = 120.0) -> httpx.Response:
+    """Poll ``GET /api/v1/jobs/{job_id}`` (through either service) until the job is done or failed."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        r = httpx.get(f"{url}/api/v1/jobs/{job_id}", headers={"Authorization": f"Bearer {token}"}, timeout=30)
+        assert r.status_code == 200, r.text
+        if r.json()["state"] in ("done", "failed"):
+            return r
+        time.sleep(0.2)
+    raise AssertionError(f"job {job_id} did not end within {timeout_s:.0f} s")
+
+
 def marker_case(case_url: str, tmp: Path) -> str:
     """A case whose one MR volume (LPS-ordered, 2 mm) has a bright block on the patient's left, anterior and up."""
     auth = {"Authorization": f"Bearer {ADMIN}"}

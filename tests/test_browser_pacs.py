@@ -20,7 +20,7 @@ from dicomgen import SeriesSpec, encode, series_datasets
 from playwright.async_api import Page
 from pydantic import TypeAdapter
 from pydicom.uid import generate_uid
-from stack import ADMIN, service_stack
+from stack import ADMIN, service_stack, wait_job
 from test_browser import CHROMIUM, browser, open_page, textured_case
 
 from stereotax_proto.models.dicom import Job, JobAccepted, PacsStudy
@@ -207,17 +207,6 @@ def test_import_from_pacs_in_the_workstation(world: World, orthanc: OrthancServe
           f"whole test {time.monotonic() - started:.1f} s")  # fmt: skip
 
 
-def wait_done(url: str, job_id: str, secret: str) -> httpx.Response:
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        r = httpx.get(f"{url}/api/v1/jobs/{job_id}", headers=auth(secret), timeout=30)
-        assert r.status_code == 200, r.text
-        if r.json()["state"] in ("done", "failed"):
-            return r
-        time.sleep(0.2)
-    raise AssertionError(f"job {job_id} did not end")
-
-
 def test_the_render_service_forwards_the_pacs_routes(world: World) -> None:
     """Search (200, PacsStudy list; 403 for a viewer), retrieval (202, JobAccepted; the body checked first) and the
     job (200, Job, the same bytes as the case service's; 404 for another token, as for no job)."""
@@ -249,7 +238,7 @@ def test_the_render_service_forwards_the_pacs_routes(world: World) -> None:
     )
     assert r.status_code == 202, r.text
     job_id = JobAccepted.model_validate_json(r.content).job_id
-    done = wait_done(base, job_id, ADMIN)
+    done = wait_job(base, job_id, ADMIN)
     job = Job.model_validate_json(done.content)
     assert job.state == "done" and job.case_id == case_id and job.result is not None, job
     assert [v.modality for v in job.result.volumes] == ["CT"] and job.result.skipped == [], job.result

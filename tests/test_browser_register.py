@@ -23,7 +23,7 @@ import pytest
 from playwright.async_api import Browser, Page
 from scipy.ndimage import gaussian_filter
 from scipy.spatial.transform import Rotation
-from stack import ADMIN, service_stack
+from stack import ADMIN, service_stack, wait_job
 from test_browser import CHROMIUM, browser, open_page
 
 from stereotax_proto.models.dicom import Job, JobAccepted
@@ -306,17 +306,6 @@ def test_cancel_a_registration_from_the_panel(world: World) -> None:
           f"whole test {time.monotonic() - started:.1f} s")  # fmt: skip
 
 
-def wait_ended(url: str, job_id: str, secret: str) -> httpx.Response:
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        r = httpx.get(f"{url}/api/v1/jobs/{job_id}", headers=auth(secret), timeout=30)
-        assert r.status_code == 200, r.text
-        if r.json()["state"] in ("done", "failed"):
-            return r
-        time.sleep(0.2)
-    raise AssertionError(f"job {job_id} did not end")
-
-
 def test_the_render_service_forwards_the_registration_routes(world: World) -> None:
     """POST …/registration (202 JobAccepted; the body and ids checked first; 403 for a viewer), the job to done,
     DELETE …/registration (200 Volume at the import's affine; 404 not_registered when none) and DELETE of a job
@@ -340,7 +329,7 @@ def test_the_render_service_forwards_the_registration_routes(world: World) -> No
     r = httpx.post(route, json={"fixed_volume_id": pair.mr_id, "method": "rigid"}, headers=auth(ADMIN))
     assert r.status_code == 202, r.text
     job_id = JobAccepted.model_validate_json(r.content).job_id
-    done = wait_ended(base, job_id, ADMIN)
+    done = wait_job(base, job_id, ADMIN)
     job = Job.model_validate_json(done.content)
     assert job.state == "done" and isinstance(job.result, Volume) and job.result.registration is not None, job
     assert errors_at_centres(job.result.registration.matrix).max() < 1.0
