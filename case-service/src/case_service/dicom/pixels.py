@@ -105,10 +105,15 @@ def decode(f: Frame) -> npt.NDArray[Any]:
         raise ImportRefused("unsupported", f"a frame decoded to {arr.shape}, not {f.rows}×{f.cols}")
     arr = arr.astype(arr.dtype.newbyteorder("="), copy=False)
     if f.photometric == "MONOCHROME1":
-        top = (1 << (f.bits_stored - 1)) - 1 if f.signed else (1 << f.bits_stored) - 1
-        bottom = -(1 << (f.bits_stored - 1)) if f.signed else 0
-        arr = (top + bottom - arr.astype(np.int64)).astype(arr.dtype)
+        arr = (_mirror(f) - arr.astype(np.int64)).astype(arr.dtype)
     return arr
+
+
+def _mirror(f: Frame) -> int:
+    """MONOCHROME1 inverts a stored value v to this minus v: the largest plus the smallest value BitsStored holds."""
+    top = (1 << (f.bits_stored - 1)) - 1 if f.signed else (1 << f.bits_stored) - 1
+    bottom = -(1 << (f.bits_stored - 1)) if f.signed else 0
+    return top + bottom
 
 
 def _world(value: npt.NDArray[Any], fa: Frame, fb: Frame, w: float) -> npt.NDArray[np.float32]:
@@ -125,9 +130,7 @@ def _pad_to_nan(out: npt.NDArray[Any], padding: tuple[float, float], slope: floa
     """Padding voxels (stored values in ``padding``) as NaN in float32 world values; unchanged when there are none."""
     lo, hi = padding
     if f.photometric == "MONOCHROME1":  # padding is given in the stored values, before the inversion
-        top = (1 << (f.bits_stored - 1)) - 1 if f.signed else (1 << f.bits_stored) - 1
-        bottom = -(1 << (f.bits_stored - 1)) if f.signed else 0
-        lo, hi = top + bottom - hi, top + bottom - lo
+        lo, hi = _mirror(f) - hi, _mirror(f) - lo
     count = sum(int(((out[..., k] >= lo) & (out[..., k] <= hi)).sum()) for k in range(out.shape[2]))
     if count == 0:
         return out, 0
