@@ -4,6 +4,7 @@ and MONOCHROME1; colour images refused with a fix."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,7 @@ from dicom_helpers import (
 )
 from dicom_oracle import marker_ras, planes_of, source_affine
 from dicomgen import SeriesSpec, series_datasets, stored_values, world_values
+from dicomgen_spec import encode
 from fastapi.testclient import TestClient
 from pydicom.uid import (
     DeflatedExplicitVRLittleEndian,
@@ -32,6 +34,7 @@ from pydicom.uid import (
     RLELossless,
 )
 
+from case_service.dicom.scan import scan
 from stereotax_proto.models.volumes import Volume
 
 
@@ -141,3 +144,14 @@ def test_colour_images_are_refused_with_a_fix(client: TestClient, case_id: str, 
     assert reasons(detail["skipped"]) == ["colour_image"], detail
     fix = detail["skipped"][0].get("fix")
     assert isinstance(fix, str) and fix.strip(), f"a colour image's skip must say what to do; got {fix!r}"
+
+
+def test_padding_range_limit_zero_is_a_limit(tmp_path: Path) -> None:
+    """PixelPaddingRangeLimit 0 is a real limit: padding −10 … 0, not −10 alone."""
+    ds = series_datasets(SeriesSpec(shape=(4, 4, 1)))[0]
+    ds.PixelPaddingValue, ds.PixelPaddingRangeLimit = -10, 0
+    path = tmp_path / "padded.dcm"
+    path.write_bytes(encode(ds))
+    frames = scan(path)
+    assert isinstance(frames, list), frames
+    assert frames[0].padding == (-10.0, 0.0), frames[0].padding

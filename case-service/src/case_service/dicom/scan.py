@@ -134,7 +134,7 @@ def _frame(path: Path, ds: Dataset, kind: str, index: int | None, groups: list[D
         signed=integer(ds.get("PixelRepresentation")) == 1,
         photometric=str(ds.get("PhotometricInterpretation", "MONOCHROME2")).upper(),
         samples=integer(ds.get("SamplesPerPixel")) or 1,
-        padding=None if padding is None else (min(padding, limit or padding), max(padding, limit or padding)),
+        padding=None if padding is None else _padding_range(padding, limit),
         echo=echo,
         volume_key=volume_key(ds, groups),
         transfer_syntax=str(syntax),
@@ -142,3 +142,9 @@ def _frame(path: Path, ds: Dataset, kind: str, index: int | None, groups: list[D
         instance_number=integer(ds.get("InstanceNumber")),
         burned_in=str(ds.get("BurnedInAnnotation", "NO")).upper() == "YES",
     )
+
+
+def _padding_range(padding: float, limit: float | None) -> tuple[float, float]:
+    """PixelPaddingValue alone, or the range it spans with PixelPaddingRangeLimit (which may be 0)."""
+    other = padding if limit is None else limit
+    return min(padding, other), max(padding, other)
