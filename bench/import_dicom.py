@@ -28,9 +28,10 @@ from typing import Any
 
 import httpx
 import numpy as np
-from pydicom.dataset import Dataset, FileMetaDataset
-from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, JPEG2000Lossless, generate_uid
+from pydicom.dataset import Dataset
+from pydicom.uid import JPEG2000Lossless, generate_uid
 
+from case_service.demo_case.dicomexport import ct_slice
 from case_service.dicomfolder import Body
 
 HERE = Path(__file__).resolve().parent
@@ -52,28 +53,17 @@ SERIES = {"uncompressed": ct.OUT / "dicom_ct_512x512x400", "j2k": ct.OUT / "dico
 RESULTS = ct.OUT / "import_dicom.json"
 
 
-def slice_dataset(k: int, pixels: np.ndarray, uids: tuple[str, str], compress: bool) -> Dataset:
-    ds = Dataset()
-    ds.file_meta = FileMetaDataset()
-    ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
-    ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID = CTImageStorage
-    ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID = generate_uid()
-    ds.StudyInstanceUID, ds.SeriesInstanceUID = uids
-    ds.Modality = "CT"
-    ds.PatientID, ds.PatientName = "BENCH", "Bench^Phantom"
-    ds.Rows, ds.Columns = pixels.shape
-    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
-    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+def slice_dataset(k: int, pixels: np.ndarray, uids: tuple[str, str, str], compress: bool) -> Dataset:
+    """Slice ``k`` of the phantom series: the demo's synthetic CT slice with the phantom's geometry."""
+    ds = ct_slice(pixels, k, uids)
     x0, y0, z0 = ct.affine()[:3, 3]
     ds.PixelSpacing = [ct.VOXEL_MM[1], ct.VOXEL_MM[0]]
     ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
     ds.ImagePositionPatient = [x0, y0, z0 + k * ct.VOXEL_MM[2]]
-    ds.SliceThickness, ds.InstanceNumber = ct.VOXEL_MM[2], k + 1
+    ds.SliceThickness = ct.VOXEL_MM[2]
     ds.RescaleSlope, ds.RescaleIntercept = 1, 0
-    stored = np.ascontiguousarray(pixels)
-    ds.PixelData = stored.tobytes()
     if compress:
-        ds.compress(JPEG2000Lossless, stored)
+        ds.compress(JPEG2000Lossless, np.ascontiguousarray(pixels))
     return ds
 
 
@@ -82,7 +72,7 @@ def ensure_series() -> None:
     if all((folder / "done").exists() for folder in SERIES.values()):
         return
     rng = np.random.default_rng(ct.SEED)
-    uids = {name: (generate_uid(), generate_uid()) for name in SERIES}
+    uids = {name: (generate_uid(), generate_uid(), generate_uid()) for name in SERIES}
     for folder in SERIES.values():
         folder.mkdir(parents=True, exist_ok=True)
     for z0 in range(0, ct.SHAPE[2], ct.SLAB):

@@ -27,7 +27,7 @@ def export_ct(nifti: Path, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     out = []
     for k in range(data.shape[2]):
-        ds = _slice(data[:, :, k].T, k, (study, series, frame))
+        ds = ct_slice(data[:, :, k].T, k, (study, series, frame))
         ds.ImageOrientationPatient = [*(row / np.linalg.norm(row)), *(col / np.linalg.norm(col))]
         ds.PixelSpacing = [float(np.linalg.norm(col)), float(np.linalg.norm(row))]
         ds.ImagePositionPatient = [float(v) for v in (lps @ [0, 0, k, 1])[:3]]
@@ -39,7 +39,9 @@ def export_ct(nifti: Path, folder: Path) -> list[Path]:
     return out
 
 
-def _slice(pixels: np.ndarray, k: int, uids: tuple[str, str, str]) -> Dataset:
+def ct_slice(pixels: np.ndarray, k: int, uids: tuple[str, str, str]) -> Dataset:
+    """Slice ``k`` (rows × columns int16) of a synthetic CT series (study, series, frame of reference UIDs); the
+    caller sets its geometry and rescale."""
     ds = Dataset()
     ds.file_meta = FileMetaDataset()
     ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
