@@ -10,8 +10,9 @@ from pydicom.uid import UID
 
 from stereotax_proto.models.volumes import StoredVolume
 
-from ..checks import Report, info, warning
+from ..checks import Report, warning
 from ..importer import RecordIds, Voxels, store_volume
+from ..nifti.reader import reoriented
 from ..settings import Settings
 from . import pixels, stack
 from .deid import DROPPED
@@ -53,7 +54,7 @@ def import_series(series: Series, key: str, settings: Settings, options: Options
     plan = stack.plan(series.frames, report)
     px = pixels.read(plan, report, settings.max_volume_bytes)
     if px.axcodes != "RAS":
-        report.add(info("reoriented", f"voxel axes were {px.axcodes}; stored in RAS order (a lossless reordering)"))
+        report.add(reoriented(px.axcodes))
     for what in DROPPED:
         report.drop(what)
     dicom = plan.source == "dicom"

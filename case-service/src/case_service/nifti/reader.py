@@ -11,7 +11,7 @@ from nibabel import orientations
 
 from stereotax_proto.units import human_bytes
 
-from ..checks import Report, info, warning
+from ..checks import Check, Report, info, warning
 from .geometry import Affine
 from .header import DECOMPRESS_ERRORS, ParsedHeader, describe_extensions, read_exact, skip
 
@@ -163,6 +163,11 @@ def mask_nonfinite(data: npt.NDArray[np.generic], report: Report) -> tuple[int, 
     return nans, infs
 
 
+def reoriented(codes: str) -> Check:
+    """The finding every importer reports when it stored voxels in another axis order than they came in."""
+    return info("reoriented", f"voxel axes were {codes}; stored in RAS order (a lossless reordering)")
+
+
 def to_canonical(
     data: npt.NDArray[np.generic], affine: Affine, report: Report
 ) -> tuple[npt.NDArray[np.generic], Affine, str]:
@@ -179,5 +184,5 @@ def to_canonical(
         return data, affine, codes
     out = np.asfortranarray(orientations.apply_orientation(data, transform))
     new_affine = affine @ orientations.inv_ornt_aff(transform, data.shape)
-    report.add(info("reoriented", f"voxel axes were {codes}; stored in RAS order (a lossless reordering)"))
+    report.add(reoriented(codes))
     return out, new_affine, codes
