@@ -27,13 +27,13 @@ from . import __version__
 from .catalogue import Catalogue
 from .deps import State, principal
 from .jobs import Jobs
-from .routers import audit, cases, dicom, ieeg, jobs, registration, tokens, volumes
+from .routers import audit, cases, contacts, dicom, ieeg, jobs, registration, slicer, tokens, volumes
 from .settings import Settings
 from .store import DataStore
 
 log = logging.getLogger("case_service")
 # Imports (multipart uploads of studies) may be as large as STEREOTAX_MAX_UPLOAD_BYTES; every other body is small.
-UPLOAD_ROUTE = re.compile(r"^/api/v1/cases/[^/]+/(volumes|ieeg|dicom)/?$")
+UPLOAD_ROUTE = re.compile(r"^/api/v1/cases/[^/]+/(volumes|ieeg|dicom|contacts|slicer)/?$")
 
 
 def limits_for(scope: Scope) -> Limits:
@@ -77,8 +77,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="Stereotax case service", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None)
     errors.install(app)
     install_docs(app)
-    for r in (cases.router, volumes.router, registration.router, dicom.router, ieeg.router, tokens.router,
-              audit.router, jobs.router):  # fmt: skip
+    for r in (cases.router, volumes.router, registration.router, dicom.router, ieeg.router, contacts.router,
+              slicer.router, tokens.router, audit.router, jobs.router):  # fmt: skip
         app.include_router(r)
 
     @app.get("/healthz", tags=["ops"], response_model=Liveness,

@@ -15,10 +15,14 @@ from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Conflict, InvalidRequest, NotFound
 from stereotax_proto.models.cases import CaseListItem, StoredCase
 from stereotax_proto.models.ieeg import IeegRecord
+from stereotax_proto.models.slicer import ContactSet
 from stereotax_proto.models.volumes import StoredVolume
 
-Kind = Literal["volumes", "ieeg"]
-R = TypeVar("R", StoredVolume, IeegRecord)
+Kind = Literal["volumes", "ieeg", "contacts"]
+KINDS: tuple[Kind, ...] = ("volumes", "ieeg", "contacts")
+WHAT = {"volumes": ("volume_not_found", "volume"), "ieeg": ("ieeg_not_found", "iEEG recording"),
+        "contacts": ("contacts_not_found", "contact set")}  # fmt: skip
+R = TypeVar("R", StoredVolume, IeegRecord, ContactSet)
 RESERVATION_S = 3600.0  # a reservation this old belongs to no running import (as tmp/ entries: store.STALE_S)
 
 # Storage accounting. Per case: <case>:bytes (what its records hold), <case>:sizes (record id → "bytes owner"),
@@ -169,7 +173,7 @@ class Catalogue:
         return out
 
     async def records(self, case_id: str, kind: Kind, model: type[R]) -> list[R]:
-        """Every record of one kind (volumes or ieeg) in the order they were imported."""
+        """Every record of one kind (volumes, ieeg or contacts) in the order they were imported."""
         values = await self._r.hvals(self._records(case_id, kind))
         return sorted((model.model_validate_json(v) for v in values), key=lambda r: r.created_at)
 
@@ -180,18 +184,15 @@ class Catalogue:
         """The stored JSON of one record, or not-found."""
         raw: bytes | str | None = await self._r.hget(self._records(case_id, kind), record_id)
         if raw is None:
-            what = "volume" if kind == "volumes" else "iEEG recording"
-            raise NotFound(
-                f"{kind.rstrip('s')}_not_found",
-                f"{what} {record_id!r} does not exist in case {case_id!r}",
-            )
+            code, what = WHAT[kind]
+            raise NotFound(code, f"{what} {record_id!r} does not exist in case {case_id!r}")
         return raw
 
     async def add_record(
         self,
         case_id: str,
         kind: Kind,
-        record: StoredVolume | IeegRecord,
+        record: StoredVolume | IeegRecord | ContactSet,
         size: int = 0,
         owner: str = "-",
         reservation: str | None = None,
@@ -224,8 +225,7 @@ class Catalogue:
             try:
                 await pipe.watch(key)
                 if not await pipe.hexists(key, record.id):
-                    raise NotFound(f"{kind[:-1] if kind == 'volumes' else kind}_not_found",
-                                   f"{record.id!r} was deleted while it changed")  # fmt: skip
+                    raise NotFound(WHAT[kind][0], f"{record.id!r} was deleted while it changed")
                 pipe.multi()
                 pipe.hset(key, record.id, json.dumps(record.model_dump(mode="json")))
                 await pipe.execute()
@@ -242,11 +242,7 @@ class Catalogue:
         case = self._case(case_id)
         async with self._r.pipeline(transaction=True) as pipe:
             pipe.eval(FORGET_CASE, 3, case + ":sizes", case + ":bytes", case + ":reserved", self._usage)
-            pipe.delete(
-                self._case(case_id),
-                self._records(case_id, "volumes"),
-                self._records(case_id, "ieeg"),
-            )
+            pipe.delete(self._case(case_id), *(self._records(case_id, kind) for kind in KINDS))
             pipe.zrem(self._index, case_id)
             await pipe.execute()
 
@@ -292,7 +288,7 @@ class Catalogue:
         for raw_id in await self._r.zrange(self._index, 0, -1):
             case_id = _text(raw_id)
             ids: set[str] = set()
-            for kind in ("volumes", "ieeg"):
+            for kind in KINDS:
                 ids |= {
                     k.decode() if isinstance(k, bytes) else k for k in await self._r.hkeys(self._records(case_id, kind))
                 }

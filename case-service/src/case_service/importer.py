@@ -15,7 +15,7 @@ import numpy as np
 from stereotax_proto.models.volumes import StoredLevel, StoredVolume
 
 from . import precompute
-from .checks import Report, warning
+from .checks import Report, info, warning
 from .nifti import geometry, reader, writer
 from .nifti.header import Limits, ParsedHeader, open_stream, parse_header, skip
 from .settings import Settings
@@ -34,6 +34,38 @@ class VolumeRequest:
     modality: str
     label: str | None = None
     frame: int | None = None
+    to_world: Any = None  # a scene's linear transforms above the volume (4×4, RAS), applied to its geometry
+
+
+def guess_modality(name: str) -> str:
+    """BIDS suffixes and common words in a file (or scene node) name: _ct → CT, _pet → PET, else MR."""
+    stem = name.lower()
+    if re.search(r"(^|[_\-. ])ct([_\-. ]|$)", stem):
+        return "CT"
+    if re.search(r"(^|[_\-. ])pet([_\-. ]|$)", stem):
+        return "PET"
+    return "MR"
+
+
+def placed(affine: Any, request: VolumeRequest, report: Report) -> Any:
+    """The voxel → world affine under the scene's transforms (3D Slicer's hierarchy), with a note saying so."""
+    if request.to_world is None:
+        return affine
+    move = np.asarray(request.to_world, dtype=np.float64)
+    report.add(info("scene_transform", f"placed under the scene's linear transform: {motion(move)}"))
+    return move @ np.asarray(affine, dtype=np.float64)
+
+
+def motion(move: Any) -> str:
+    """A 4×4 linear transform as a person reads it: rotation angle, translation, and scaling or shear when any."""
+    linear, shift = np.asarray(move)[:3, :3], np.asarray(move)[:3, 3]
+    u, sv, vt = np.linalg.svd(linear)
+    rotation = u @ vt
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(rotation) - 1) / 2, -1.0, 1.0))))
+    text = f"rotation {angle:.1f}°, translation {float(np.linalg.norm(shift)):.1f} mm"
+    if not np.allclose(sv, 1.0, atol=1e-4):
+        text += f" (not rigid: scales {', '.join(f'{x:.3f}' for x in sv)})"
+    return text
 
 
 def limits_from(settings: Settings) -> Limits:
@@ -73,7 +105,8 @@ def import_nifti(
     bids_name = filename if filename and BIDS_NAME.match(filename) else None
     if bids_name is None:
         report.drop("original file name (not stored)")
-    voxels = Voxels(v.data, v.affine, v.slope, v.inter, v.nans, v.infs, v.geo.source, v.geo.space, v.geo.code)
+    affine = placed(v.affine, request, report)
+    voxels = Voxels(v.data, affine, v.slope, v.inter, v.nans, v.infs, v.geo.source, v.geo.space, v.geo.code)
     ids = RecordIds(volume_id, case_id, created_by)
     return store_volume(voxels, modality, request.label, _source(v, bids_name), report, staged, ids)
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import anyio
 import numpy as np
@@ -15,7 +15,8 @@ import numpy as np
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Conflict, InvalidParameter
 from stereotax_proto.models.dicom import Job, RegistrationRequest
-from stereotax_proto.models.ieeg import IeegRecord
+from stereotax_proto.models.ieeg import Electrode, IeegRecord
+from stereotax_proto.models.slicer import ContactSet
 from stereotax_proto.models.volumes import Registration, StoredVolume, Volume
 
 from .deps import State
@@ -26,6 +27,7 @@ from .store import write_json
 
 GRID_VOXELS = 8_000_000  # the engine runs on the finest pyramid level at most this large (memory, time)
 SPACE_CODES = {v: k for k, v in geometry.XFORM_SPACES.items()}
+Placed = TypeVar("Placed", IeegRecord, ContactSet)
 
 
 def grid(st: State, record: StoredVolume, original: bool) -> engine.Grid:
@@ -115,16 +117,17 @@ def geometry_tag(record: StoredVolume | Volume) -> str:
     return hashlib.sha256(repr(record.affine).encode()).hexdigest()[:12]
 
 
-def placed_in_current_world(rec: IeegRecord, volumes: list[StoredVolume]) -> IeegRecord:
+def placed_in_current_world(rec: Placed, volumes: list[StoredVolume]) -> Placed:
     """Contacts are stored in the world of the volume they were placed in; served in that volume's current world
     (moved with it when it is registered)."""
     space = next((v for v in volumes if v.id == rec.space_volume_id), None)
     if space is None or space.affine_original is None:
         return rec
     move = np.asarray(space.affine) @ np.linalg.inv(np.asarray(space.affine_original))
-    electrodes = [
-        e if e.position_mm is None
-        else e.model_copy(update={"position_mm": tuple(float(x) for x in (move @ [*e.position_mm, 1.0])[:3])})
-        for e in rec.electrodes
-    ]  # fmt: skip
-    return rec.model_copy(update={"electrodes": electrodes})
+    return rec.model_copy(update={"electrodes": [_moved(e, move) for e in rec.electrodes]})
+
+
+def _moved(e: Electrode, move: np.ndarray) -> Electrode:
+    if e.position_mm is None:
+        return e
+    return e.model_copy(update={"position_mm": tuple(float(x) for x in (move @ [*e.position_mm, 1.0])[:3])})

@@ -3,7 +3,6 @@ sidecars, with progress on stderr. Used by the ``stereotax`` command and by ``st
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterator
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -17,6 +16,7 @@ from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeR
 
 from .bidsfolder import RecordingFiles, find_recordings
 from .dicomfolder import Body, find_dicom, series_summary
+from .importer import guess_modality
 
 console = Console(stderr=True, soft_wrap=True)  # long lines stay whole (logs, tests, copy-paste)
 
@@ -59,16 +59,6 @@ def _nhdr_data(header: Path) -> Path | None:
         return None
     candidate = (header.parent / name).resolve()
     return candidate if name and candidate.is_file() and header.parent.resolve() in candidate.parents else None
-
-
-def guess_modality(path: Path) -> str:
-    """BIDS suffixes and common words in the file name: _ct → CT, _pet → PET, else MR."""
-    stem = path.name.lower()
-    if re.search(r"(^|[_\-.])ct([_\-.]|$)", stem):
-        return "CT"
-    if re.search(r"(^|[_\-.])pet([_\-.]|$)", stem):
-        return "PET"
-    return "MR"
 
 
 class _Progressed:
@@ -209,7 +199,7 @@ def import_folder(
             fields = {"frame": str(frame)} if frame is not None else {}
             results += _dicom_results(client.upload_dicom(case["id"], dicom, progress, fields), len(dicom), progress)
         for item in items:
-            mod = modality or guess_modality(item.path)
+            mod = modality or guess_modality(item.path.name)
             rel = str(item.path.relative_to(folder))
             r = client.upload(case["id"], item, mod, progress, frame, (labels or {}).get(rel))
             if r.status_code == 201:

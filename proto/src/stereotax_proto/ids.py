@@ -13,6 +13,7 @@ SESSION_ID = r"^s_[A-Za-z0-9]{16}$"  # streaming sessions
 CaseId = Annotated[str, Path(pattern=RECORD_ID, description="a case id (16 hex digits)")]
 VolumeId = Annotated[str, Path(pattern=RECORD_ID, description="a volume id (16 hex digits)")]
 IeegId = Annotated[str, Path(pattern=RECORD_ID, description="an iEEG recording id (16 hex digits)")]
+ContactsId = Annotated[str, Path(pattern=RECORD_ID, description="a contact set id (16 hex digits)")]
 SessionId = Annotated[str, Path(pattern=SESSION_ID, description="a session id (s_ and 16 letters or digits)")]
 
 

@@ -27,12 +27,17 @@ def expand(files: list[Path], dest: Path, max_files: int, max_bytes: int) -> lis
     budget = [max_bytes]
     for path in files:
         if is_zip(path):
-            out += _inflate(path, dest, max_files - len(out), budget)
+            out += [p for _, p in _inflate(path, dest, max_files - len(out), budget)]
             path.unlink()
         else:
             out.append(path)
         too_many(len(out), max_files)
     return out
+
+
+def named_members(path: Path, dest: Path, max_files: int, max_bytes: int) -> dict[str, Path]:
+    """A zip's files inflated into ``dest`` under counter names, by their (checked, relative) names in the zip."""
+    return dict(_inflate(path, dest, max_files, [max_bytes]))
 
 
 def too_many(count: int, max_files: int) -> None:
@@ -42,14 +47,14 @@ def too_many(count: int, max_files: int) -> None:
                             fix="send one study or a few series at a time, or raise STEREOTAX_MAX_DICOM_FILES")  # fmt: skip
 
 
-def _unsafe(name: str) -> bool:
+def unsafe(name: str) -> bool:
     for path in (PurePosixPath(name), PureWindowsPath(name)):
         if path.is_absolute() or path.drive or ".." in path.parts or name.startswith(("/", "\\")):
             return True
     return False
 
 
-def _inflate(path: Path, dest: Path, room: int, budget: list[int]) -> list[Path]:
+def _inflate(path: Path, dest: Path, room: int, budget: list[int]) -> list[tuple[str, Path]]:
     try:
         archive = zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as exc:  # names that do not decode too
@@ -58,7 +63,7 @@ def _inflate(path: Path, dest: Path, room: int, budget: list[int]) -> list[Path]
     with archive:
         members = [m for m in archive.infolist() if not m.filename.endswith(("/", "\\"))]
         too_many(len(members), room)
-        bad = sum(_unsafe(m.filename) for m in archive.infolist())
+        bad = sum(unsafe(m.filename) for m in archive.infolist())
         if bad:
             raise ImportRefused("zip_unsafe", f"{bad} member(s) of a zip file have paths that leave the archive "
                                 "('..' or absolute): refused, nothing was extracted",
@@ -71,7 +76,8 @@ def _inflate(path: Path, dest: Path, room: int, budget: list[int]) -> list[Path]
         if any(m.flag_bits & 0x1 for m in members):
             raise ImportRefused("zip_encrypted", "a zip file is encrypted: the service cannot read it",
                                 fix="zip the folder without a password")  # fmt: skip
-        return [_member(archive, m, dest / f"{path.name}-{n:06d}", budget) for n, m in enumerate(members)]
+        return [(m.filename.replace("\\", "/"), _member(archive, m, dest / f"{path.name}-{n:06d}", budget))
+                for n, m in enumerate(members)]  # fmt: skip
 
 
 def _bomb(m: zipfile.ZipInfo) -> bool:

@@ -15,7 +15,7 @@ from stereotax_proto.errors import InvalidParameter, StereotaxError
 
 from .archive import too_many
 
-FIELDS = {"frame", "force_burned_in", "label"}
+FIELDS = frozenset({"frame", "force_burned_in", "label"})
 FIELD_BYTES = 1024
 BATCH = 1 << 20  # bytes handed to the parser (in a worker thread) at a time
 
@@ -24,11 +24,12 @@ BATCH = 1 << 20  # bytes handed to the parser (in a worker thread) at a time
 class Received:
     files: list[Path] = field(default_factory=list)
     fields: dict[str, str] = field(default_factory=dict)
+    names: list[str] = field(default_factory=list)  # each file part's file name as sent (never used on disk)
 
 
 class _Receiver:
-    def __init__(self, dest: Path, max_files: int) -> None:
-        self.dest, self.max_files = dest, max_files
+    def __init__(self, dest: Path, max_files: int, fields: frozenset[str]) -> None:
+        self.dest, self.max_files, self.fields = dest, max_files, fields
         self.out = Received()
         self.headers: dict[bytes, bytes] = {}
         self.header = b""
@@ -57,12 +58,14 @@ class _Receiver:
             too_many(len(self.out.files) + 1, self.max_files)
             path = self.dest / f"u{len(self.out.files):06d}"
             self.out.files.append(path)
+            self.out.names.append(options[b"filename"].decode("utf-8", "replace")[:1024])
             self.file, self.name = path.open("wb"), None
-        elif name in FIELDS:
+        elif name in self.fields:
             self.file, self.name = None, name
             self.buffer = bytearray()
         else:
-            raise InvalidParameter("bad_field", f"form field {name[:40]!r} is not one of files, {', '.join(FIELDS)}")
+            allowed = ", ".join(sorted(self.fields))
+            raise InvalidParameter("bad_field", f"form field {name[:40]!r} is not one of files, {allowed}")
 
     def on_part_data(self, data: bytes, start: int, end: int) -> None:
         if self.file is not None:
@@ -84,12 +87,13 @@ class _Receiver:
             self.file.close()
 
 
-async def receive(content_type: str, body: AsyncIterator[bytes], dest: Path, max_files: int) -> Received:
+async def receive(content_type: str, body: AsyncIterator[bytes], dest: Path, max_files: int,
+                  fields: frozenset[str] = FIELDS) -> Received:  # fmt: skip
     """Write the upload's file parts into ``dest``; refuses a body that is not multipart/form-data."""
     kind, options = parse_options_header(content_type)
     if kind != b"multipart/form-data" or b"boundary" not in options:
         raise InvalidParameter("bad_content_type", "the upload must be multipart/form-data with parts named 'files'")
-    receiver = _Receiver(dest, max_files)
+    receiver = _Receiver(dest, max_files, fields)
     callbacks = {k: getattr(receiver, k) for k in dir(receiver) if k.startswith("on_")}
     parser = MultipartParser(options[b"boundary"], callbacks)  # type: ignore[arg-type]
     pending = bytearray()

@@ -9,6 +9,7 @@ from stereotax_proto.auth import Principal, Role
 from stereotax_proto.ids import CaseId
 from stereotax_proto.models.cases import Case, CaseCreate, CaseListItem, Storage
 from stereotax_proto.models.ieeg import IeegRecord
+from stereotax_proto.models.slicer import ContactSet
 from stereotax_proto.models.volumes import StoredVolume, Volume
 
 from ..deps import State, principal, state
@@ -27,7 +28,11 @@ async def case_view(st: State, case_id: str) -> Case:
     case = await st.catalogue.case(case_id)
     volumes = await st.catalogue.records(case_id, "volumes", StoredVolume)
     ieeg = [placed_in_current_world(r, volumes) for r in await st.catalogue.records(case_id, "ieeg", IeegRecord)]
-    parts = {"volumes": [Volume.of(v) for v in volumes], "ieeg": ieeg, "storage": await storage(st, case_id)}
+    contacts = [
+        placed_in_current_world(r, volumes) for r in await st.catalogue.records(case_id, "contacts", ContactSet)
+    ]
+    parts = {"volumes": [Volume.of(v) for v in volumes], "ieeg": ieeg, "contacts": contacts,
+             "storage": await storage(st, case_id)}  # fmt: skip
     return Case.model_validate(case.model_dump() | parts)
 
 
@@ -37,7 +42,9 @@ async def create_case(body: CaseCreate, who: Principal = Depends(principal), st:
     case = await st.catalogue.create_case(body.label, created_by=who.name, description=body.description)
     await st.tokens.grant_case(who, case.id)
     await st.audit.record(who, "case.create", case.id)
-    return Case.model_validate(case.model_dump() | {"volumes": [], "ieeg": [], "storage": await storage(st, case.id)})
+    return Case.model_validate(
+        case.model_dump() | {"volumes": [], "ieeg": [], "contacts": [], "storage": await storage(st, case.id)}
+    )
 
 
 @router.get("", response_model=list[CaseListItem])

@@ -23,7 +23,7 @@ from isal import igzip
 from stereotax_proto.models.volumes import StoredVolume
 
 from ..checks import Report, info
-from ..importer import RecordIds, VolumeRequest, Voxels, check_modality, store_volume
+from ..importer import RecordIds, VolumeRequest, Voxels, check_modality, placed, store_volume
 from ..nifti import reader
 from ..nifti.header import DECOMPRESS_ERRORS, GZIP_MAGIC, read_exact, skip
 from ..settings import Settings
@@ -52,6 +52,7 @@ def import_nrrd(header_file: Path, data_file: Path | None, request: VolumeReques
     nans, infs = reader.mask_nonfinite(data, report)
     _check_range(data, report)
     data, affine, axcodes = reader.to_canonical(data, geo.affine, report)
+    affine = placed(affine, request, report)
     voxels = Voxels(data, affine, 1.0, 0.0, nans, infs, geo.source, geo.space, geo.code)
     source = {
         "format": FORMAT,

@@ -6,6 +6,7 @@ from pydantic import ConfigDict, Field
 
 from .base import Model, absent
 from .ieeg import IeegRecord
+from .slicer import ContactSet
 from .volumes import Volume
 
 
@@ -39,10 +40,14 @@ class Storage(Model):
 
 
 class Case(StoredCase):
-    """``GET /cases/{id}`` (and the 201 of ``POST /cases``): the case with its public volume and iEEG records."""
+    """``GET /cases/{id}`` (and the 201 of ``POST /cases``): the case with its public volume, iEEG and contact set
+    records."""
 
     volumes: list[Volume]
     ieeg: list[IeegRecord]
+    contacts: list[ContactSet] = Field(
+        default_factory=list, description="electrode contacts without a recording (3D Slicer markups)"
+    )
     storage: Storage | None = Field(
         None, exclude_if=absent, description="always sent by the case service; absent from services before quotas"
     )
