@@ -90,10 +90,11 @@ export function contactAt(view, contacts, col, row, maxPx = 8, slabMm = 2) {
   return best;
 }
 
-/** Contacts of a case record's recordings grouped by shaft (BIDS group, else the name's letters), in order. */
+/** Contacts of a case record's recordings and contact sets (3D Slicer markups) grouped by shaft (BIDS group, else
+ * the name's letters), in order. */
 export function shafts(caseRecord) {
   const groups = new Map();
-  for (const rec of caseRecord.ieeg ?? []) {
+  for (const rec of [...(caseRecord.ieeg ?? []), ...(caseRecord.contacts ?? [])]) {
     for (const e of rec.electrodes ?? []) {
       const group = e.group || (e.name.match(/^[A-Za-z']+/)?.[0] ?? e.name);
       if (!groups.has(group)) groups.set(group, []);

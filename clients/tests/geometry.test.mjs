@@ -43,6 +43,13 @@ test("contacts are grouped by shaft and sorted naturally (LA2 before LA10)", () 
   assert.deepEqual(groups[0].contacts.map((c) => c.name), ["LA1", "LA2", "LA10"]);
 });
 
+test("contact sets (3D Slicer markups) join the recordings' shafts", () => {
+  const rec = { id: "r", electrodes: [{ name: "LA1" }] };
+  const markups = { id: "k", electrodes: [{ name: "LA2" }, { name: "RB1", group: "RB" }] };
+  const groups = shafts({ ieeg: [rec], contacts: [markups] });
+  assert.deepEqual(groups.map((g) => [g.group, g.contacts.map((c) => c.name)]), [["LA", ["LA1", "LA2"]], ["RB", ["RB1"]]]);
+});
+
 test("Cardboard v2 lens centres sit 63.9 mm apart, 31.5 mm above the screen's bottom edge", () => {
   const ppm = pxPerMm(1280, 140);
   const [l, r] = [lensCentrePx(0, 1280, 640, ppm), lensCentrePx(1, 1280, 640, ppm)];

@@ -9,6 +9,7 @@ import httpx
 import numpy as np
 import pytest
 
+from render_service.model.scene import NO_VALUE_COLOUR
 from render_service.worker.casedata import CachedVolume, CaseData
 from stereotax_proto.bricks import stored_ranges, value_ranges
 from stereotax_proto.models.cases import Case
@@ -143,3 +144,22 @@ def test_brick_ranges_that_do_not_fit_are_ignored_and_the_level_kept() -> None:
     assert layer.brick_ranges is None
     cases.layers(case)
     assert len(asked) == 4, f"the level and its bricks are fetched once, got {asked}"
+
+
+def test_contact_sets_are_drawn_uncoloured_beside_the_recordings_contacts() -> None:
+    """A case with a 3D Slicer contact set (no recording): its placed contacts become 1 mm spheres without a value,
+    the unplaced one is left out; no feature request is made (the URL answers nothing)."""
+    electrode = {"group": "LA", "group_source": "name", "placed": True, "size": None, "type": None,
+                 "hemisphere": None, "channels": []}  # fmt: skip
+    contact_set = {
+        "id": "k", "case_id": "c", "label": "markups", "source_format": "mrk.json", "coordinate_system": "LPS",
+        "space_volume_id": "ct", "warnings": [], "checks": [], "deidentification": {"dropped": []},
+        "created_at": 0.0, "created_by": "t",
+        "electrodes": [electrode | {"name": "LA1", "position_mm": [1.0, 2.0, 3.0]},
+                       electrode | {"name": "LA2", "position_mm": None, "placed": False}],
+    }  # fmt: skip
+    case = Case.model_validate(case_json() | {"contacts": [contact_set]})
+    got = CaseData("http://127.0.0.1:1", "t", 1 << 20).contacts(case, 10, time_s=5.0, strict=False)
+    assert [(c.name, c.group, tuple(c.position), c.radius_mm) for c in got] == [("LA1", "LA", (1.0, 2.0, 3.0), 1.0)]
+    assert got[0].colour == NO_VALUE_COLOUR
+    assert Case.model_validate(case_json()).contacts == [], "a case service without contact sets: none"

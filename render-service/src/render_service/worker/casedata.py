@@ -146,7 +146,8 @@ class CaseData:
 
     def contacts(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",
                  strict: bool = True) -> list[Contact]:  # fmt: skip
-        """Placed electrode contacts of the case's iEEG recordings (world mm), as spheres sized from BIDS ``size``.
+        """Placed electrode contacts of the case's iEEG recordings and contact sets (world mm), as spheres sized
+        from BIDS ``size`` (1 mm radius without).
 
         With ``time_s``, each contact is coloured by ``feature`` at that time (the mean over the channels
         recorded on it: one for monopolar, two for bipolar), through VALUE_COLORMAP over VALUE_RANGE."""
@@ -168,6 +169,11 @@ class CaseData:
                                    kind=kind.lower()))  # fmt: skip
                 picked = [frame[c] for c in linked if frame is not None and c in frame]
                 values.append(float(np.mean(picked)) if picked else None)
+        for group in case.contacts:  # contacts without a recording (3D Slicer markups): no values to colour them
+            for e in group.electrodes:
+                if e.position_mm is not None:
+                    out.append(Contact(e.position_mm, 1.0, name=e.name, group=e.group or "", kind="seeg"))
+                    values.append(None)
         return with_values(out, values, VALUE_COLORMAP, VALUE_RANGE)[:limit]
 
     def _feature_frame(self, case_id: str, rec: IeegRecord, time_s: float, feature: str) -> dict[str, float] | None:
