@@ -135,6 +135,45 @@ def test_cli_imports_a_dicom_export_folder(service: str, tmp_path: Path) -> None
     assert shapes == [[10, 8, 5], [12, 10, 6]], shapes
 
 
+def test_cli_imports_3d_slicer_scenes_bundles_and_loose_markups(service: str, tmp_path: Path) -> None:
+    """A folder with a saved scene (.mrml + Data/, a CT under a transform with its contacts), a .mrb bundle, and a
+    loose NRRD with a .fcsv of its contacts: the scene's files are sent once, as the scene (not again as loose
+    volumes), each reports its volumes, contact sets and skipped nodes; the loose markups land on the loose volume."""
+    sys.path.insert(0, str(ROOT / "case-service" / "tests"))
+    from nrrdgen import header, write
+    from slicergen import Scene, fcsv, itk_transform, mrk_json, point, rigid
+
+    data = tmp_path / "src"
+    data.mkdir()
+    ct, _ = write(data / "ct.nrrd", np.full((8, 8, 8), 40, np.int16), header())
+    scene = Scene()
+    tr = scene.stored("LinearTransform", "t1", "TransformStorage", "Data/reg.h5",
+                      itk_transform(data / "reg.h5", rigid((10, 0, 0), (5, 0, 0))).read_bytes())  # fmt: skip
+    scene.stored("Volume", "v1", "VolumeArchetypeStorage", "Data/CT.nrrd", ct.read_bytes(), {"transform": tr},
+                 name="CT")  # fmt: skip
+    scene.stored("MarkupsFiducial", "m1", "MarkupsJsonStorage", "Data/LA.mrk.json",
+                 mrk_json([point("LA1", (1, 2, 3), node="v1")]), {"transform": tr})  # fmt: skip
+    scene.stored("Model", "mod1", "ModelStorage", "Data/skin.vtk", b"# vtk")
+    folder = tmp_path / "study"
+    scene.folder(folder / "planning")
+    scene.mrb(folder / "second.mrb", base="second")
+    (folder / "loose").mkdir()
+    write(folder / "loose" / "t1.nrrd", np.full((8, 8, 8), 9, np.int16), header())
+    (folder / "loose" / "RH.fcsv").write_bytes(fcsv([("RH1", (0, 0, 0)), ("RH2", (0, 3, 0))]))
+    done = stereotax("import", str(folder), "--contacts-volume", "loose/t1.nrrd", url=service)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    status = sorted((f["status"], "volume_id" in f, "contacts_id" in f) for f in out["files"])
+    assert status == sorted([("imported", True, False)] * 3 + [("imported", False, True)] * 3
+                            + [("skipped", False, False)] * 2), out["files"]  # fmt: skip
+    case = out["case"]
+    assert len(case["volumes"]) == 3 and len(case["contacts"]) == 3
+    loose = next(c for c in case["contacts"] if c["source_format"] == "fcsv")
+    t1 = next(f["volume_id"] for f in out["files"] if f["file"] == "loose/t1.nrrd")
+    assert loose["space_volume_id"] == t1 and [e["name"] for e in loose["electrodes"]] == ["RH1", "RH2"]
+    assert "Model node" in done.stderr, done.stderr
+
+
 def test_cli_token_commands(service: str) -> None:
     created = stereotax("token", "create", "--name", "reader", "--role", "viewer", url=service)
     assert created.returncode == 0, created.stderr

@@ -1,5 +1,5 @@
-"""The ``stereotax`` command: import a folder (NIfTI, DICOM) into a new case, search and retrieve from the PACS,
-manage tokens, run the demo.
+"""The ``stereotax`` command: import a folder (NIfTI, NRRD, DICOM, 3D Slicer scenes) into a new case, search and
+retrieve from the PACS, manage tokens, run the demo.
 
 It talks to a running case service over HTTP (``--url`` / ``STEREOTAX_URL``) with a bearer token
 (``--token`` / ``STEREOTAX_TOKEN``, else ``STEREOTAX_ADMIN_TOKEN``), so imports go through the
@@ -34,13 +34,15 @@ def main(argv: list[str] | None = None) -> int:
 
     imp = sub.add_parser(
         "import",
-        help="import a folder (NIfTI files, DICOM files or zips of them; a BIDS subject folder with its iEEG) into a new "
-        "case",
+        help="import a folder (NIfTI, NRRD or DICOM files or zips of them; 3D Slicer scenes, .mrb bundles and markups; a "
+        "BIDS subject folder with its iEEG) into a new case",
     )
     imp.add_argument("folder", type=Path)
     imp.add_argument("--label", help="case label (default: the folder name)")
     imp.add_argument("--modality", choices=["CT", "MR", "PET", "OTHER"], help="default: guessed from each file name")
     imp.add_argument("--frame", type=int, help="volume of 4D files to import (default: the first)")
+    imp.add_argument("--contacts-volume", metavar="FILE", help="the volume file (relative to the folder) that loose "
+                     "markups (.mrk.json, .fcsv) were placed on; default: the folder's only volume")  # fmt: skip
 
     tok = sub.add_parser("token", help="create, list or revoke access tokens (admin)")
     tsub = tok.add_subparsers(dest="action", required=True)
@@ -72,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "pacs":
             return pacscli.run(client, args)
         if args.command == "import":
-            out = import_folder(client, args.folder, args.label, args.modality, args.frame)
+            out = import_folder(client, args.folder, args.label, args.modality, args.frame,
+                                contacts_volume=args.contacts_volume)  # fmt: skip
             refused = [f for f in out["files"] if f["status"] == "refused"]
             print(json.dumps(out, indent=1))
             return 1 if refused and len(refused) == len(out["files"]) else 0

@@ -51,10 +51,12 @@ def series_summary(files: list[Path]) -> list[str]:
 
 
 class Body:
-    """A multipart/form-data body of ``files`` parts read file by file; ``sent`` counts the file bytes so far."""
+    """A multipart/form-data body of ``files`` parts read file by file; ``sent`` counts the file bytes so far. The
+    parts' file names are counters, or ``names`` (a scene's paths, which its .mrml refers to)."""
 
-    def __init__(self, files: list[Path], fields: dict[str, str]) -> None:
+    def __init__(self, files: list[Path], fields: dict[str, str], names: list[str] | None = None) -> None:
         self.files, self.fields = files, fields
+        self.names = [n.replace("\\", "/").replace('"', "%22").replace("\r", "").replace("\n", "") for n in names or []]
         self.boundary = secrets.token_hex(16)
         self.total = sum(p.stat().st_size for p in files)
 
@@ -66,7 +68,8 @@ class Body:
         for name, value in self.fields.items():
             yield (f'--{self.boundary}\r\nContent-Disposition: form-data; name="{name}"\r\n\r\n{value}\r\n').encode()
         for n, path in enumerate(self.files):
-            head = f'--{self.boundary}\r\nContent-Disposition: form-data; name="files"; filename="f{n:06d}"\r\n'
+            name = self.names[n] if self.names else f"f{n:06d}"
+            head = f'--{self.boundary}\r\nContent-Disposition: form-data; name="files"; filename="{name}"\r\n'
             yield (head + "Content-Type: application/octet-stream\r\n\r\n").encode()
             with path.open("rb") as f:
                 while chunk := f.read(CHUNK):

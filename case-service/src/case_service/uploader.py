@@ -1,5 +1,6 @@
-"""Upload a folder to a running case service over HTTP: NIfTI files, then each BIDS iEEG recording with its
-sidecars, with progress on stderr. Used by the ``stereotax`` command and by ``stereotax demo``."""
+"""Upload a folder to a running case service over HTTP: DICOM, 3D Slicer scenes, NIfTI and NRRD files, each BIDS
+iEEG recording with its sidecars, then loose markups, with progress on stderr. Used by the ``stereotax`` command and
+by ``stereotax demo``."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeR
 from .bidsfolder import RecordingFiles, find_recordings
 from .dicomfolder import Body, find_dicom, series_summary
 from .importer import guess_modality
+from .slicerfolder import detail as _detail
+from .slicerfolder import find_markups, find_scenes, send_markups, send_scene, taken
 
 console = Console(stderr=True, soft_wrap=True)  # long lines stay whole (logs, tests, copy-paste)
 
@@ -136,14 +139,6 @@ class CliError(Exception):
     """A failure to report in one line and exit 1."""
 
 
-def _detail(r: httpx.Response) -> str:
-    try:
-        d = r.json()["detail"]
-        return f"{d['code']}: {d['message']}" if isinstance(d, dict) else str(d)
-    except (ValueError, KeyError, TypeError):
-        return r.text[:300]
-
-
 def _dicom_results(r: httpx.Response, files: int, progress: Progress) -> list[dict[str, Any]]:
     """One entry per volume made of the DICOM files and one per group of skipped files."""
     if r.status_code != 201:
@@ -172,16 +167,20 @@ def import_folder(
     frame: int | None = None,
     description: str | None = None,
     labels: dict[str, str] | None = None,
+    contacts_volume: str | None = None,
 ) -> dict[str, Any]:
-    """Create a case from a folder: every NIfTI file, then every BIDS iEEG recording; returns the case after the
-    import and a per-file report."""
+    """Create a case from a folder: DICOM series, 3D Slicer scenes, every NIfTI and NRRD file, every BIDS iEEG
+    recording, then loose markups files; returns the case after the import and a per-file report."""
     if not folder.is_dir():
         raise CliError(f"{folder} is not a folder")
-    items = find_volumes(folder)
+    scenes = find_scenes(folder)
+    in_scenes = taken(scenes)
+    items = [item for item in find_volumes(folder) if item.path not in in_scenes]
     recordings = find_recordings(folder)
-    dicom = find_dicom(folder)
-    if not items and not dicom:
-        raise CliError(f"no NIfTI files (.nii, .nii.gz, .hdr/.img) or DICOM files found under {folder}")
+    dicom = [p for p in find_dicom(folder) if p not in in_scenes]
+    markups = find_markups(folder, in_scenes)
+    if not items and not dicom and not scenes:
+        raise CliError(f"no NIfTI, NRRD, DICOM or 3D Slicer scene files found under {folder}")
     for line in series_summary(dicom) if dicom else []:
         console.print(f"  {line}")
     body = {"label": label or folder.name} | ({"description": description} if description else {})
@@ -198,6 +197,8 @@ def import_folder(
         if dicom:
             fields = {"frame": str(frame)} if frame is not None else {}
             results += _dicom_results(client.upload_dicom(case["id"], dicom, progress, fields), len(dicom), progress)
+        for scene in scenes:
+            results += send_scene(client.http, case["id"], scene, progress)
         for item in items:
             mod = modality or guess_modality(item.path.name)
             rel = str(item.path.relative_to(folder))
@@ -229,5 +230,7 @@ def import_folder(
             else:
                 results.append({"file": rel, "status": "refused", "error": _detail(r)})
                 progress.console.print(f"  [red]refused[/] {rel}: {_detail(r)}")
+        if markups:
+            results += send_markups(client.http, case["id"], folder, markups, contacts_volume, results)
     # The case as it is now, with what was imported (the POST's answer is the case before any import).
     return {"case": client.call("GET", f"/api/v1/cases/{case['id']}"), "files": results}
