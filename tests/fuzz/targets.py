@@ -55,7 +55,7 @@ NAMES = {"electrodes": "sub-01_electrodes.tsv", "coordsystem": "sub-01_coordsyst
 # integer limit, a refusal longer than the 2000 characters an error message holds).
 MAX_LEN = {"nifti": 8192, "edf": 8192, "vhdr": 4096, "vmrk": 4096, "electrodes_tsv": 8192, "channels_tsv": 8192,
            "coordsystem_json": 8192, "events_tsv": 8192, "messages": 8192, "dicom": 8192,
-           "dicom_zip": 4096, "nrrd": 8192}  # fmt: skip
+           "dicom_zip": 4096, "nrrd": 8192, "markups": 8192, "mrml": 8192}  # fmt: skip
 
 
 # --- scratch space and the valid pieces each target completes ------------------------------------------------
@@ -282,6 +282,20 @@ def nrrd(data: bytes) -> None:
     target(data)
 
 
+def markups(data: bytes) -> None:
+    """3D Slicer markups as contacts (``fuzz/slicer_target.py``)."""
+    from fuzz.slicer_target import markups_target
+
+    markups_target(data)
+
+
+def mrml(data: bytes) -> None:
+    """A 3D Slicer scene's .mrml, parsed and planned (``fuzz/slicer_target.py``)."""
+    from fuzz.slicer_target import mrml_target
+
+    mrml_target(data)
+
+
 TARGETS: dict[str, Callable[[bytes], None]] = {
     "nifti": nifti,
     "edf": edf,
@@ -295,4 +309,6 @@ TARGETS: dict[str, Callable[[bytes], None]] = {
     "dicom": dicom,
     "dicom_zip": dicom_zip,
     "nrrd": nrrd,
+    "markups": markups,
+    "mrml": mrml,
 }

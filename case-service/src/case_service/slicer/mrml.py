@@ -62,6 +62,9 @@ def parse(data: bytes, folder: str, report: Report) -> Scene:
     except ParseError as exc:
         report.refuse("bad_scene", f"the .mrml file is not well-formed XML (line {exc.position[0]})",
                       "save the scene again from 3D Slicer")  # fmt: skip
+    except (ValueError, LookupError):  # the XML declaration names an encoding the parser has no codec for
+        report.refuse("bad_scene", "the .mrml file declares a text encoding the XML parser cannot read",
+                      "save the scene again from 3D Slicer (it writes UTF-8)")  # fmt: skip
     if root.tag != "MRML":
         report.refuse("bad_scene", f"the .mrml file's root element is {root.tag[:40]!r}, not MRML")
     if len(root) > MAX_NODES:
