@@ -26,7 +26,7 @@ def auth(token: str) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory: pytest.TempPathFactory, redis_url: str, orthanc: OrthancServer) -> Iterator[dict[str, str]]:
-    """Two cases with a volume and an sEEG recording each, a viewer of case A, and the admin's session and PACS
+    """Two cases with a volume, an sEEG recording and a contact set each, a viewer of case A, and the admin's session and PACS
     retrieval job on case B."""
     tmp = tmp_path_factory.mktemp("access")
     pacs = {"STEREOTAX_DICOMWEB_URL": orthanc.dicomweb_url, "STEREOTAX_DICOMWEB_USERNAME": orthanc.username,
@@ -38,7 +38,7 @@ def world(tmp_path_factory: pytest.TempPathFactory, redis_url: str, orthanc: Ort
             add_shaft(case_url, case_id, tmp)
             record = httpx.get(f"{case_url}/api/v1/cases/{case_id}", headers=auth(ADMIN)).json()
             ids |= {f"case_{name}": case_id, f"volume_{name}": record["volumes"][0]["id"],
-                    f"ieeg_{name}": record["ieeg"][0]["id"]}  # fmt: skip
+                    f"ieeg_{name}": record["ieeg"][0]["id"], f"contacts_{name}": _contacts(case_url, case_id)}  # fmt: skip
         viewer = httpx.post(f"{case_url}/api/v1/tokens", headers=auth(ADMIN),
                             json={"name": "Dr A only", "role": "viewer", "cases": [ids["case_a"]]}).json()  # fmt: skip
         ids |= {"viewer": viewer["token"], "viewer_id": viewer["id"]}
@@ -53,11 +53,20 @@ def world(tmp_path_factory: pytest.TempPathFactory, redis_url: str, orthanc: Ort
         yield ids
 
 
+def _contacts(case_url: str, case_id: str) -> str:
+    """A contact set (3D Slicer markups) in the case's only volume."""
+    fcsv = b"# Markups fiducial file version = 5.8\n# CoordinateSystem = RAS\n1,1,2,3,0,0,0,1,1,1,0,LX1,,,2,0\n"
+    r = httpx.post(f"{case_url}/api/v1/cases/{case_id}/contacts", headers=auth(ADMIN),
+                   files=[("files", ("LX.fcsv", fcsv))])  # fmt: skip
+    assert r.status_code == 201, r.text
+    return str(r.json()["id"])
+
+
 def concrete(path: str, w: dict[str, str]) -> str:
     """The path with case B's identifiers."""
     return fill(path, {"case_id": w["case_b"], "volume_id": w["volume_b"], "ieeg_id": w["ieeg_b"], "level": "0",
                        "which": "min", "token_id": w["viewer_id"], "session_id": w["session_b"],
-                       "job_id": w["job_b"]})  # fmt: skip
+                       "job_id": w["job_b"], "contacts_id": w["contacts_b"]})  # fmt: skip
 
 
 def every_route(w: dict[str, str]) -> list[tuple[str, str, str, str]]:

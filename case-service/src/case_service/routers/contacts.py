@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
 
 from fastapi import APIRouter, Depends, Request
 from starlette.datastructures import UploadFile
@@ -21,35 +20,19 @@ from ..deps import State, principal, state
 from ..records import delete_record, import_record, list_records, visible_record
 from ..registering import placed_in_current_world
 from ..slicer import contacts, markups
+from .forms import multipart
 
 router = APIRouter(prefix="/api/v1/cases/{case_id}/contacts", tags=["contacts"])
 log = logging.getLogger(__name__)
 MAX_FILES = 64
-BODY: dict[str, Any] = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "multipart/form-data": {
-                "schema": {
-                    "type": "object",
-                    "required": ["files"],
-                    "properties": {
-                        "files": {
-                            "type": "array",
-                            "items": {"type": "string", "format": "binary"},
-                            "description": "one or more .mrk.json or .fcsv files: one contact set of all their points",
-                        },
-                        "space_volume_id": {
-                            "type": "string",
-                            "description": "the volume the points were placed on (optional when the case has one)",
-                        },
-                        "label": {"type": "string", "maxLength": 200},
-                    },
-                }
-            }
-        },
-    }
-}
+BODY = multipart(
+    "one or more .mrk.json or .fcsv files: one contact set of all their points",
+    space_volume_id={
+        "type": "string",
+        "description": "the volume the points were placed on (optional when the case has one)",
+    },
+    label={"type": "string", "maxLength": 200},
+)
 
 
 @router.post("", status_code=201, response_model=ContactSet, openapi_extra=BODY)

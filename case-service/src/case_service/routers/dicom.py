@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
-from typing import Any
 
 import anyio
 from fastapi import APIRouter, Depends, Query, Request, Response
@@ -18,31 +17,15 @@ from .. import pacs
 from ..deps import State, principal, state
 from ..dicom import archive, convert, upload
 from ..dicom.ingest import Progress, import_files
+from .forms import multipart
 
 router = APIRouter(tags=["dicom"])
-BODY: dict[str, Any] = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "multipart/form-data": {
-                "schema": {
-                    "type": "object",
-                    "required": ["files"],
-                    "properties": {
-                        "files": {
-                            "type": "array",
-                            "items": {"type": "string", "format": "binary"},
-                            "description": "DICOM files in any order, or one .zip of a folder tree",
-                        },
-                        "frame": {"type": "integer", "minimum": 0, "description": "the volume of a 4D series"},
-                        "force_burned_in": {"type": "boolean", "description": "import BurnedInAnnotation YES images"},
-                        "label": {"type": "string", "maxLength": 200, "description": "label of every volume"},
-                    },
-                }
-            }
-        },
-    }
-}
+BODY = multipart(
+    "DICOM files in any order, or one .zip of a folder tree",
+    frame={"type": "integer", "minimum": 0, "description": "the volume of a 4D series"},
+    force_burned_in={"type": "boolean", "description": "import BurnedInAnnotation YES images"},
+    label={"type": "string", "maxLength": 200, "description": "label of every volume"},
+)
 
 
 def options(fields: dict[str, str]) -> convert.Options:

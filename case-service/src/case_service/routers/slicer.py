@@ -6,7 +6,6 @@ from __future__ import annotations
 import logging
 from collections import Counter
 from pathlib import Path
-from typing import Any
 
 import anyio
 from fastapi import APIRouter, Depends, Request
@@ -25,33 +24,17 @@ from ..importer import VolumeRequest, import_nifti
 from ..records import import_record
 from ..slicer import contacts, markups, mrml, scene
 from ..slicer.nrrd import data_file_name, import_nrrd
+from .forms import multipart
 
 router = APIRouter(tags=["slicer"])
 log = logging.getLogger(__name__)
 MAX_FILES = 2000
 FIELDS = frozenset({"label"})
-BODY: dict[str, Any] = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "multipart/form-data": {
-                "schema": {
-                    "type": "object",
-                    "required": ["files"],
-                    "properties": {
-                        "files": {
-                            "type": "array",
-                            "items": {"type": "string", "format": "binary"},
-                            "description": "a .mrb bundle, or the scene's .mrml and every file it names, each sent "
-                            "with its path in the scene folder as its file name (e.g. Data/CT.nrrd)",
-                        },
-                        "label": {"type": "string", "maxLength": 200, "description": "prefix of every label"},
-                    },
-                }
-            }
-        },
-    }
-}
+BODY = multipart(
+    "a .mrb bundle, or the scene's .mrml and every file it names, each sent with its path in the scene folder as its "
+    "file name (e.g. Data/CT.nrrd)",
+    label={"type": "string", "maxLength": 200, "description": "prefix of every label"},
+)
 
 
 @router.post("/api/v1/cases/{case_id}/slicer", status_code=201, response_model=SlicerImport, openapi_extra=BODY)
