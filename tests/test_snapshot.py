@@ -114,7 +114,7 @@ def image(r: httpx.Response) -> np.ndarray:
 
 def test_snapshot_3d_draws_placed_contacts(services: tuple[str, str], tmp_path: Path) -> None:
     """The case's placed sEEG contacts appear as cyan spheres in the 3D view (in front of the dim volume), joined
-    by a grey shaft."""
+    by a grey shaft (seen where the contacts are drawn at their true size)."""
     case_url, render_url = services
     case_id = marker_case(case_url, tmp_path)
     add_shaft(case_url, case_id, tmp_path, size=4 * np.pi)  # 1 mm radius: 1.5 mm of shaft between contacts
@@ -123,7 +123,9 @@ def test_snapshot_3d_draws_placed_contacts(services: tuple[str, str], tmp_path: 
     assert cyan.sum() >= 8, "contacts not drawn"
     cols = np.nonzero(cyan)[1]
     assert cols.mean() > 128, "the contacts lie on the patient's left: the screen's right seen from the front"
-    side = image(snapshot(render_url, case_id, view="3d", azimuth=90, width=256, height=256))  # shaft across the view
+    # Side on, the shaft runs across the view; at 256 px the contacts' minimum on-screen size (4 px, 2 mm here)
+    # covers the 1.5 mm between them, at 768 px they are drawn at their true 1 mm and the shaft shows.
+    side = image(snapshot(render_url, case_id, view="3d", azimuth=90, width=768, height=768))
     grey = (np.abs(side[..., 0] - side[..., 2]) < 25) & (side[..., 0] > 90)
     assert grey.sum() >= 6, "no shaft between the contacts"
 

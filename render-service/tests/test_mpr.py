@@ -12,6 +12,7 @@ from scipy import ndimage
 
 from render_service.gpu.context import Renderer
 from render_service.gpu.mpr import MprRenderer
+from render_service.model.limits import MIN_CONTACT_PX, OUTLINE_SHADE
 from render_service.model.scene import Contact, Convention, Layer, PlaneFrame, View, axes, frame
 
 OUT = Path(__file__).parent / "out"
@@ -307,7 +308,8 @@ def test_contact_in_slab_is_drawn_at_its_position(
     mpr: MprRenderer, view: View, normal: tuple[float, float, float] | None
 ) -> None:
     """A red contact 1.5 mm off the plane (slab 2 mm): a red disc with a dark 1 px rim centred within 0.5 px of
-    its analytic pixel position, radius its own in pixels; a 0.2 mm contact is still drawn 3 px wide."""
+    its analytic pixel position, radius its own in pixels; a 0.2 mm contact is still drawn MIN_CONTACT_PX in radius;
+    the rim is the contact's colour darkened (OUTLINE_SHADE)."""
     layer, cursor = grey_layer(), np.array([0.4, -0.3, 1.2])
     base, plane = mpr.render([layer], view, cursor, 64, 64, normal=normal)
     n = np.cross(plane.dx, plane.dy) / plane.mm_per_pixel**2
@@ -318,7 +320,10 @@ def test_contact_in_slab_is_drawn_at_its_position(
     assert np.array_equal(same_plane.origin, plane.origin) and np.array_equal(same_plane.dx, plane.dx)
     rows, cols = np.mgrid[0:64, 0:64]
     changed = np.any(img != base, axis=-1)
-    for contact, radius_px in [(contacts[0], 2.5 / plane.mm_per_pixel), (contacts[1], 3.0)]:
+    for contact, radius_px in [
+        (contacts[0], max(2.5 / plane.mm_per_pixel, MIN_CONTACT_PX)),
+        (contacts[1], MIN_CONTACT_PX),
+    ]:
         col, row = pixel_of(plane, np.array(contact.position))
         d = np.hypot(cols - col, rows - row)
         mine = changed & (d < radius_px + 2)
@@ -326,7 +331,8 @@ def test_contact_in_slab_is_drawn_at_its_position(
         assert d[mine].max() <= radius_px + 0.01, "no larger than its radius"
         fill, rim = d <= radius_px - 1.01, (d > radius_px - 0.99) & (d <= radius_px - 0.01)
         assert np.all(np.abs(img[fill].astype(int) - np.rint(np.array(contact.colour) * 255)) <= 1), "its colour"
-        assert rim.any() and np.all(img[rim] <= 14), "a dark outline"
+        dark = np.rint(np.array(contact.colour) * 255 * OUTLINE_SHADE) + 1
+        assert rim.any() and np.all(img[rim] <= dark), "a dark outline"
         assert np.all(changed[fill | rim]), "filled"
     assert not np.any(changed & (np.hypot(cols - 40.3, rows - 25.7) > 6) & (np.hypot(cols - 15.6, rows - 44.2) > 4))
 

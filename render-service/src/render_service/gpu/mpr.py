@@ -11,10 +11,9 @@ import numpy.typing as npt
 
 from render_service.gpu.shaders import uniform, write_array
 from render_service.gpu.volumes import FullscreenPass, TextureCache, draw_fullscreen, set_layers
-from render_service.model.limits import MAX_CONTACTS
-from render_service.model.scene import Contact, Convention, Layer, PlaneFrame, View, frame
+from render_service.model.limits import MAX_CONTACTS, MIN_CONTACT_PX, OUTLINE_PX
+from render_service.model.scene import Contact, Convention, Layer, PlaneFrame, View, density, frame
 
-MIN_CONTACT_PX = 3.0  # a contact is never drawn smaller, so it stays visible zoomed out
 CROSSHAIR_GAP_PX = 8.0  # the crosshair's lines stop this far from the cursor, which stays visible
 CROSSHAIR_RGBA = (1.0, 0.9, 0.0, 0.6)  # semi-transparent yellow: clear on grey scale and on the colormaps
 LIMIT_PX = 1 << 20  # far beyond any image, well within an int
@@ -90,9 +89,10 @@ class MprRenderer(FullscreenPass):
         colours = np.zeros((MAX_CONTACTS, 3), "f4")
         for i, (_, c) in enumerate(near):
             x, y = window_xy(plane, np.asarray(c.position, dtype=np.float64))
-            circles[i] = (x, y, max(c.radius_mm / plane.mm_per_pixel, MIN_CONTACT_PX), 0.0)
+            circles[i] = (x, y, max(c.radius_mm / plane.mm_per_pixel, MIN_CONTACT_PX * density(plane.height)), 0.0)
             colours[i] = c.colour
         uniform(self.prog, "n_contacts").value = len(near)
+        uniform(self.prog, "outline_px").value = OUTLINE_PX * density(plane.height)
         write_array(self.prog, "contact_px", circles)
         write_array(self.prog, "contact_colour", colours)
 

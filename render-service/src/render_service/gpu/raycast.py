@@ -28,7 +28,7 @@ from render_service.model.raymodel import (
     finest_voxel_mm,
     tf3d_table,
 )
-from render_service.model.scene import Contact, Layer, Shaft
+from render_service.model.scene import Contact, Layer, Shaft, on_screen
 
 MODES: tuple[Mode, ...] = ("composite", "mip", "iso")  # raycast.frag.glsl's MODE values
 ESS_MAX_OCCUPIED = 0.5  # empty-space skipping only while every layer has at most this fraction of bricks visible
@@ -130,9 +130,9 @@ class RayCaster(FullscreenPass):
         tf = self._transfer_texture(table_)
         self._set_occupancy(visible, [tex for tex, _ in occupancy] if ess else [])
         self._set_march(visible, quality, step_mm, finest)
-        self._set_electrodes(contacts, shafts, reference)
-        self._set_cuts(crop, clip, planes, reference)
         eyes = camera.eyes(width, height)
+        self._set_electrodes(*on_screen(contacts, shafts, eyes, height), reference)
+        self._set_cuts(crop, clip, planes, reference)
         try:
             pixels = self._draw(eyes, width, height, quality.resolution_scale, reference)
         finally:
@@ -213,7 +213,7 @@ class RayCaster(FullscreenPass):
         """Per-frame uniforms (moving contacts or new value colours cost only this small update), in chunks of
         nearby electrodes with a bounding sphere each."""
         spheres = np.zeros((MAX_CONTACTS, 4), "f4")
-        colours = np.zeros((MAX_CONTACTS, 3), "f4")
+        colours = np.zeros((MAX_CONTACTS, 4), "f4")
         starts = np.zeros((MAX_CONTACTS, 4), "f4")
         ends = np.zeros((MAX_CONTACTS, 3), "f4")
         bounds = np.zeros((MAX_CHUNKS, 4), "f4")
@@ -224,7 +224,7 @@ class RayCaster(FullscreenPass):
             points = []
             for c in members:
                 spheres[nc] = (*(np.asarray(c.position, dtype=np.float64) - reference), c.radius_mm)
-                colours[nc] = c.colour
+                colours[nc] = (*c.colour, c.outline_cos)
                 points.append((spheres[nc, :3].astype(np.float64), float(c.radius_mm)))
                 nc += 1
             for cyl in cylinders:

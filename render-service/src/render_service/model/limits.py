@@ -14,6 +14,13 @@ TABLE_SIZE = 256  # entries of every colormap and transfer-function table
 SURFACE_G = 0.75  # isosurfaces take their colour from at least this windowed value of the colormap
 BISECTION_STEPS = 12  # isosurface refinement: a crossing is found to 1 / 2**12 of a step
 MAX_SAMPLES = 1_000_000  # ray caster: a bound on the samples of one ray (far above any grid's diagonal)
+# Contacts on screen, in 3D and on slices: never smaller than MIN_CONTACT_PX in radius (their true size when
+# larger), with a dark outline OUTLINE_PX wide, both at DENSITY_ROWS rows and scaled with the view's rows above.
+MIN_CONTACT_PX = 4.0
+OUTLINE_PX = 1.0
+MIN_SHAFT_PX = 1.0  # shafts' radius on screen, at least
+DENSITY_ROWS = 720
+OUTLINE_SHADE = 0.08  # the outline's colour: the contact's colour times this
 
 SHADER_DEFINES: dict[str, int | float] = {
     "MAX_LAYERS": MAX_LAYERS,
@@ -25,6 +32,8 @@ SHADER_DEFINES: dict[str, int | float] = {
     "SURFACE_G": SURFACE_G,
     "BISECTION_STEPS": BISECTION_STEPS,
     "MAX_SAMPLES": MAX_SAMPLES,
+    "OUTLINE_PX": OUTLINE_PX,
+    "OUTLINE_SHADE": OUTLINE_SHADE,
 }
 
 

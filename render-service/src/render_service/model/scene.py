@@ -11,6 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from render_service.model.colormaps import colour_of
+from render_service.model.limits import DENSITY_ROWS, MIN_CONTACT_PX, MIN_SHAFT_PX, OUTLINE_PX
 
 View = Literal["axial", "coronal", "sagittal", "oblique"]
 Convention = Literal["radiological", "neurological"]
@@ -47,6 +48,7 @@ class Contact:
     name: str = ""
     group: str = ""  # the shaft or grid it belongs to
     kind: str = "seeg"  # seeg (depth shaft: drawn joined), ecog, dbs, …
+    outline_cos: float = 0.0  # 3D: the rim where the surface turns further from the eye than this is the outline
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,34 @@ def _contact_number(name: str, group: str) -> tuple[int, str]:
     if not digits:
         digits = "".join(ch for ch in reversed(name) if ch.isdigit())[::-1] if name[-1:].isdigit() else ""
     return (int(digits) if digits else 1 << 30, name)
+
+
+def density(rows: int) -> float:
+    """How many times DENSITY_ROWS a view's rows are (1 at most rows below): on-screen sizes scale with it."""
+    return max(1.0, rows / DENSITY_ROWS)
+
+
+def on_screen(contacts: Sequence[Contact], shafts_: Sequence[Shaft], eyes: Sequence[Any],
+              rows: int) -> tuple[list[Contact], list[Shaft]]:  # fmt: skip
+    """Electrodes as a 3D view draws them: each contact at least MIN_CONTACT_PX in radius in every eye (its true size
+    when larger), with an outline OUTLINE_PX wide at its rim (``outline_cos``); shafts at least MIN_SHAFT_PX."""
+    scale = density(rows)
+
+    def mm_per_px(p: Vec) -> float:  # the largest of the eyes that see the point
+        depths = [(float((p - e.position) @ e.forward), e.tan_top - e.tan_bottom) for e in eyes]
+        return max([z * span / rows for z, span in depths if z > 0], default=0.0)
+
+    out = []
+    for c in contacts:
+        per_px = mm_per_px(np.asarray(c.position, dtype=np.float64))
+        radius = max(c.radius_mm, MIN_CONTACT_PX * scale * per_px)
+        inner = 1.0 - OUTLINE_PX * scale * per_px / radius if per_px > 0 else 1.0
+        out.append(replace(c, radius_mm=radius, outline_cos=float(np.sqrt(1.0 - max(inner, 0.0) ** 2))))
+    cylinders = []
+    for s in shafts_:
+        per_px = max(mm_per_px(np.asarray(p, dtype=np.float64)) for p in (s.start, s.end))
+        cylinders.append(replace(s, radius_mm=max(s.radius_mm, MIN_SHAFT_PX * scale * per_px)))
+    return out, cylinders
 
 
 def shafts(contacts: Sequence[Contact], radius_mm: float = 0.4) -> list[Shaft]:
@@ -131,6 +161,7 @@ class Layer:
     opacity_points: tuple[tuple[float, float], ...] | None = None
     iso_value: float | None = None  # 3D isosurface mode: the world value of this layer's surface (e.g. 400 HU bone)
     key: tuple[str, int] | None = None  # (volume id, level): what the GPU texture cache is keyed on
+    kind: str = "volume"  # or "activity": the iEEG activity field (model.activity), styled as it is in 3D
     # Empty-space skipping: per-brick (min, max) of the stored values as model.bricks.value_ranges gives them, when
     # computed ahead (the case service at import); None: the ray caster computes them when the layer is first drawn.
     brick_ranges: tuple[npt.NDArray[Any], npt.NDArray[Any]] | None = None

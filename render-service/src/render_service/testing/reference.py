@@ -10,9 +10,9 @@ from scipy import ndimage
 
 from render_service.model.camera import Camera
 from render_service.model.colormaps import CONTROL_POINTS
-from render_service.model.limits import BISECTION_STEPS, SURFACE_G, TABLE_SIZE
+from render_service.model.limits import BISECTION_STEPS, OUTLINE_SHADE, SURFACE_G, TABLE_SIZE
 from render_service.model.raymodel import REFERENCE_MM, Mode, Planes
-from render_service.model.scene import Contact, Layer, Shaft
+from render_service.model.scene import Contact, Layer, Shaft, on_screen
 
 # The oracle shares the renderer's parameters (limits, colormap control points, layer settings) but none of its
 # computations: tables, step sizes and sampling are written again here, in float64, so a bug in one is not in both.
@@ -80,7 +80,9 @@ def render(layers: list[Layer], camera: Camera, width: int, height: int, mode: M
     empty-space skipping, sampled every ``step_fraction`` of the finest voxel; every eye of the camera into its own
     viewport. ``termination`` < 1 stops a ray at that opacity (1 − termination bounds the change, for benchmarks)."""
     out = np.zeros((height, width, 3))
-    for eye in camera.eyes(width, height):
+    eyes = camera.eyes(width, height)
+    contacts, shafts = on_screen(contacts, shafts, eyes, height)  # as the ray caster draws them
+    for eye in eyes:
         x0, w = eye.viewport
         origin, dirs = eye.rays(height)
         out[:, x0 : x0 + w] = _render_rays(layers, origin, dirs.reshape(-1, 3), mode, step_fraction, contacts, crop,
@@ -273,7 +275,8 @@ def _hit_electrodes(eye: npt.NDArray[np.float64], d: npt.NDArray[np.float64], co
         best[better] = t[better]
         n = eye + t[better, None] * d[better] - centre
         normal[better] = n / np.linalg.norm(n, axis=1, keepdims=True)
-        base[better] = c.colour
+        rim = np.einsum("ij,ij->i", normal[better], -d[better]) < c.outline_cos
+        base[better] = np.where(rim[:, None], np.asarray(c.colour) * OUTLINE_SHADE, c.colour)
     for s in shafts:
         a = np.asarray(s.start, dtype=np.float64)
         ba, oc = np.asarray(s.end, dtype=np.float64) - a, eye - a

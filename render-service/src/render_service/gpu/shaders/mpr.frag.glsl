@@ -17,15 +17,14 @@ uniform float crosshair_gap;   // the lines stop this many pixels from the curso
 uniform vec4 crosshair_colour; // rgb and coverage
 out vec4 frag;
 
-const vec3 OUTLINE = vec3(0.05);
-const float OUTLINE_PX = 1.0;
+uniform float outline_px;      // the contacts' dark outline, in pixels (OUTLINE_PX at the view's density)
 
 vec3 draw_contacts(vec3 colour) {
     for (int i = 0; i < MAX_CONTACTS; ++i) {
         if (i >= n_contacts) break;
         float d = distance(gl_FragCoord.xy, contact_px[i].xy);
         float r = contact_px[i].z;
-        if (d <= r) colour = d > r - OUTLINE_PX ? OUTLINE : contact_colour[i];
+        if (d <= r) colour = d > r - outline_px ? contact_colour[i] * OUTLINE_SHADE : contact_colour[i];
     }
     return colour;
 }

@@ -29,7 +29,7 @@ uniform vec3 crop_max;
 uniform int use_clip;         // 1: keep only the half-space dot(clip.xyz, p) + clip.w >= 0 (local frame)
 uniform vec4 clip;
 uniform vec4 contact[MAX_CONTACTS];         // centre (local frame) and radius, mm
-uniform vec3 contact_colour[MAX_CONTACTS];
+uniform vec4 contact_colour[MAX_CONTACTS];  // rgb, and the cosine below which the rim is the outline
 uniform vec4 shaft_start[MAX_CONTACTS];     // cylinder axis start (local frame) and radius, mm
 uniform vec3 shaft_end[MAX_CONTACTS];
 uniform vec3 shaft_colour;
@@ -69,7 +69,8 @@ float hit_electrodes(vec3 o, vec3 d, out vec3 colour) {
             if (t >= 0.0 && t < best) {
                 best = t;
                 normal = normalize(o + t * d - contact[i].xyz);
-                base = contact_colour[i];
+                vec4 c = contact_colour[i];
+                base = dot(normal, -d) < c.w ? c.rgb * OUTLINE_SHADE : c.rgb;
             }
         }
         for (int i = r.z; i < r.z + r.w; ++i) {  // open cylinders: their ends lie inside the contacts
