@@ -51,6 +51,51 @@ export function worldToViewPixel(view, world) {
   return { col, row, depth };
 }
 
+/** Where a world point appears in a 3D (or eye) view: {col, row} in view pixels from its top-left corner and
+ * ``depth`` along the view's forward axis (mm), from the frame message's eye position, axes and frustum; null
+ * behind the eye or for a view without them. */
+export function projectInEye(view, world) {
+  if (!view.eye_mm || !view.eye_axes || !view.tan_left_right_bottom_top) return null;
+  const v = [0, 1, 2].map((i) => world[i] - view.eye_mm[i]);
+  const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+  const [right, up, forward] = view.eye_axes;
+  const depth = dot(v, forward);
+  if (depth <= 0) return null;
+  const [l, r, b, t] = view.tan_left_right_bottom_top;
+  const x = dot(v, right) / depth;
+  const y = dot(v, up) / depth;
+  return { col: ((x - l) / (r - l)) * view.width, row: ((t - y) / (t - b)) * view.height, depth };
+}
+
+/** Each shaft's name where it enters (its highest-numbered contact, the one nearest the skull on sEEG shafts), as
+ * {text, col, row} in a 3D view; grids and strips are named at their first contact. */
+export function shaftLabels(view, groups) {
+  const out = [];
+  for (const { group, contacts } of groups) {
+    const placed = contacts.filter((c) => c.position_mm);
+    const entry = placed[placed.length - 1];
+    const p = entry && projectInEye(view, entry.position_mm);
+    if (p && p.col >= 0 && p.col < view.width && p.row >= 0 && p.row < view.height) out.push({ text: group, ...p });
+  }
+  return out;
+}
+
+/** Nearest contact to a 3D view pixel within ``maxPx`` (the nearest to the eye when several), or null. */
+export function contactAt3d(view, contacts, col, row, maxPx = 8) {
+  let best = null;
+  let bestKey = Infinity;
+  for (const c of contacts) {
+    const p = c.position_mm && projectInEye(view, c.position_mm);
+    if (!p) continue;
+    const d = Math.hypot(p.col - col, p.row - row);
+    if (d <= maxPx && d + p.depth * 1e-6 < bestKey) {
+      best = c;
+      bestKey = d + p.depth * 1e-6;
+    }
+  }
+  return best;
+}
+
 /** The axis a planar view's slices step along (world). */
 export function sliceNormal(viewName) {
   return { axial: [0, 0, 1], coronal: [0, 1, 0], sagittal: [1, 0, 0] }[viewName] ?? null;

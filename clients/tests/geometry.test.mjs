@@ -1,6 +1,6 @@
 import assert from "node:assert/strict";
 import { test } from "node:test";
-import { caseExtent, contactAt, orbitBasis, shafts, viewPixelToWorld, worldToViewPixel } from "../shared/geometry.js";
+import { caseExtent, contactAt, contactAt3d, orbitBasis, projectInEye, shaftLabels, shafts, viewPixelToWorld, worldToViewPixel } from "../shared/geometry.js";
 import { lensCentrePx, pxPerMm, screenTangent } from "../shared/viewer.js";
 
 const close = (a, b, eps = 1e-9) => a.forEach((v, i) => assert.ok(Math.abs(v - b[i]) < eps, `${a} ≠ ${b}`));
@@ -48,6 +48,24 @@ test("contact sets (3D Slicer markups) join the recordings' shafts", () => {
   const markups = { id: "k", electrodes: [{ name: "LA2" }, { name: "RB1", group: "RB" }] };
   const groups = shafts({ ieeg: [rec], contacts: [markups] });
   assert.deepEqual(groups.map((g) => [g.group, g.contacts.map((c) => c.name)]), [["LA", ["LA1", "LA2"]], ["RB", ["RB1"]]]);
+});
+
+test("a world point lands in a 3D view where the render service's Eye.project puts it", async () => {
+  const { readFile } = await import("node:fs/promises");
+  const frame = JSON.parse(await readFile(new URL("../../proto/examples/valid/frame-workstation.json", import.meta.url)));
+  const view = frame.views[0];
+  const p = projectInEye(view, [20, 5, 30]);
+  // Eye.project of OrbitCamera.framing((0, -10, 5), 90, 30, 15) at 640 × 360 gives (273.132, 135.863); the example
+  // rounds the eye to 4 decimals.
+  assert.ok(Math.abs(p.col - 273.132) < 0.05 && Math.abs(p.row - 135.863) < 0.05, JSON.stringify(p));
+  assert.equal(projectInEye(view, view.eye_mm.map((v, i) => v - view.eye_axes[2][i])), null, "behind the eye");
+  const groups = [{ group: "LA", contacts: [{ name: "LA1", position_mm: [20, 5, 30] }, { name: "LA2", position_mm: [22, 5, 31] }] }];
+  const [label] = shaftLabels(view, groups);
+  const entry = projectInEye(view, [22, 5, 31]);
+  assert.equal(label.text, "LA");
+  assert.ok(Math.abs(label.col - entry.col) < 1e-9 && Math.abs(label.row - entry.row) < 1e-9);
+  assert.equal(contactAt3d(view, groups[0].contacts, entry.col + 2, entry.row - 1).name, "LA2");
+  assert.equal(contactAt3d(view, groups[0].contacts, entry.col + 40, entry.row), null);
 });
 
 test("Cardboard v2 lens centres sit 63.9 mm apart, 31.5 mm above the screen's bottom edge", () => {

@@ -2,7 +2,7 @@
 // service, driven with the mouse and keyboard. It renders nothing of the study itself: it draws the video frames
 // and labels them from the frame messages.
 import { ApiError, askToken, forgetToken, openCatalogue } from "../shared/api.js";
-import { caseExtent, centre, contactAt, finestSpacing, orbitBasis, sliceNormal, viewPixelToWorld } from "../shared/geometry.js";
+import { caseExtent, centre, contactAt, contactAt3d, finestSpacing, orbitBasis, shaftLabels, sliceNormal, viewPixelToWorld } from "../shared/geometry.js";
 import { StreamClient } from "../shared/stream.js";
 import { Panel } from "./panel.js";
 import { PacsPanel } from "./pacs.js";
@@ -184,6 +184,7 @@ function draw() {
     ctx.textAlign = "left";
     ctx.textBaseline = "top";
     ctx.fillText(v.view === "3d" ? `3D · ${ui.local?.mode ?? ""}` : v.view, x0 + 6 * dpr, y0 + 4 * dpr);
+    if (v.eye_mm) drawShaftNames(ctx, v, x0, y0, scale, dpr);
     const labels = v.edge_labels ?? {};
     ctx.fillStyle = "#ffd54f";
     const pad = 6 * dpr;
@@ -194,6 +195,24 @@ function draw() {
     if (labels.left) { ctx.textAlign = "left"; ctx.fillText(labels.left, x0 + pad, y0 + h / 2); }
     if (labels.right) { ctx.textAlign = "right"; ctx.fillText(labels.right, x0 + w - pad, y0 + h / 2); }
   }
+}
+
+/** Shaft names at each shaft's entry in the 3D view, drawn crisp over the video from the frame's eye geometry. */
+function drawShaftNames(ctx, view, x0, y0, scale, dpr) {
+  ctx.save();
+  ctx.font = `600 ${Math.round(12 * dpr)}px system-ui, sans-serif`;
+  ctx.textAlign = "left";
+  ctx.textBaseline = "bottom";
+  ctx.lineWidth = 3 * dpr;
+  ctx.strokeStyle = "rgba(0, 0, 0, 0.85)";
+  ctx.fillStyle = "#e8f1ff";
+  for (const label of shaftLabels(view, ui.panel?.groups ?? [])) {
+    const x = x0 + label.col * scale + 4 * dpr;
+    const y = y0 + label.row * scale - 4 * dpr;
+    ctx.strokeText(label.text, x, y);
+    ctx.fillText(label.text, x, y);
+  }
+  ctx.restore();
 }
 
 new ResizeObserver(() => draw()).observe($("stage"));
@@ -339,7 +358,8 @@ function hover(e) {
   const at = hit(e);
   const tip = $("tooltip");
   ui.hoverView = at?.view.view ?? null;
-  const contact = at && at.view.view !== "3d" ? contactAt(at.view, ui.panel.contacts, at.col, at.row) : null;
+  const contact = !at ? null : at.view.eye_mm ? contactAt3d(at.view, ui.panel.contacts, at.col, at.row)
+    : at.view.view !== "3d" ? contactAt(at.view, ui.panel.contacts, at.col, at.row) : null;
   if (!contact) {
     tip.hidden = true;
     return;

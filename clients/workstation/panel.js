@@ -137,6 +137,7 @@ export class Panel {
     const list = $("electrodes");
     list.innerHTML = "";
     const groups = shafts(caseRecord);
+    this.groups = groups;
     this.contacts = groups.flatMap((g) => g.contacts).filter((c) => c.position_mm);
     if (!groups.length) {
       list.innerHTML = "<p class='muted'>no electrodes in this case</p>";

@@ -177,6 +177,12 @@ class FrameView(Sparse):
     )
     right_mm: Vec3 | SkipJsonSchema[None] = Field(None, description="planar views: world step of one pixel right")
     up_mm: Vec3 | SkipJsonSchema[None] = Field(None, description="planar views: world step of one pixel up")
+    eye_mm: Vec3 | SkipJsonSchema[None] = Field(None, description="3D views: the eye's world position (RAS mm)")
+    eye_axes: Annotated[list[Vec3], Field(min_length=3, max_length=3)] | SkipJsonSchema[None] = Field(
+        None,
+        description="3D views: screen right, screen up and forward (world unit vectors); with the frustum they place "
+        "any world point on the view, so the clients draw names and hover over 3D as over the planes",
+    )
 
 
 class Frame(Model):

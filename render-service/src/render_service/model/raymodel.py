@@ -79,7 +79,10 @@ MR_3D_OPACITY = ((0.0, 0.0), (0.2, 0.0), (1.0, 1.0))  # air and CSF (the bottom 
 
 def style_3d(layer: Layer) -> None:
     """The 3D look of a layer styled for planar views: a grey base (MR) becomes a faint haze above its background
-    with its skin as isosurface; an overlay (CT in 'hot') becomes ivory bone and metal, with 400 HU as isosurface."""
+    with its skin as isosurface; an overlay (CT in 'hot') becomes ivory bone and metal, with 400 HU as isosurface.
+    The activity field keeps its look: a hot glow above its threshold."""
+    if layer.kind == "activity":
+        return
     if layer.colormap == "grey":
         layer.tf_opacity, layer.opacity_points = 0.02, MR_3D_OPACITY
         layer.iso_value = layer.window[0] - layer.window[1] / 4

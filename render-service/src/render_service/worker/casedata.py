@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import httpx
 import numpy as np
 
+from render_service.model import activity
 from render_service.model.bricks import Ranges, given_ranges
 from render_service.model.scene import PRESETS, Contact, Layer, grid_corners, preset_window, with_values
 from stereotax_proto.errors import InvalidRequest, NotFound, StereotaxError
@@ -65,6 +66,7 @@ class CaseData:
         self.max_bytes = max_texture_bytes
         self.volumes: dict[str, CachedVolume] = {}
         self.arrays: OrderedDict[tuple[str, int], CachedLevel] = OrderedDict()
+        self._grids: OrderedDict[bytes, activity.Grid | None] = OrderedDict()  # activity grids by contact positions
 
     def _get(self, path: str) -> httpx.Response:
         try:
@@ -142,6 +144,10 @@ class CaseData:
             out.append(LayerEntry(index=i, volume_id=rec.id, label=rec.label or rec.modality, modality=rec.modality,
                                   window=list(look.window), opacity=look.opacity, colormap=look.colormap,
                                   presets=presets))  # fmt: skip
+        if any(e.position_mm is not None for rec in case.ieeg for e in rec.electrodes):  # the activity field, last
+            out.append(LayerEntry(index=len(out), volume_id=activity.VOLUME_ID, label=activity.LABEL,
+                                  modality="ACTIVITY", window=list(activity.WINDOW), opacity=activity.OPACITY,
+                                  colormap="hot", presets={}))  # fmt: skip
         return out
 
     def contacts(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",
@@ -151,6 +157,12 @@ class CaseData:
 
         With ``time_s``, each contact is coloured by ``feature`` at that time (the mean over the channels
         recorded on it: one for monopolar, two for bipolar), through VALUE_COLORMAP over VALUE_RANGE."""
+        out, values = self.contact_values(case, limit, time_s, feature, strict)
+        return with_values(out, values, VALUE_COLORMAP, VALUE_RANGE)
+
+    def contact_values(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",
+                       strict: bool = True) -> tuple[list[Contact], list[float | None]]:  # fmt: skip
+        """The contacts uncoloured, and each one's feature value at ``time_s`` (None: no value there)."""
         out: list[Contact] = []
         values: list[float | None] = []
         for rec in case.ieeg:
@@ -174,7 +186,23 @@ class CaseData:
                 if e.position_mm is not None:
                     out.append(Contact(e.position_mm, 1.0, name=e.name, group=e.group or "", kind="seeg"))
                     values.append(None)
-        return with_values(out, values, VALUE_COLORMAP, VALUE_RANGE)[:limit]
+        return out[:limit], values[:limit]
+
+    def activity(self, case: Case, contacts: list[Contact], values: list[float | None], time_s: float | None,
+                 feature: str) -> Layer | None:  # fmt: skip
+        """The activity field around the contacts at ``time_s`` (model.activity), or None when no contact has a
+        value there."""
+        if time_s is None or not any(v is not None and np.isfinite(v) for v in values):
+            return None
+        positions = np.asarray([c.position for c in contacts], dtype=np.float64)
+        key = positions.tobytes()
+        if key not in self._grids:
+            while len(self._grids) >= 8:
+                self._grids.popitem(last=False)
+            self._grids[key] = activity.grid(positions)
+        grid = self._grids[key]
+        rate = max((r.features.rate_hz for r in case.ieeg), default=1.0)
+        return None if grid is None else activity.layer(grid, values, f"{feature}:{round(time_s * rate)}")
 
     def _feature_frame(self, case_id: str, rec: IeegRecord, time_s: float, feature: str) -> dict[str, float] | None:
         """Every channel's feature value at ``time_s`` (None outside the recording or without that feature)."""

@@ -13,8 +13,8 @@ import numpy as np
 from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
 from render_service.model.limits import MAX_CONTACTS
 from render_service.model.raymodel import Planes, Quality, style_3d
-from render_service.model.scene import preset_window, shafts
-from render_service.worker.casedata import CaseData
+from render_service.model.scene import preset_window, shafts, with_values
+from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE, CaseData
 from render_service.worker.protocol import ForgetAnswer, FrameAnswer, FrameRequest
 from stereotax_proto.models.cases import Case
 from stereotax_proto.models.messages import FrameView, Pose
@@ -62,13 +62,15 @@ class SessionFrames:
             shm.close()
         return ForgetAnswer(shm is not None)
 
-    def _styled_layers(self, case: Case, controls: Controls, mm_per_pixel: float) -> list[Any]:
-        """The case's layers with the session's layer controls applied, styled for 3D."""
+    def _styled_layers(self, case: Case, controls: Controls, mm_per_pixel: float, field: Any) -> list[Any]:
+        """The case's layers (and the activity ``field``, last, when there is one) with the session's layer controls
+        applied, styled for 3D."""
         layers = self.cases.layers(case, mm_per_pixel)
-        for index, (layer, rec) in enumerate(zip(layers, self.cases.ordered(case), strict=True)):
+        records = self.cases.ordered(case)
+        for index, layer in enumerate([*layers, *([field] if field is not None else [])]):
             style = controls.layer(index)
-            if style.preset is not None:
-                layer.window = preset_window(style.preset, rec.stats.percentiles)
+            if style.preset is not None and index < len(records):
+                layer.window = preset_window(style.preset, records[index].stats.percentiles)
             if style.window is not None:
                 layer.window = (float(style.window[0]), float(style.window[1]))
             layer.visible = True if style.visible is None else style.visible
@@ -76,7 +78,7 @@ class SessionFrames:
             style_3d(layer)
         if not any(layer.visible for layer in layers):
             layers[0].visible, layers[0].opacity = True, 0.0  # everything hidden: draw the electrodes alone
-        return layers
+        return layers + ([field] if field is not None and field.visible else [])
 
     def render(self, request: FrameRequest) -> FrameAnswer:
         """One frame: the session's controls and latest pose in; RGB into shared memory, metadata out."""
@@ -88,7 +90,11 @@ class SessionFrames:
         lo, hi = self.cases.extent(case)
         centre = (lo + hi) / 2
         radius = float(np.linalg.norm(hi - lo)) / 2
-        layers = self._styled_layers(case, controls, max(float((hi - lo).max()), 1e-3) / max(width, height))
+        # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
+        bare, values = self.cases.contact_values(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
+        contacts = with_values(bare, values, VALUE_COLORMAP, VALUE_RANGE)
+        field = self.cases.activity(case, bare, values, controls.time_s, controls.feature)
+        layers = self._styled_layers(case, controls, max(float((hi - lo).max()), 1e-3) / max(width, height), field)
         pan = np.asarray([*controls.pan_mm, 0.0])[:3]
         target = tuple(float(v) for v in centre + pan)
         pose = request.pose or Pose(type="pose", seq=0, t_ms=0.0, orientation=[1.0, 0.0, 0.0, 0.0])
@@ -101,8 +107,6 @@ class SessionFrames:
         else:
             camera = OrbitCamera.framing(target, radius, controls.azimuth_deg, controls.elevation_deg,  # type: ignore[arg-type]
                                          controls.distance_scale)  # fmt: skip
-        # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
-        contacts = self.cases.contacts(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
         cursor = controls.cursor_mm or list(centre)
         crop = controls.crop_mm
         workstation = request.client != "cardboard"
@@ -124,7 +128,8 @@ class SessionFrames:
         )  # fmt: skip
         names = ["left-eye", "right-eye"] if len(frame.eyes) == 2 else ["3d"]
         views = [FrameView(view=n, x=e.viewport[0], y=0, width=e.viewport[1], height=h3,
-                           tan_left_right_bottom_top=[e.tan_left, e.tan_right, e.tan_bottom, e.tan_top])
+                           tan_left_right_bottom_top=[e.tan_left, e.tan_right, e.tan_bottom, e.tan_top],
+                           eye_mm=e.position.tolist(), eye_axes=[e.right.tolist(), e.up.tolist(), e.forward.tolist()])
                  for n, e in zip(names, frame.eyes, strict=True)]  # fmt: skip
         ess = bool(frame.extra.get("ess", False))
         if not workstation or layout == "3d":

@@ -45,6 +45,7 @@ class SnapshotRequest:
     feature: str = "hg_power"
     ct_preset: str | None = None
     mr_preset: str | None = None
+    activity: bool = True  # with time_s: the activity field as a layer
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,8 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
     from render_service.model.camera import OrbitCamera
     from render_service.model.limits import MAX_CONTACTS
     from render_service.model.raymodel import Planes, style_3d
-    from render_service.model.scene import shafts
+    from render_service.model.scene import shafts, with_values
+    from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE
 
     case = cases.case(request.case_id)
     lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view
@@ -32,7 +33,11 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
     width, height = request.width, request.height
     mm_per_pixel = max(float((hi - lo).max()), 1e-3) / max(width, height)
     layers = cases.layers(case, mm_per_pixel, request.ct_preset, request.mr_preset)
-    contacts = cases.contacts(case, MAX_CONTACTS, request.time_s, request.feature or "hg_power")
+    feature = request.feature or "hg_power"
+    bare, values = cases.contact_values(case, MAX_CONTACTS, request.time_s, feature)
+    contacts = with_values(bare, values, VALUE_COLORMAP, VALUE_RANGE)
+    field = cases.activity(case, bare, values, request.time_s, feature) if request.activity else None
+    layers += [field] if field is not None else []
     cursor = request.cursor if request.cursor is not None else centre
     if request.view != "3d":
         img, plane = mpr.render(layers, request.view, cursor, width, height, request.convention,

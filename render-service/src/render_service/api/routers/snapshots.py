@@ -113,6 +113,9 @@ async def snapshot(
     feature: Literal["hg_power", "line_length"] = Query("hg_power", description="the feature colouring contacts"),
     ct_preset: Literal["ct-brain", "ct-subdural", "ct-bone"] | None = Query(None, description="CT window"),
     mr_preset: Literal["mr-auto"] | None = Query(None, description="MR window from its percentiles"),
+    activity: bool = Query(
+        True, description="with t: the iEEG activity field around the contacts, in 3D and on planes"
+    ),
     who: Principal = Depends(principal),
 ) -> Response:
     """One image rendered by a snapshot worker: planar views frame the whole slice of the case's volumes."""
@@ -123,7 +126,8 @@ async def snapshot(
     if (view == "oblique") != (plane_normal is not None):
         raise InvalidParameter("bad_normal", "give normal=nx,ny,nz with view=oblique, and only then")
     request = SnapshotRequest(case_id, view, width, height, cursor, convention, azimuth, elevation, mode, box,
-                              plane_normal, planes, crosshair, slab_mm, t, feature, ct_preset, mr_preset)  # fmt: skip
+                              plane_normal, planes, crosshair, slab_mm, t, feature, ct_preset, mr_preset,
+                              activity)  # fmt: skip
     answer = await services.worker.snapshot(request)  # a WorkerError answers with the worker's status and body
     await services.audit.record(who, "snapshot", case_id, once_per_s=60)
     if not isinstance(answer.frame, PlanarSnapshot):  # 3d

@@ -1,0 +1,101 @@
+"""What the clinical picture costs: ms per stereo frame (2 × 640 × 720, the Cardboard size) of the demo case with and
+without the iEEG activity layer (contacts at their minimum on-screen size in both), the field's CPU time per time
+step, and (``--reference``) PSNR of each against the float64 reference renderer.
+
+    .venv/bin/python bench/activity.py [--frames 7]
+
+Seizure onset as the demo's recording has it: LH1–LH4 at a robust z-score of 5, every other contact at 0.5. The
+variants take turns frame by frame over a turning head (ratios in one run, as the render benchmark does); medians
+and min–max. Results into bench/results/activity-<machine>-<date>.json."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import os
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from render_scenes import demo  # noqa: E402
+
+from render_service.gpu.context import create_context  # noqa: E402
+from render_service.gpu.raycast import RayCaster  # noqa: E402
+from render_service.model import activity, scene  # noqa: E402
+from render_service.model.camera import HeadPoseCamera  # noqa: E402
+from render_service.testing import reference  # noqa: E402
+from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE  # noqa: E402
+
+ONSET = ("LH1", "LH2", "LH3", "LH4")
+WIDTH, HEIGHT = 1280, 720  # two eyes of 640 × 720
+FOV = (50.0, 40.0, 45.0, 45.0)
+
+
+def cameras(target: tuple[float, float, float], radius: float, n: int) -> list[HeadPoseCamera]:
+    distance = radius / math.sin(math.radians(min(FOV)))
+    out = []
+    for k in range(n):
+        h = math.radians(-20.0 + 40.0 * k / max(n - 1, 1)) / 2
+        out.append(HeadPoseCamera(target, (math.cos(h), 0.0, math.sin(h), 0.0), distance_mm=distance, fov_deg=FOV))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=7)
+    parser.add_argument("--reference", action="store_true", help="also the float64 reference (minutes per image)")
+    args = parser.parse_args()
+    sc = demo()
+    values = [5.0 if c.name in ONSET else 0.5 for c in sc.contacts]
+    coloured = scene.with_values(sc.contacts, values, VALUE_COLORMAP, VALUE_RANGE)
+    grid = activity.grid([c.position for c in sc.contacts])
+    assert grid is not None
+    field = activity.layer(grid, values, "onset")
+    variants = {"without activity": sc.layers, "with activity": [*sc.layers, field]}
+    ctx, renderer = create_context()
+    rc = RayCaster(ctx)
+    cams = cameras(sc.target, sc.radius_mm, args.frames + 1)
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    images: dict[str, Any] = {}
+    for i, cam in enumerate(cams):
+        for name, layers in variants.items():
+            frame = rc.frame(layers, cam, WIDTH, HEIGHT, contacts=coloured, shafts=sc.shafts)
+            if i > 0:
+                times[name].append(frame.render_ms)
+            images[name] = frame.pixels
+    result: dict[str, Any] = {
+        "machine": os.uname().nodename, "renderer": renderer.renderer,
+        "size": f"2 × {WIDTH // 2} × {HEIGHT}", "frames": args.frames, "grid": list(grid.shape),
+        "grid_spacing_mm": float(grid.affine[0, 0]), "variants": {},
+    }  # fmt: skip
+    for name, ms in times.items():
+        result["variants"][name] = {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms)}
+    base = result["variants"]["without activity"]["median_ms"]
+    result["activity_cost"] = result["variants"]["with activity"]["median_ms"] / base - 1.0
+    field_ms = []
+    for k in range(20):
+        started = dt.datetime.now()
+        activity.layer(grid, [v + 0.01 * k for v in values], f"t{k}")
+        field_ms.append((dt.datetime.now() - started).total_seconds() * 1e3)
+    result["field_ms_per_time_step"] = statistics.median(field_ms)
+    if args.reference:
+        last = cams[-1]
+        for name, layers in variants.items():
+            ref = reference.render(layers, last, WIDTH, HEIGHT, contacts=coloured, shafts=sc.shafts,
+                                   step_fraction=0.25)  # fmt: skip
+            result["variants"][name]["psnr_db"] = round(reference.psnr(images[name], ref)[0], 2)
+    result["contacts"] = len(coloured)
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = ROOT / "bench" / "results" / f"activity-cpu-{stamp}.json"
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
