@@ -62,13 +62,11 @@ def main() -> None:
     rc = RayCaster(ctx)
     cams = cameras(sc.target, sc.radius_mm, args.frames + 1)
     times: dict[str, list[float]] = {k: [] for k in variants}
-    images: dict[str, Any] = {}
     for i, cam in enumerate(cams):
         for name, layers in variants.items():
             frame = rc.frame(layers, cam, WIDTH, HEIGHT, contacts=coloured, shafts=sc.shafts)
             if i > 0:
                 times[name].append(frame.render_ms)
-            images[name] = frame.pixels
     result: dict[str, Any] = {
         "machine": os.uname().nodename, "renderer": renderer.renderer,
         "size": f"2 × {WIDTH // 2} × {HEIGHT}", "frames": args.frames, "grid": list(grid.shape),
@@ -84,12 +82,13 @@ def main() -> None:
         activity.layer(grid, [v + 0.01 * k for v in values], f"t{k}")
         field_ms.append((dt.datetime.now() - started).total_seconds() * 1e3)
     result["field_ms_per_time_step"] = statistics.median(field_ms)
-    if args.reference:
-        last = cams[-1]
+    if args.reference:  # at half the size per axis: the float64 renderer takes minutes per image
+        last, w, h = cams[-1], WIDTH // 2, HEIGHT // 2
         for name, layers in variants.items():
-            ref = reference.render(layers, last, WIDTH, HEIGHT, contacts=coloured, shafts=sc.shafts,
-                                   step_fraction=0.25)  # fmt: skip
-            result["variants"][name]["psnr_db"] = round(reference.psnr(images[name], ref)[0], 2)
+            img = rc.frame(layers, last, w, h, contacts=coloured, shafts=sc.shafts).pixels
+            ref = reference.render(layers, last, w, h, contacts=coloured, shafts=sc.shafts, step_fraction=0.25)
+            result["variants"][name]["psnr_db"] = round(reference.psnr(img, ref)[0], 2)
+            result["variants"][name]["psnr_size"] = f"2 × {w // 2} × {h}"
     result["contacts"] = len(coloured)
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = ROOT / "bench" / "results" / f"activity-cpu-{stamp}.json"
