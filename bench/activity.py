@@ -1,6 +1,7 @@
-"""What the clinical picture costs: ms per stereo frame (2 × 640 × 720, the Cardboard size) of the demo case with and
-without the iEEG activity layer (contacts at their minimum on-screen size in both), the field's CPU time per time
-step, and (``--reference``) PSNR of each against the float64 reference renderer.
+"""What the clinical picture costs: ms per stereo frame (2 × 640 × 720, the Cardboard size) of the demo case in the
+old look (no peel, no activity), with the skin peel (the default 12 mm), and with the peel and the iEEG activity
+layer (contacts at their minimum on-screen size in all), the field's CPU time per time step, and
+(``--reference``) PSNR of each against the float64 reference renderer.
 
     .venv/bin/python bench/activity.py [--frames 7]
 
@@ -31,6 +32,7 @@ from render_service.model import activity, scene  # noqa: E402
 from render_service.model.camera import HeadPoseCamera  # noqa: E402
 from render_service.testing import reference  # noqa: E402
 from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE  # noqa: E402
+from stereotax_proto.models.sessions import PEEL_MM  # noqa: E402
 
 ONSET = ("LH1", "LH2", "LH3", "LH4")
 WIDTH, HEIGHT = 1280, 720  # two eyes of 640 × 720
@@ -46,6 +48,12 @@ def cameras(target: tuple[float, float, float], radius: float, n: int) -> list[H
     return out
 
 
+def peeled(layers: list[Any], peel_mm: float) -> None:
+    """The skin peel on the volumes, as the render worker sets it (never on the activity field)."""
+    for layer in layers:
+        layer.peel_mm = peel_mm if layer.kind == "volume" else 0.0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=7)
@@ -57,13 +65,18 @@ def main() -> None:
     grid = activity.grid([c.position for c in sc.contacts])
     assert grid is not None
     field = activity.layer(grid, values, "onset")
-    variants = {"without activity": sc.layers, "with activity": [*sc.layers, field]}
+    variants = {
+        "old look": (sc.layers, 0.0),
+        "peel": (sc.layers, PEEL_MM),
+        "peel and activity": ([*sc.layers, field], PEEL_MM),
+    }
     ctx, renderer = create_context()
     rc = RayCaster(ctx)
     cams = cameras(sc.target, sc.radius_mm, args.frames + 1)
     times: dict[str, list[float]] = {k: [] for k in variants}
     for i, cam in enumerate(cams):
-        for name, layers in variants.items():
+        for name, (layers, peel) in variants.items():
+            peeled(layers, peel)
             frame = rc.frame(layers, cam, WIDTH, HEIGHT, contacts=coloured, shafts=sc.shafts)
             if i > 0:
                 times[name].append(frame.render_ms)
@@ -74,8 +87,9 @@ def main() -> None:
     }  # fmt: skip
     for name, ms in times.items():
         result["variants"][name] = {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms)}
-    base = result["variants"]["without activity"]["median_ms"]
-    result["activity_cost"] = result["variants"]["with activity"]["median_ms"] / base - 1.0
+    base = result["variants"]["old look"]["median_ms"]
+    for name in ("peel", "peel and activity"):
+        result["variants"][name]["cost_over_old_look"] = round(result["variants"][name]["median_ms"] / base - 1.0, 3)
     field_ms = []
     for k in range(20):
         started = dt.datetime.now()
@@ -84,7 +98,8 @@ def main() -> None:
     result["field_ms_per_time_step"] = statistics.median(field_ms)
     if args.reference:  # at half the size per axis: the float64 renderer takes minutes per image
         last, w, h = cams[-1], WIDTH // 2, HEIGHT // 2
-        for name, layers in variants.items():
+        for name, (layers, peel) in variants.items():
+            peeled(layers, peel)
             img = rc.frame(layers, last, w, h, contacts=coloured, shafts=sc.shafts).pixels
             ref = reference.render(layers, last, w, h, contacts=coloured, shafts=sc.shafts, step_fraction=0.25)
             result["variants"][name]["psnr_db"] = round(reference.psnr(img, ref)[0], 2)

@@ -17,6 +17,8 @@ export class Panel {
     $("mode").onchange = (e) => this.setMode(e.target.value);
     $("quality").onchange = (e) => actions.control({ op: "render", quality: e.target.value });
     $("planes").onchange = (e) => actions.control({ op: "render", planes: e.target.checked });
+    $("peel").oninput = (e) => { $("peel-mm").textContent = `${e.target.value} mm`; };
+    $("peel").onchange = (e) => actions.control({ op: "render", peel_mm: Number(e.target.value) });
     $("crop-on").onchange = () => this.sendCrop();
     $("electrode-search").oninput = (e) => this.filter(e.target.value);
   }
@@ -80,6 +82,8 @@ export class Panel {
     $("mode").value = L.mode;
     $("quality").value = L.quality;
     $("planes").checked = L.planes;
+    $("peel").value = L.peel_mm ?? 0;
+    $("peel-mm").textContent = `${L.peel_mm ?? 0} mm`;
     for (const input of document.querySelectorAll("input[name=convention]")) input.checked = input.value === L.convention;
     for (const row of document.querySelectorAll(".layer")) {
       const index = Number(row.dataset.index);

@@ -47,6 +47,8 @@ def test_every_valid_control_example_applies() -> None:
             assert (after["azimuth_deg"], after["elevation_deg"], after["distance_scale"]) == (90, 20, 0.8)
         elif op == "cursor":
             assert after["cursor_mm"] == [-25.0, 12.5, 30.0]
+        elif op == "render" and "peel_mm" in message:
+            assert (after["peel_mm"], after["mode"]) == (15, "composite")
         elif op == "render":
             assert after["mode"] == "iso"
         elif op == "layer" and "preset" in message:

@@ -43,7 +43,12 @@ def test_renderer_is_reported(gl: tuple[moderngl.Context, Renderer]) -> None:
 
 
 GLSL = sorted(p.name for p in (resources.files("render_service.gpu") / "shaders").iterdir() if p.name.endswith(".glsl"))
-VARIANT_SWITCHES = {"N_LAYERS", "MODE", "ESS"}  # compiled per variant by the renderers, with defaults in the source
+VARIANT_SWITCHES = {
+    "N_LAYERS",
+    "MODE",
+    "ESS",
+    "PEEL",
+}  # compiled per variant by the renderers, with defaults in the source
 
 
 @pytest.mark.parametrize("name", GLSL)

@@ -22,6 +22,7 @@ from .sessions import (
     Mode,
     OrderedBox,
     PanMm,
+    PeelMm,
     Preset,
     RenderQuality,
     Sparse,
@@ -83,18 +84,19 @@ class Cursor(_Control):
 
 
 class Render(_Control):
-    """The 3D look: at least one of mode, quality, planes."""
+    """The 3D look: at least one of mode, quality, planes, peel_mm (0: the old look, the whole head)."""
 
     model_config = ConfigDict(json_schema_extra={"minProperties": 4})
     op: Literal["render"]
     mode: Mode | SkipJsonSchema[None] = None
     quality: RenderQuality | SkipJsonSchema[None] = None
     planes: bool | SkipJsonSchema[None] = None
+    peel_mm: PeelMm | SkipJsonSchema[None] = None
 
     @model_validator(mode="after")
     def _some(self) -> Render:
-        if self.mode is None and self.quality is None and self.planes is None:
-            raise ValueError("give at least one of mode, quality, planes")
+        if self.mode is None and self.quality is None and self.planes is None and self.peel_mm is None:
+            raise ValueError("give at least one of mode, quality, planes, peel_mm")
         return self
 
 

@@ -34,6 +34,8 @@ Azimuth = Annotated[float, Field(ge=-3600, le=3600)]
 Elevation = Annotated[float, Field(ge=-90, le=90)]
 DistanceScale = Annotated[float, Field(gt=0, le=20, description="1 frames the whole case")]
 Speed = Annotated[float, Field(ge=0.05, le=32)]
+PeelMm = Annotated[float, Field(ge=0, le=60, description="mm of the volumes skipped after a ray meets the head")]
+PEEL_MM = 12.0  # scalp, skull and CSF over the cortex in an adult head: the brain-focused default
 
 
 def _check_box(box: list[float]) -> list[float]:
@@ -77,6 +79,11 @@ class Controls(Model):
     mode: Mode = "composite"
     quality: RenderQuality = "auto"
     planes: bool = False
+    peel_mm: PeelMm = Field(
+        PEEL_MM,
+        description="3D: the volumes are not drawn for this depth after each ray first meets the head, so the "
+        "scalp and skull do not hide the brain (electrodes and the activity field are never peeled); 0: the whole head",
+    )
     layers: dict[Annotated[str, Field(pattern="^[0-3]$")], LayerStyle] = Field(
         default_factory=dict, description="by layer index ('0' is the base layer): only what was changed"
     )

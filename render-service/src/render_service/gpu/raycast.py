@@ -96,7 +96,7 @@ class RayCaster(FullscreenPass):
         self._ranges: OrderedDict[Any, tuple[Layer, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]]
         self._ranges = OrderedDict()
         self._occupancy: OrderedDict[Any, tuple[moderngl.Texture3D, float]] = OrderedDict()
-        self._variants: dict[tuple[int, Mode, bool], tuple[moderngl.Program, moderngl.VertexArray]] = {}
+        self._variants: dict[tuple[int, Mode, bool, bool], tuple[moderngl.Program, moderngl.VertexArray]] = {}
         self._no_occupancy = ctx.texture3d((1, 1, 1), 1, b"\xff", dtype="f1")  # binds units ESS does not use
 
     def render(self, layers: list[Layer], camera: Camera, width: int, height: int, mode: Mode = "composite",
@@ -125,7 +125,8 @@ class RayCaster(FullscreenPass):
         # Skipping pays only where every layer is empty: with one layer visible in most of its bricks it walks
         # bricks for little gain (the demo's MR haze, 63 % of bricks: 0.8–1.0× on llvmpipe), so it is left off.
         ess = quality.ess and mode != "mip" and bool(visible) and max(f for _, f in occupancy) <= ESS_MAX_OCCUPIED
-        self.prog, self.vao = self._variant(max(1, len(visible)), mode, ess)
+        peel = mode == "composite" and any(layer.peel_mm > 0 for layer in visible)
+        self.prog, self.vao = self._variant(max(1, len(visible)), mode, ess, peel)
         maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         tf = self._transfer_texture(table_)
         self._set_occupancy(visible, [tex for tex, _ in occupancy] if ess else [])
@@ -177,6 +178,9 @@ class RayCaster(FullscreenPass):
                 iso_level[i], iso_use[i] = layer.iso_value, 1
         write_array(self.prog, "iso_level", iso_level)
         write_array(self.prog, "iso_use", iso_use)
+        peel = np.zeros(MAX_LAYERS, "f4")
+        peel[: len(visible)] = [layer.peel_mm for layer in visible]
+        write_array(self.prog, "peel", peel)
         self._u("gradient_mm").value = 0.5 * finest
 
     def _set_cuts(self, crop: tuple[Sequence[float], Sequence[float]] | None,
@@ -198,13 +202,15 @@ class RayCaster(FullscreenPass):
             np.asarray(planes.cursor if planes is not None else reference, dtype=np.float64) - reference
         )
 
-    def _variant(self, n_layers: int, mode: Mode, ess: bool) -> tuple[moderngl.Program, moderngl.VertexArray]:
+    def _variant(self, n_layers: int, mode: Mode, ess: bool,
+                 peel: bool = False) -> tuple[moderngl.Program, moderngl.VertexArray]:  # fmt: skip
         """The ray-casting program compiled for this layer count, mode and skipping: its layer loops unroll (every
         sampler indexed by a constant: llvmpipe samples a dynamically indexed sampler array much slower) and no
-        sample pays a branch on the mode. At most 4 × 3 × 2 small programs, compiled when first used."""
-        key = (n_layers, mode, ess)
+        sample pays a branch on the mode; the skin peel only where it is on. At most 4 × 3 × 2 × 2 small programs,
+        compiled when first used."""
+        key = (n_layers, mode, ess, peel)
         if key not in self._variants:
-            defines = {"N_LAYERS": n_layers, "MODE": MODES.index(mode), "ESS": int(ess)}
+            defines = {"N_LAYERS": n_layers, "MODE": MODES.index(mode), "ESS": int(ess), "PEEL": int(peel)}
             prog = shaders.program(self.ctx, "fullscreen.vert.glsl", "raycast.frag.glsl", defines)
             self._variants[key] = (prog, self.ctx.vertex_array(prog, []))
         return self._variants[key]

@@ -162,6 +162,7 @@ class Layer:
     iso_value: float | None = None  # 3D isosurface mode: the world value of this layer's surface (e.g. 400 HU bone)
     key: tuple[str, int] | None = None  # (volume id, level): what the GPU texture cache is keyed on
     kind: str = "volume"  # or "activity": the iEEG activity field (model.activity), styled as it is in 3D
+    peel_mm: float = 0.0  # 3D: this layer is not drawn for this depth after the ray first meets a peeled layer
     # Empty-space skipping: per-brick (min, max) of the stored values as model.bricks.value_ranges gives them, when
     # computed ahead (the case service at import); None: the ray caster computes them when the layer is first drawn.
     brick_ranges: tuple[npt.NDArray[Any], npt.NDArray[Any]] | None = None

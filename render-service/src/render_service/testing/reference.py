@@ -165,6 +165,7 @@ def _march(layers: list[Layer], tables: list[Vec], eye: Vec, d: Vec, t0: Vec, t1
     colour = np.zeros((len(d), 3))
     alpha = np.zeros(len(d))
     peak = np.full((len(layers), len(d)), -1.0)
+    head = np.full(len(d), np.inf)  # where each ray first meets a visible sample of a peeled layer (the skin peel)
     active = t0 < t1
     n_steps = int(np.ceil(np.max(np.where(active, t1 - t0, 0.0)) / step)) + 1 if active.any() else 0
     for n in range(n_steps):
@@ -183,6 +184,10 @@ def _march(layers: list[Layer], tables: list[Vec], eye: Vec, d: Vec, t0: Vec, t1
                 continue
             s = _lookup(table, g)
             a = 1.0 - (1.0 - np.clip(s[:, 3] * layer.opacity, 0.0, 0.999999)) ** (step / REFERENCE_MM)
+            if layer.peel_mm > 0:
+                met = (s[:, 3] > 0) & np.isinf(head[idx])
+                head[idx[met]] = t[idx[met]]
+                a = np.where(t[idx] < head[idx] + layer.peel_mm, 0.0, a)
             colour[idx] += ((1.0 - alpha[idx]) * a)[:, None] * s[:, :3]
             alpha[idx] += (1.0 - alpha[idx]) * a
     return colour, alpha, peak

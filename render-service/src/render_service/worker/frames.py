@@ -76,6 +76,7 @@ class SessionFrames:
             layer.visible = True if style.visible is None else style.visible
             layer.opacity = layer.opacity if style.opacity is None else style.opacity
             style_3d(layer)
+            layer.peel_mm = controls.peel_mm if layer.kind == "volume" else 0.0  # scalp and skull, not the activity
         if not any(layer.visible for layer in layers):
             layers[0].visible, layers[0].opacity = True, 0.0  # everything hidden: draw the electrodes alone
         return layers + ([field] if field is not None and field.visible else [])

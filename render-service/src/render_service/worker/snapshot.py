@@ -46,6 +46,7 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
         return SnapshotAnswer(png(img), PlanarSnapshot(plane, [float(c) for c in cursor]))
     for layer in layers:
         style_3d(layer)
+        layer.peel_mm = request.peel_mm if layer.kind == "volume" else 0.0
     radius = float(np.linalg.norm(hi - lo)) / 2
     target = (float(centre[0]), float(centre[1]), float(centre[2]))
     camera = OrbitCamera.framing(target, radius, request.azimuth, request.elevation)

@@ -12,12 +12,15 @@ uniform float step_mm;        // sample spacing along the ray
 uniform float jitter;         // 0 or 1: offset each ray's first sample by a per-pixel fraction of a step
 uniform float termination;    // stop when accumulated opacity reaches this (early ray termination)
 // Compiled per variant (no per-sample branch on them): MODE 0 composite, 1 maximum intensity projection,
-// 2 first-hit isosurface; ESS 1 skips bricks whose samples are all transparent.
+// 2 first-hit isosurface; ESS 1 skips bricks whose samples are all transparent; PEEL 1 draws the skin peel.
 #ifndef MODE
 #define MODE 0
 #endif
 #ifndef ESS
 #define ESS 1
+#endif
+#ifndef PEEL
+#define PEEL 0
 #endif
 uniform float iso_level[MAX_LAYERS];  // isosurface: the world value of each layer's surface
 uniform int iso_use[MAX_LAYERS];      // isosurface: 1 when the layer has a surface
@@ -42,6 +45,7 @@ uniform sampler3D occupancy[MAX_LAYERS];    // per layer: 1 where a brick can co
 uniform vec3 texels[MAX_LAYERS];            // each layer's grid size (uniforms: textureSize() in a loop misread on llvmpipe)
 uniform ivec3 bricks[MAX_LAYERS];           // each layer's brick-grid size
 const float BRICK_VOXELS = float(BRICK);    // voxels per brick edge
+uniform float peel[MAX_LAYERS];             // composite: per layer, mm skipped after the ray first meets the head
 uniform int use_planes;                     // bit k: show the MPR plane through the cursor normal to axis k
 uniform vec3 cursor_local;
 out vec4 frag;
@@ -339,6 +343,7 @@ void main() {
         }
         return;
     }
+    float head = 1e30;  // where the ray first met a visible sample of a peeled layer: the skin peel counts from there
     if (t0 < t1) {
         float start = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
         float check_at = -1e30;  // occupancy is looked up again only from here (the end of the current bricks)
@@ -357,6 +362,12 @@ void main() {
                 } else {
                     vec4 s = transfer(i, g);
                     float alpha = s.a;  // opacity-corrected for this step in the table (no pow per sample)
+#if PEEL == 1
+                    // Branch-free (a branch here halves llvmpipe's speed): the first visible sample of a peeled
+                    // layer marks the head; the layer is not drawn until the peel depth past it.
+                    head = (peel[i] > 0.0 && alpha > 0.0 && head > 1e29) ? t : head;
+                    alpha = (peel[i] > 0.0 && t < head + peel[i]) ? 0.0 : alpha;
+#endif
                     acc.rgb += (1.0 - acc.a) * alpha * s.rgb;
                     acc.a += (1.0 - acc.a) * alpha;
                 }

@@ -1,0 +1,54 @@
+"""The 3D looks compared on the demo case at seizure onset (LH1–LH4 at z 5, the rest at 0.5), seen from the patient's
+left: rows with the skin peel at 0 (the old look), 12 mm (the default) and 20 mm; columns without and with the iEEG
+activity layer. Written to bench/results/looks-demo-onset.png (480 × 480 per image, llvmpipe or a GPU).
+
+    .venv/bin/python bench/looks.py"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from activity import ONSET, peeled  # noqa: E402
+from render_scenes import demo  # noqa: E402
+
+from render_service.gpu.context import create_context  # noqa: E402
+from render_service.gpu.raycast import RayCaster  # noqa: E402
+from render_service.model import activity, scene  # noqa: E402
+from render_service.model.camera import OrbitCamera  # noqa: E402
+from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE  # noqa: E402
+
+PEELS = (0.0, 12.0, 20.0)
+SIZE = 480
+
+
+def main() -> None:
+    sc = demo()
+    values = [5.0 if c.name in ONSET else 0.5 for c in sc.contacts]
+    coloured = scene.with_values(sc.contacts, values, VALUE_COLORMAP, VALUE_RANGE)
+    grid = activity.grid([c.position for c in sc.contacts])
+    assert grid is not None
+    field = activity.layer(grid, values, "onset")
+    ctx, _ = create_context()
+    rc = RayCaster(ctx)
+    camera = OrbitCamera.framing(sc.target, sc.radius_mm, 90.0, 10.0, 0.8)
+    rows = []
+    for peel in PEELS:
+        images = []
+        for layers in (sc.layers, [*sc.layers, field]):
+            peeled(layers, peel)
+            images.append(rc.frame(layers, camera, SIZE, SIZE, contacts=coloured, shafts=sc.shafts).pixels)
+        rows.append(np.hstack(images))
+    out = ROOT / "bench" / "results" / "looks-demo-onset.png"
+    Image.fromarray(np.vstack(rows)).save(out)
+    print(f"written {out}")
+
+
+if __name__ == "__main__":
+    main()
