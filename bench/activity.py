@@ -48,6 +48,16 @@ def cameras(target: tuple[float, float, float], radius: float, n: int) -> list[H
     return out
 
 
+def onset() -> tuple[Any, list[float], list[Any], activity.Grid]:
+    """The demo scene at seizure onset: its values, its contacts coloured by them, and the activity grid."""
+    sc = demo()
+    values = [5.0 if c.name in ONSET else 0.5 for c in sc.contacts]
+    coloured = scene.with_values(sc.contacts, values, VALUE_COLORMAP, VALUE_RANGE)
+    grid = activity.grid([c.position for c in sc.contacts])
+    assert grid is not None
+    return sc, values, coloured, grid
+
+
 def peeled(layers: list[Any], peel_mm: float) -> None:
     """The skin peel on the volumes, as the render worker sets it (never on the activity field)."""
     for layer in layers:
@@ -59,11 +69,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=7)
     parser.add_argument("--reference", action="store_true", help="also the float64 reference (minutes per image)")
     args = parser.parse_args()
-    sc = demo()
-    values = [5.0 if c.name in ONSET else 0.5 for c in sc.contacts]
-    coloured = scene.with_values(sc.contacts, values, VALUE_COLORMAP, VALUE_RANGE)
-    grid = activity.grid([c.position for c in sc.contacts])
-    assert grid is not None
+    sc, values, coloured, grid = onset()
     field = activity.layer(grid, values, "onset")
     variants = {
         "old look": (sc.layers, 0.0),

@@ -15,25 +15,19 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
-from activity import ONSET, peeled  # noqa: E402
-from render_scenes import demo  # noqa: E402
+from activity import onset, peeled  # noqa: E402
 
 from render_service.gpu.context import create_context  # noqa: E402
 from render_service.gpu.raycast import RayCaster  # noqa: E402
-from render_service.model import activity, scene  # noqa: E402
+from render_service.model import activity  # noqa: E402
 from render_service.model.camera import OrbitCamera  # noqa: E402
-from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE  # noqa: E402
 
 PEELS = (0.0, 12.0, 20.0)
 SIZE = 480
 
 
 def main() -> None:
-    sc = demo()
-    values = [5.0 if c.name in ONSET else 0.5 for c in sc.contacts]
-    coloured = scene.with_values(sc.contacts, values, VALUE_COLORMAP, VALUE_RANGE)
-    grid = activity.grid([c.position for c in sc.contacts])
-    assert grid is not None
+    sc, values, coloured, grid = onset()
     field = activity.layer(grid, values, "onset")
     ctx, _ = create_context()
     rc = RayCaster(ctx)
