@@ -30,8 +30,8 @@ from render_service.gpu.context import create_context  # noqa: E402
 from render_service.gpu.raycast import RayCaster  # noqa: E402
 from render_service.model import activity, scene  # noqa: E402
 from render_service.model.camera import HeadPoseCamera  # noqa: E402
+from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE  # noqa: E402
 from render_service.testing import reference  # noqa: E402
-from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE  # noqa: E402
 from stereotax_proto.models.sessions import PEEL_MM  # noqa: E402
 
 ONSET = ("LH1", "LH2", "LH3", "LH4")

@@ -3,6 +3,7 @@
 // and labels them from the frame messages.
 import { ApiError, askToken, forgetToken, openCatalogue } from "../shared/api.js";
 import { caseExtent, centre, contactAt, contactAt3d, finestSpacing, orbitBasis, shaftLabels, sliceNormal, viewPixelToWorld } from "../shared/geometry.js";
+import { drawColourBar, loadScales } from "../shared/colourbar.js";
 import { StreamClient } from "../shared/stream.js";
 import { Panel } from "./panel.js";
 import { PacsPanel } from "./pacs.js";
@@ -185,6 +186,7 @@ function draw() {
     ctx.textBaseline = "top";
     ctx.fillText(v.view === "3d" ? `3D · ${ui.local?.mode ?? ""}` : v.view, x0 + 6 * dpr, y0 + 4 * dpr);
     if (v.eye_mm) drawShaftNames(ctx, v, x0, y0, scale, dpr);
+    if (v.view === "3d") drawScale(ctx, x0, y0, w, h, dpr);
     const labels = v.edge_labels ?? {};
     ctx.fillStyle = "#ffd54f";
     const pad = 6 * dpr;
@@ -195,6 +197,18 @@ function draw() {
     if (labels.left) { ctx.textAlign = "left"; ctx.fillText(labels.left, x0 + pad, y0 + h / 2); }
     if (labels.right) { ctx.textAlign = "right"; ctx.fillText(labels.right, x0 + w - pad, y0 + h / 2); }
   }
+}
+
+let scales = null;
+loadScales().then((s) => { scales = s; });
+
+/** The contacts' colour bar (feature, unit, scale, time; the activity field's threshold on it) at the 3D view's
+ * bottom right, while a time cursor is set on a case with a recording. */
+function drawScale(ctx, x0, y0, w, h, dpr) {
+  const t = ui.local?.time_s;
+  if (!scales || t === null || t === undefined || !(ui.caseRecord?.ieeg ?? []).length) return;
+  const box = { x: x0 + w - 64 * dpr, y: y0 + h - 108 * dpr, w: 10 * dpr, h: 90 * dpr };
+  drawColourBar(ctx, scales, box, `${ui.timebar.featureName()} (z)`, `t = ${t.toFixed(1)} s`, dpr);
 }
 
 /** Shaft names at each shaft's entry in the 3D view, drawn crisp over the video from the frame's eye geometry. */

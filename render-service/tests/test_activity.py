@@ -14,10 +14,10 @@ from render_service.gpu.mpr import MprRenderer
 from render_service.gpu.raycast import RayCaster
 from render_service.model import activity
 from render_service.model.camera import OrbitCamera
+from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE
 from render_service.model.raymodel import style_3d
 from render_service.model.scene import Contact, Layer, shafts, with_values
 from render_service.testing import reference
-from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE
 
 # Two shafts of five contacts, 3.5 mm apart; contacts B1–B2 are the onset.
 SHAFT_A = [(-20.0 + 3.5 * k, 8.0, 4.0) for k in range(5)]
@@ -117,4 +117,18 @@ def test_ictal_and_pre_ictal_frames_differ_around_the_onset_and_nowhere_else(rc:
     far = np.min(np.linalg.norm(world[:, None, :] - onset[None], axis=2), axis=1)
     assert changed.sum() >= 150 and far.max() <= activity.RADIUS_MM + 2 * plane.mm_per_pixel, (
         f"{int(changed.sum())} plane pixels changed, up to {far.max():.1f} mm from the onset contacts"
+    )
+
+
+def test_the_clients_colour_scales_are_the_renderers() -> None:
+    """clients/shared/scales.json (what the colour bars draw) is generated from the renderer's tables; regenerate it
+    with ``python -m render_service.model.colormaps`` when they change."""
+    import json
+    from pathlib import Path
+
+    from render_service.model.colormaps import SCALES_JSON, client_scales
+
+    committed = json.loads((Path(__file__).resolve().parents[2] / SCALES_JSON).read_text())
+    assert committed == json.loads(json.dumps(client_scales(activity.WINDOW, activity.COLORMAP))), (
+        f"{SCALES_JSON} is stale: python -m render_service.model.colormaps"
     )

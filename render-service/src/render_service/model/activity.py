@@ -25,6 +25,7 @@ from render_service.model.scene import Layer
 RADIUS_MM = 10.0  # MNE stc_near_sensors' default distance for sEEG (1 cm)
 SPACING_MM = 2.0
 WINDOW = (2.75, 2.5)  # robust z-scores 1.5 (transparent) to 4 (white-hot)
+COLORMAP = "hot"
 OPACITY = 0.85  # over the planes
 TF_OPACITY = 0.35  # 3D: opacity per mm at the top of the window (a glow with depth, not a wall)
 LABEL = "iEEG activity"
@@ -89,5 +90,5 @@ def layer(g: Grid, values: Sequence[float | None], time_key: str) -> Layer:
     """The activity layer for these values: its texture is keyed by the positions and the time frame, so a new
     frame of the recording uploads this grid alone."""
     data = field(g, values)
-    return Layer(data, g.affine, window=WINDOW, colormap="hot", opacity=OPACITY, tf_opacity=TF_OPACITY,
+    return Layer(data, g.affine, window=WINDOW, colormap=COLORMAP, opacity=OPACITY, tf_opacity=TF_OPACITY,
                  kind="activity", key=(f"activity:{g.key}:{time_key}", 0))  # fmt: skip

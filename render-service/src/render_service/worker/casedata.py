@@ -13,6 +13,7 @@ import numpy as np
 
 from render_service.model import activity
 from render_service.model.bricks import Ranges, given_ranges
+from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE
 from render_service.model.scene import PRESETS, Contact, Layer, grid_corners, preset_window, with_values
 from stereotax_proto.errors import InvalidRequest, NotFound, StereotaxError
 from stereotax_proto.models.cases import Case
@@ -24,7 +25,6 @@ log = logging.getLogger(__name__)
 # Default display per modality: base image grey; CT (bone and metal) and PET over it in "hot".
 CT_BRAIN = (40.0, 80.0)
 CT_BONE_OVERLAY = (1750.0, 2500.0)  # 500–3000 HU: soft tissue stays transparent over the MR; bone and metal show
-VALUE_COLORMAP, VALUE_RANGE = "viridis", (0.0, 4.0)  # contact features are robust z-scores: 0 rest, ≥ 4 ictal
 
 
 class UpstreamError(StereotaxError, RuntimeError):
@@ -147,7 +147,7 @@ class CaseData:
         if any(e.position_mm is not None for rec in case.ieeg for e in rec.electrodes):  # the activity field, last
             out.append(LayerEntry(index=len(out), volume_id=activity.VOLUME_ID, label=activity.LABEL,
                                   modality="ACTIVITY", window=list(activity.WINDOW), opacity=activity.OPACITY,
-                                  colormap="hot", presets={}))  # fmt: skip
+                                  colormap=activity.COLORMAP, presets={}))  # fmt: skip
         return out
 
     def contacts(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",

@@ -11,10 +11,11 @@ from typing import Any
 import numpy as np
 
 from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
+from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE
 from render_service.model.limits import MAX_CONTACTS
 from render_service.model.raymodel import Planes, Quality, style_3d
 from render_service.model.scene import preset_window, shafts, with_values
-from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE, CaseData
+from render_service.worker.casedata import CaseData
 from render_service.worker.protocol import ForgetAnswer, FrameAnswer, FrameRequest
 from stereotax_proto.models.cases import Case
 from stereotax_proto.models.messages import FrameView, Pose

@@ -22,10 +22,10 @@ def png(img: np.ndarray) -> bytes:
 def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> SnapshotAnswer:
     """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
     from render_service.model.camera import OrbitCamera
+    from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE
     from render_service.model.limits import MAX_CONTACTS
     from render_service.model.raymodel import Planes, style_3d
     from render_service.model.scene import shafts, with_values
-    from render_service.worker.casedata import VALUE_COLORMAP, VALUE_RANGE
 
     case = cases.case(request.case_id)
     lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view
