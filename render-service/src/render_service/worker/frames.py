@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
+from dataclasses import replace
 from multiprocessing import shared_memory
 from typing import Any
 
 import numpy as np
 
+from render_service.model import framing
 from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
 from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE
 from render_service.model.limits import MAX_CONTACTS
@@ -23,6 +25,7 @@ from stereotax_proto.models.sessions import Controls
 
 CASE_MAX_AGE_S = 5.0  # a session's case record is re-read at most this often (new recordings show up)
 CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)
+IPD_MM = 63.0
 MAX_MAPPED_BYTES = 256 * 1024**2  # frame buffers kept mapped (live sessions re-map when evicted)
 
 
@@ -91,28 +94,17 @@ class SessionFrames:
         width, height = request.width, request.height
         lo, hi = self.cases.extent(case)
         centre = (lo + hi) / 2
-        radius = float(np.linalg.norm(hi - lo)) / 2
         # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
         bare, values = self.cases.contact_values(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
         contacts = with_values(bare, values, VALUE_COLORMAP, VALUE_RANGE)
         field = self.cases.activity(case, bare, values, controls.time_s, controls.feature)
         layers = self._styled_layers(case, controls, max(float((hi - lo).max()), 1e-3) / max(width, height), field)
-        pan = np.asarray([*controls.pan_mm, 0.0])[:3]
-        target = tuple(float(v) for v in centre + pan)
-        pose = request.pose or Pose(type="pose", seq=0, t_ms=0.0, orientation=[1.0, 0.0, 0.0, 0.0])
-        camera: Any
-        if request.client == "cardboard":
-            q = relative_to(pose.orientation, controls.recenter)
-            distance = controls.distance_scale * radius / math.sin(math.radians(min(CARDBOARD_FOV)))
-            camera = HeadPoseCamera(target, q, tuple(pose.position_mm or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-                                    distance, fov_deg=CARDBOARD_FOV, seq=pose.seq if request.pose else -1)  # fmt: skip
-        else:
-            camera = OrbitCamera.framing(target, radius, controls.azimuth_deg, controls.elevation_deg,  # type: ignore[arg-type]
-                                         controls.distance_scale)  # fmt: skip
         cursor = controls.cursor_mm or list(centre)
         crop = controls.crop_mm
         workstation = request.client != "cardboard"
         layout = controls.layout if workstation else None
+        w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
+        camera = self._camera(request, framing.visible_box(layers) or (lo, hi), w3, h3)
         out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request.shm, width * height * 3))
         if layout in ("axial", "coronal", "sagittal"):  # one slice view fills the frame: no ray casting at all
             ms, planar = self._planar(
@@ -120,8 +112,7 @@ class SessionFrames:
             )
             return FrameAnswer(ms, planar, False)
         # The workstation frame is 2×2: 3D top left, axial top right, coronal bottom left, sagittal bottom right,
-        # or the 3D view alone.
-        w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
+        # or the 3D view alone (w3 × h3).
         frame = self.caster.frame(
             layers, camera, w3, h3, controls.mode,
             quality=Quality(resolution_scale=request.scale), contacts=contacts,
@@ -143,6 +134,26 @@ class SessionFrames:
                   for v, (x, y) in (("axial", (w3, 0)), ("coronal", (0, h3)), ("sagittal", (w3, h3)))]  # fmt: skip
         ms, planar = self._planar(out, controls.convention, layers, cursor, contacts, places)
         return FrameAnswer(frame.render_ms + ms, views + planar, ess)
+
+    @staticmethod
+    def _camera(request: FrameRequest, box: tuple[Any, Any], w3: int, h3: int) -> Any:
+        """The 3D camera framing ``box`` (what the volumes can show: model.framing), centred on it plus the pan."""
+        controls = request.controls
+        lo, hi = np.asarray(box[0], dtype=np.float64), np.asarray(box[1], dtype=np.float64)
+        pan = np.asarray([*controls.pan_mm, 0.0])[:3]
+        target = tuple(float(v) for v in (lo + hi) / 2 + pan)
+        if request.client == "cardboard":
+            pose = request.pose or Pose(type="pose", seq=0, t_ms=0.0, orientation=[1.0, 0.0, 0.0, 0.0])
+            q = relative_to(pose.orientation, controls.recenter)
+            distance = controls.distance_scale * framing.cardboard_distance(lo, hi, min(CARDBOARD_FOV), IPD_MM)
+            return HeadPoseCamera(target, q, tuple(pose.position_mm or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+                                  distance, ipd_mm=IPD_MM, fov_deg=CARDBOARD_FOV,
+                                  seq=pose.seq if request.pose else -1)  # fmt: skip
+        look = OrbitCamera(target, controls.azimuth_deg, controls.elevation_deg)  # type: ignore[arg-type]
+        _, right, up, _ = look.basis()
+        tan_y = math.tan(math.radians(look.fov_y_deg) / 2)
+        distance = framing.fit_distance(lo, hi, right, up, tan_y * w3 / max(h3, 1), tan_y)
+        return replace(look, distance_mm=controls.distance_scale * distance)
 
     def _planar(self, out: np.ndarray, convention: str, layers: list[Any], cursor: list[float], contacts: list[Any],
                 places: list[tuple[str, int, int, int, int]]) -> tuple[float, list[FrameView]]:  # fmt: skip
