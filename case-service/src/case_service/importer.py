@@ -60,8 +60,7 @@ def motion(move: Any) -> str:
     """A 4×4 linear transform as a person reads it: rotation angle, translation, and scaling or shear when any."""
     linear, shift = np.asarray(move)[:3, :3], np.asarray(move)[:3, 3]
     u, sv, vt = np.linalg.svd(linear)
-    rotation = u @ vt
-    angle = float(np.degrees(np.arccos(np.clip((np.trace(rotation) - 1) / 2, -1.0, 1.0))))
+    angle = geometry.rotation_deg(u @ vt)
     text = f"rotation {angle:.1f}°, translation {float(np.linalg.norm(shift)):.1f} mm"
     if not np.allclose(sv, 1.0, atol=1e-4):
         text += f" (not rigid: scales {', '.join(f'{x:.3f}' for x in sv)})"

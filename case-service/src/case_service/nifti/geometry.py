@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import nibabel as nib
@@ -202,3 +203,9 @@ def _note_shape(geo: Geometry, report: Report) -> Geometry:
     if oblique > 0.1:
         report.add(info("oblique", f"the volume is oblique: up to {oblique:.1f}° from the nearest RAS axes"))
     return geo
+
+
+def rotation_deg(matrix: npt.NDArray[np.float64]) -> float:
+    """Angle of the rotation part of a rigid 4×4 (or of a 3×3 rotation), in degrees."""
+    cos = (float(np.trace(matrix[:3, :3])) - 1.0) / 2.0
+    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))

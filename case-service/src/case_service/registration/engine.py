@@ -33,6 +33,7 @@ import SimpleITK as sitk  # noqa: N813 (the name SimpleITK's own documentation u
 
 from stereotax_proto.errors import ImportRefused
 
+from ..nifti.geometry import rotation_deg
 from . import images, search
 from .images import RAS_TO_LPS, Prepared
 from .overlap import coarse, overlap
@@ -325,12 +326,6 @@ def _sample_moving(f: Prepared, m: Prepared) -> bool:
     if abs(me - fe) > 0.05 * fe:
         return me > fe
     return math.prod(m.spacing) > math.prod(f.spacing) * 1.05
-
-
-def rotation_deg(matrix: F64) -> float:
-    """Angle of the rotation part of a rigid 4×4 (degrees)."""
-    cos = (float(np.trace(matrix[:3, :3])) - 1.0) / 2.0
-    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
 
 
 def _centre_ras(p: Prepared) -> F64:
