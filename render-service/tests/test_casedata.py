@@ -159,7 +159,8 @@ def test_contact_sets_are_drawn_uncoloured_beside_the_recordings_contacts() -> N
                        electrode | {"name": "LA2", "position_mm": None, "placed": False}],
     }  # fmt: skip
     case = Case.model_validate(case_json() | {"contacts": [contact_set]})
-    got = CaseData("http://127.0.0.1:1", "t", 1 << 20).contacts(case, 10, time_s=5.0, strict=False)
+    got, field = CaseData("http://127.0.0.1:1", "t", 1 << 20).electrodes(case, 10, time_s=5.0, strict=False)
+    assert field is None, "no value: no activity field"
     assert [(c.name, c.group, tuple(c.position), c.radius_mm) for c in got] == [("LA1", "LA", (1.0, 2.0, 3.0), 1.0)]
     assert got[0].colour == NO_VALUE_COLOUR
     assert Case.model_validate(case_json()).contacts == [], "a case service without contact sets: none"

@@ -150,15 +150,17 @@ class CaseData:
                                   colormap=activity.COLORMAP, presets={}))  # fmt: skip
         return out
 
-    def contacts(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",
-                 strict: bool = True) -> list[Contact]:  # fmt: skip
+    def electrodes(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",
+                   strict: bool = True, activity: bool = True) -> tuple[list[Contact], Layer | None]:  # fmt: skip
         """Placed electrode contacts of the case's iEEG recordings and contact sets (world mm), as spheres sized
-        from BIDS ``size`` (1 mm radius without).
+        from BIDS ``size`` (1 mm radius without), and the activity field around them (``activity``).
 
         With ``time_s``, each contact is coloured by ``feature`` at that time (the mean over the channels
-        recorded on it: one for monopolar, two for bipolar), through VALUE_COLORMAP over VALUE_RANGE."""
-        out, values = self.contact_values(case, limit, time_s, feature, strict)
-        return with_values(out, values, VALUE_COLORMAP, VALUE_RANGE)
+        recorded on it: one for monopolar, two for bipolar), through VALUE_COLORMAP over VALUE_RANGE, and the
+        field is made of the same values (None without any, or when not asked)."""
+        bare, values = self.contact_values(case, limit, time_s, feature, strict)
+        field = self.activity(case, bare, values, time_s, feature) if activity else None
+        return with_values(bare, values, VALUE_COLORMAP, VALUE_RANGE), field
 
     def contact_values(self, case: Case, limit: int, time_s: float | None = None, feature: str = "hg_power",
                        strict: bool = True) -> tuple[list[Contact], list[float | None]]:  # fmt: skip

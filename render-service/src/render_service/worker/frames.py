@@ -13,10 +13,9 @@ import numpy as np
 
 from render_service.model import framing
 from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
-from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE
 from render_service.model.limits import MAX_CONTACTS
 from render_service.model.raymodel import Planes, Quality, style_3d
-from render_service.model.scene import preset_window, shafts, with_values
+from render_service.model.scene import preset_window, shafts
 from render_service.worker.casedata import CaseData
 from render_service.worker.protocol import ForgetAnswer, FrameAnswer, FrameRequest
 from stereotax_proto.models.cases import Case
@@ -95,9 +94,7 @@ class SessionFrames:
         lo, hi = self.cases.extent(case)
         centre = (lo + hi) / 2
         # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
-        bare, values = self.cases.contact_values(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
-        contacts = with_values(bare, values, VALUE_COLORMAP, VALUE_RANGE)
-        field = self.cases.activity(case, bare, values, controls.time_s, controls.feature)
+        contacts, field = self.cases.electrodes(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
         layers = self._styled_layers(case, controls, max(float((hi - lo).max()), 1e-3) / max(width, height), field)
         cursor = controls.cursor_mm or list(centre)
         crop = controls.crop_mm

@@ -22,10 +22,9 @@ def png(img: np.ndarray) -> bytes:
 def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> SnapshotAnswer:
     """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
     from render_service.model.camera import OrbitCamera
-    from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE
     from render_service.model.limits import MAX_CONTACTS
     from render_service.model.raymodel import Planes, style_3d
-    from render_service.model.scene import shafts, with_values
+    from render_service.model.scene import shafts
 
     case = cases.case(request.case_id)
     lo, hi = cases.extent(case)  # from the records: no voxel data needed to frame the view
@@ -34,9 +33,7 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
     mm_per_pixel = max(float((hi - lo).max()), 1e-3) / max(width, height)
     layers = cases.layers(case, mm_per_pixel, request.ct_preset, request.mr_preset)
     feature = request.feature or "hg_power"
-    bare, values = cases.contact_values(case, MAX_CONTACTS, request.time_s, feature)
-    contacts = with_values(bare, values, VALUE_COLORMAP, VALUE_RANGE)
-    field = cases.activity(case, bare, values, request.time_s, feature) if request.activity else None
+    contacts, field = cases.electrodes(case, MAX_CONTACTS, request.time_s, feature, activity=request.activity)
     layers += [field] if field is not None else []
     cursor = request.cursor if request.cursor is not None else centre
     if request.view != "3d":
