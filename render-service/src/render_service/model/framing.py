@@ -43,6 +43,12 @@ def visible_box(layers: Sequence[Layer]) -> tuple[Vec, Vec] | None:
     return (lo, hi) if np.all(np.isfinite(lo)) else None
 
 
+def look(layer: Layer) -> tuple[object, ...]:
+    """What ``visible_box`` reads of a layer (its data by the texture key, or by identity without one)."""
+    return (layer.key or id(layer.data), layer.visible, layer.kind, layer.opacity, layer.window, layer.colormap,
+            layer.tf_opacity, layer.opacity_points, layer.slope, layer.inter, layer.affine.tobytes())  # fmt: skip
+
+
 def fit_distance(lo: Vec, hi: Vec, right: Vec, up: Vec, tan_x: float, tan_y: float) -> float:
     """How far from the box's centre an eye must be for the box's inscribed ellipsoid to span FILL of the view: its
     projected half-extents along the screen's axes against the half-angles (by their sines: exact for a sphere under

@@ -25,6 +25,7 @@ from stereotax_proto.models.sessions import Controls
 CASE_MAX_AGE_S = 5.0  # a session's case record is re-read at most this often (new recordings show up)
 CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)
 IPD_MM = 63.0
+BOXES_KEPT = 32  # framing boxes kept, by the layers' looks
 MAX_MAPPED_BYTES = 256 * 1024**2  # frame buffers kept mapped (live sessions re-map when evicted)
 
 
@@ -35,6 +36,7 @@ class SessionFrames:
         self.cases, self.caster, self.mpr = cases, caster, mpr
         self._case: dict[str, tuple[float, Case]] = {}
         self._shm: OrderedDict[str, shared_memory.SharedMemory] = OrderedDict()
+        self._boxes: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
 
     def _case_record(self, case_id: str) -> Case:
         cached = self._case.get(case_id)
@@ -101,7 +103,7 @@ class SessionFrames:
         workstation = request.client != "cardboard"
         layout = controls.layout if workstation else None
         w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
-        camera = self._camera(request, framing.visible_box(layers) or (lo, hi), w3, h3)
+        camera = self._camera(request, self._visible_box(layers) or (lo, hi), w3, h3)
         out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request.shm, width * height * 3))
         if layout in ("axial", "coronal", "sagittal"):  # one slice view fills the frame: no ray casting at all
             ms, planar = self._planar(
@@ -131,6 +133,16 @@ class SessionFrames:
                   for v, (x, y) in (("axial", (w3, 0)), ("coronal", (0, h3)), ("sagittal", (w3, h3)))]  # fmt: skip
         ms, planar = self._planar(out, controls.convention, layers, cursor, contacts, places)
         return FrameAnswer(frame.render_ms + ms, views + planar, ess)
+
+    def _visible_box(self, layers: list[Any]) -> Any:
+        """framing.visible_box, kept per look of the layers: a few ms of brick tests, otherwise on every frame."""
+        key = tuple(framing.look(layer) for layer in layers if layer.kind == "volume")  # the box reads no other
+        if key not in self._boxes:
+            while len(self._boxes) >= BOXES_KEPT:
+                self._boxes.popitem(last=False)
+            self._boxes[key] = framing.visible_box(layers)
+        self._boxes.move_to_end(key)
+        return self._boxes[key]
 
     @staticmethod
     def _camera(request: FrameRequest, box: tuple[Any, Any], w3: int, h3: int) -> Any:
