@@ -10,7 +10,7 @@ import nibabel as nib
 import numpy as np
 from scipy import ndimage
 
-from render_service.model.raymodel import style_3d
+from render_service.model.raymodel import styled_3d
 from render_service.model.scene import Contact, Layer, Shaft, shafts
 
 OUT = Path(__file__).resolve().parent / "out"
@@ -66,7 +66,7 @@ def _phantom(n: int, seed: int) -> np.ndarray:
 
 
 def demo() -> Scene:
-    """The demo case: real Colin27 T1 (a faint haze) with the synthetic CT (0.5×0.5×1.5 mm, tilted) as ivory bone and
+    """The demo case: real Colin27 T1 (a faint haze) with the synthetic CT (0.5×0.5×1.5 mm, tilted) as translucent bone and opaque
     metal, and its 110 sEEG contacts on 10 shafts — the case the demo serves, loaded with nibabel, styled as the
     render worker styles a case in 3D."""
     from case_service.demo_case import build_demo_subject
@@ -76,9 +76,9 @@ def demo() -> Scene:
         build_demo_subject(folder, duration_s=10.0)
     anat = folder / "sub-demo" / "anat"
     layers = []
-    for name, window, colormap, opacity in (
-        ("sub-demo_T1w.nii.gz", None, "grey", 1.0),
-        ("sub-demo_ct.nii.gz", (1750.0, 2500.0), "hot", 0.7),
+    for name, window, colormap, opacity, modality in (
+        ("sub-demo_T1w.nii.gz", None, "grey", 1.0, "MR"),
+        ("sub-demo_ct.nii.gz", (1750.0, 2500.0), "hot", 0.7, "CT"),
     ):
         img = nib.load(anat / name)
         data = np.asanyarray(img.dataobj.get_unscaled() if hasattr(img.dataobj, "get_unscaled") else img.dataobj)
@@ -88,9 +88,8 @@ def demo() -> Scene:
             p1, p99 = np.percentile(data[::2, ::2, ::2] * slope + inter, [1, 99])
             window = ((p1 + p99) / 2, p99 - p1)
         layer = Layer(np.asfortranarray(data), np.asarray(img.affine, dtype=np.float64), slope, inter, window,
-                      colormap, opacity)  # fmt: skip
-        style_3d(layer)  # as the render worker draws the case in 3D
-        layers.append(layer)
+                      colormap, opacity, modality=modality)  # fmt: skip
+        layers.append(styled_3d(layer))  # as the render worker draws the case in 3D
     contacts = []
     with open(folder / "sub-demo" / "ieeg" / "sub-demo_space-ScanRAS_electrodes.tsv") as fh:
         for row in csv.DictReader(fh, delimiter="\t"):

@@ -19,6 +19,7 @@ export class Panel {
     $("planes").onchange = (e) => actions.control({ op: "render", planes: e.target.checked });
     $("peel").oninput = (e) => { $("peel-mm").textContent = `${e.target.value} mm`; };
     $("peel").onchange = (e) => actions.control({ op: "render", peel_mm: Number(e.target.value) });
+    $("ct-look").onchange = (e) => actions.control({ op: "render", ct_look: e.target.value });
     $("crop-on").onchange = () => this.sendCrop();
     $("electrode-search").oninput = (e) => this.filter(e.target.value);
   }
@@ -84,6 +85,7 @@ export class Panel {
     $("planes").checked = L.planes;
     $("peel").value = L.peel_mm ?? 0;
     $("peel-mm").textContent = `${L.peel_mm ?? 0} mm`;
+    $("ct-look").value = L.ct_look ?? "bone-metal";
     for (const input of document.querySelectorAll("input[name=convention]")) input.checked = input.value === L.convention;
     for (const row of document.querySelectorAll(".layer")) {
       const index = Number(row.dataset.index);

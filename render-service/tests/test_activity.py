@@ -15,7 +15,7 @@ from render_service.gpu.raycast import RayCaster
 from render_service.model import activity
 from render_service.model.camera import OrbitCamera
 from render_service.model.colormaps import VALUE_COLORMAP, VALUE_RANGE
-from render_service.model.raymodel import style_3d
+from render_service.model.raymodel import styled_3d
 from render_service.model.scene import Contact, Layer, shafts, with_values
 from render_service.testing import reference
 
@@ -65,7 +65,7 @@ def scene(values: list[float]) -> tuple[list[Layer], list[Contact]]:
     """A soft sphere (the head) with the activity field of ``values`` over it, as the worker styles them."""
     head = sphere_layer(grid((1.5, 1.5, 1.5), (40, 40, 40)), (40, 40, 40), radius=26.0)
     head.colormap, head.window = "grey", (500.0, 1000.0)
-    style_3d(head)
+    head = styled_3d(head)
     g = activity.grid([c.position for c in CONTACTS])
     assert g is not None
     return [head, activity.layer(g, values, str(values))], with_values(CONTACTS, values, VALUE_COLORMAP, VALUE_RANGE)

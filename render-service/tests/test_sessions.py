@@ -49,6 +49,8 @@ def test_every_valid_control_example_applies() -> None:
             assert after["cursor_mm"] == [-25.0, 12.5, 30.0]
         elif op == "render" and "peel_mm" in message:
             assert (after["peel_mm"], after["mode"]) == (15, "composite")
+        elif op == "render" and "ct_look" in message:
+            assert (after["ct_look"], after["mode"], after["peel_mm"]) == ("window", "composite", 12.0)
         elif op == "render":
             assert after["mode"] == "iso"
         elif op == "layer" and "preset" in message:

@@ -15,6 +15,7 @@ from .sessions import (
     Client,
     Controls,
     Convention,
+    CtLook,
     DistanceScale,
     Elevation,
     Feature,
@@ -84,7 +85,7 @@ class Cursor(_Control):
 
 
 class Render(_Control):
-    """The 3D look: at least one of mode, quality, planes, peel_mm (0: the old look, the whole head)."""
+    """The 3D look: at least one of mode, quality, planes, peel_mm (0: the old look, the whole head), ct_look."""
 
     model_config = ConfigDict(json_schema_extra={"minProperties": 4})
     op: Literal["render"]
@@ -92,11 +93,13 @@ class Render(_Control):
     quality: RenderQuality | SkipJsonSchema[None] = None
     planes: bool | SkipJsonSchema[None] = None
     peel_mm: PeelMm | SkipJsonSchema[None] = None
+    ct_look: CtLook | SkipJsonSchema[None] = None
 
     @model_validator(mode="after")
     def _some(self) -> Render:
-        if self.mode is None and self.quality is None and self.planes is None and self.peel_mm is None:
-            raise ValueError("give at least one of mode, quality, planes, peel_mm")
+        looks = (self.mode, self.quality, self.planes, self.peel_mm, self.ct_look)
+        if all(v is None for v in looks):
+            raise ValueError("give at least one of mode, quality, planes, peel_mm, ct_look")
         return self
 
 

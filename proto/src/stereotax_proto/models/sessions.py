@@ -36,6 +36,7 @@ DistanceScale = Annotated[float, Field(gt=0, le=20, description="1 frames the wh
 Speed = Annotated[float, Field(ge=0.05, le=32)]
 PeelMm = Annotated[float, Field(ge=0, le=60, description="mm of the volumes skipped after a ray meets the head")]
 PEEL_MM = 12.0  # scalp, skull and CSF over the cortex in an adult head: the brain-focused default
+CtLook = Literal["bone-metal", "window"]
 
 
 def _check_box(box: list[float]) -> list[float]:
@@ -83,6 +84,12 @@ class Controls(Model):
         PEEL_MM,
         description="3D: the volumes are not drawn for this depth after each ray first meets the head, so the "
         "scalp and skull do not hide the brain (electrodes and the activity field are never peeled); 0: the whole head",
+    )
+    ct_look: CtLook = Field(
+        "bone-metal",
+        description="3D look of CT volumes: 'bone-metal' draws bone translucent and metal (electrodes, anchor bolts) "
+        "opaque at fixed Hounsfield values, metal never peeled; 'window' the old look, opacity rising over the layer's "
+        "window",
     )
     layers: dict[Annotated[str, Field(pattern="^[0-3]$")], LayerStyle] = Field(
         default_factory=dict, description="by layer index ('0' is the base layer): only what was changed"

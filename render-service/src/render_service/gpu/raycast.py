@@ -181,6 +181,9 @@ class RayCaster(FullscreenPass):
         peel = np.zeros(MAX_LAYERS, "f4")
         peel[: len(visible)] = [layer.peel_mm for layer in visible]
         write_array(self.prog, "peel", peel)
+        spares = np.full(MAX_LAYERS, 2.0, "f4")
+        spares[: len(visible)] = [layer.peel_spares_g for layer in visible]
+        write_array(self.prog, "peel_spares", spares)
         self._u("gradient_mm").value = 0.5 * finest
 
     def _set_cuts(self, crop: tuple[Sequence[float], Sequence[float]] | None,

@@ -16,6 +16,10 @@ CONTROL_POINTS: dict[str, list[tuple[float, float, float, float, float]]] = {
     "hot": [(0.0, 0, 0, 0, 0), (1 / 3, 1, 0, 0, 1 / 3), (2 / 3, 1, 1, 0, 2 / 3), (1.0, 1, 1, 1, 1)],
     # Bone-like ivory for CT in 3D.
     "bone": [(0.0, 0, 0, 0, 1), (0.4, 0.55, 0.45, 0.35, 1), (0.8, 0.93, 0.87, 0.76, 1), (1.0, 1, 1, 0.95, 1)],
+    # CT in 3D at fixed HU (raymodel.CT_3D_WINDOW, -200 … 3000 HU): ivory bone up to 2300 HU, steel-blue metal from
+    # 2500 HU (g 0.84).
+    "bone-metal": [(0.0, 0, 0, 0, 1), (0.125, 0.55, 0.45, 0.35, 1), (0.5625, 0.93, 0.87, 0.76, 1),
+                   (0.78, 1.0, 0.97, 0.9, 1), (0.84, 0.62, 0.78, 1.0, 1), (1.0, 0.85, 0.93, 1.0, 1)],
     # Electrode values (robust z-scores): blue below, white at the centre, red above; perceptually even.
     "coolwarm": [(0.0, 0.23, 0.30, 0.75, 1), (0.5, 0.87, 0.87, 0.87, 1), (1.0, 0.71, 0.02, 0.15, 1)],
     # Electrode activity from rest to seizure: dark purple to yellow (viridis-like, readable on grey).

@@ -3,7 +3,7 @@ transfer-function tables and the frame returned with the camera it was rendered 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -75,16 +75,35 @@ def finest_voxel_mm(layers: list[Layer]) -> float:
 
 
 MR_3D_OPACITY = ((0.0, 0.0), (0.2, 0.0), (1.0, 1.0))  # air and CSF (the bottom fifth of the window) transparent
+# CT in 3D ("bone-metal"), at fixed Hounsfield values whatever the slices' window: soft tissue transparent, bone a
+# translucent ivory (cortical bone about 5 % per mm, so a 7 mm skull hides about a third of what lies behind it),
+# metal (platinum contacts, steel and titanium bolts, over 2500 HU) opaque and steel-blue, and never peeled.
+CT_3D_WINDOW = (1400.0, 3200.0)  # -200 … 3000 HU
+CT_OPACITY_HU = ((200.0, 0.0), (1600.0, 0.05), (2300.0, 0.05), (2600.0, 1.0))  # (HU, opacity per mm)
+CT_METAL_HU = 2500.0
 
 
-def style_3d(layer: Layer) -> None:
-    """The 3D look of a layer styled for planar views: a grey base (MR) becomes a faint haze above its background
-    with its skin as isosurface; an overlay (CT in 'hot') becomes ivory bone and metal, with 400 HU as isosurface.
-    The activity field keeps its look: a hot glow above its threshold."""
+def _g(hu: float, window: tuple[float, float]) -> float:
+    return (hu - (window[0] - window[1] / 2)) / window[1]
+
+
+def styled_3d(layer: Layer, ct_look: str = "bone-metal") -> Layer:
+    """The 3D look of a layer styled for planar views, as a copy (the slices keep theirs; the voxels are shared).
+
+    A grey base (MR) becomes a faint haze above its background with its skin as isosurface. CT, with ``ct_look``
+    "bone-metal", becomes translucent bone and opaque metal (CT_OPACITY_HU); with "window" (the old look) an overlay
+    becomes ivory bone and metal with opacity rising over its window. 400 HU is CT's isosurface. The activity field
+    keeps its look: a hot glow above its threshold."""
+    out = replace(layer)
     if layer.kind == "activity":
-        return
-    if layer.colormap == "grey":
-        layer.tf_opacity, layer.opacity_points = 0.02, MR_3D_OPACITY
-        layer.iso_value = layer.window[0] - layer.window[1] / 4
+        return out
+    if layer.modality == "CT" and ct_look == "bone-metal":
+        out.window, out.colormap, out.tf_opacity, out.iso_value = CT_3D_WINDOW, "bone-metal", 1.0, 400.0
+        out.opacity_points = tuple((_g(hu, CT_3D_WINDOW), a) for hu, a in CT_OPACITY_HU)
+        out.peel_spares_g = _g(CT_METAL_HU, CT_3D_WINDOW)
+    elif layer.colormap == "grey":
+        out.tf_opacity, out.opacity_points = 0.02, MR_3D_OPACITY
+        out.iso_value = layer.window[0] - layer.window[1] / 4
     else:
-        layer.colormap, layer.tf_opacity, layer.iso_value = "bone", 0.5, 400.0
+        out.colormap, out.tf_opacity, out.iso_value = "bone", 0.5, 400.0
+    return out

@@ -162,7 +162,9 @@ class Layer:
     iso_value: float | None = None  # 3D isosurface mode: the world value of this layer's surface (e.g. 400 HU bone)
     key: tuple[str, int] | None = None  # (volume id, level): what the GPU texture cache is keyed on
     kind: str = "volume"  # or "activity": the iEEG activity field (model.activity), styled as it is in 3D
+    modality: str = ""  # the volume record's (CT, MR, PET, OTHER): what its 3D look depends on
     peel_mm: float = 0.0  # 3D: this layer is not drawn for this depth after the ray first meets a peeled layer
+    peel_spares_g: float = 2.0  # 3D: windowed values at or above this are never peeled (metal); 2: none spared
     # Empty-space skipping: per-brick (min, max) of the stored values as model.bricks.value_ranges gives them, when
     # computed ahead (the case service at import); None: the ray caster computes them when the layer is first drawn.
     brick_ranges: tuple[npt.NDArray[Any], npt.NDArray[Any]] | None = None

@@ -35,7 +35,7 @@ def apply_control(controls: Controls, message: m.Control, pose: Sequence[float] 
         case m.Cursor():
             update = {"cursor_mm": list(message.position_mm)}
         case m.Render():
-            update = message.model_dump(include={"mode", "quality", "planes", "peel_mm"}, exclude_none=True)
+            update = message.model_dump(include={"mode", "quality", "planes", "peel_mm", "ct_look"}, exclude_none=True)
         case m.Layer():
             key = str(message.index)
             update = {"layers": controls.layers | {key: _layer(controls.layer(message.index), message)}}

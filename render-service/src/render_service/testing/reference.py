@@ -187,7 +187,7 @@ def _march(layers: list[Layer], tables: list[Vec], eye: Vec, d: Vec, t0: Vec, t1
             if layer.peel_mm > 0:
                 met = (s[:, 3] > 0) & np.isinf(head[idx])
                 head[idx[met]] = t[idx[met]]
-                a = np.where(t[idx] < head[idx] + layer.peel_mm, 0.0, a)
+                a = np.where((t[idx] < head[idx] + layer.peel_mm) & (g < layer.peel_spares_g), 0.0, a)
             colour[idx] += ((1.0 - alpha[idx]) * a)[:, None] * s[:, :3]
             alpha[idx] += (1.0 - alpha[idx]) * a
     return colour, alpha, peak

@@ -119,7 +119,7 @@ class CaseData:
                 data=data, affine=np.asarray(info.affine, dtype=np.float64),
                 slope=float(rec.scale.slope), inter=float(rec.scale.inter), window=window,
                 colormap=look.colormap, opacity=look.opacity, key=(rec.id, level),
-                brick_ranges=fetched.ranges,
+                brick_ranges=fetched.ranges, modality=rec.modality,
             ))  # fmt: skip
         return layers
 

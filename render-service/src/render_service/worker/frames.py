@@ -14,7 +14,7 @@ import numpy as np
 from render_service.model import framing
 from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
 from render_service.model.limits import MAX_CONTACTS
-from render_service.model.raymodel import Planes, Quality, style_3d
+from render_service.model.raymodel import Planes, Quality, styled_3d
 from render_service.model.scene import preset_window, shafts
 from render_service.worker.casedata import CaseData
 from render_service.worker.protocol import ForgetAnswer, FrameAnswer, FrameRequest
@@ -69,7 +69,7 @@ class SessionFrames:
 
     def _styled_layers(self, case: Case, controls: Controls, mm_per_pixel: float, field: Any) -> list[Any]:
         """The case's layers (and the activity ``field``, last, when there is one) with the session's layer controls
-        applied, styled for 3D."""
+        applied, as the slices draw them."""
         layers = self.cases.layers(case, mm_per_pixel)
         records = self.cases.ordered(case)
         for index, layer in enumerate([*layers, *([field] if field is not None else [])]):
@@ -80,8 +80,6 @@ class SessionFrames:
                 layer.window = (float(style.window[0]), float(style.window[1]))
             layer.visible = True if style.visible is None else style.visible
             layer.opacity = layer.opacity if style.opacity is None else style.opacity
-            style_3d(layer)
-            layer.peel_mm = controls.peel_mm if layer.kind == "volume" else 0.0  # scalp and skull, not the activity
         if not any(layer.visible for layer in layers):
             layers[0].visible, layers[0].opacity = True, 0.0  # everything hidden: draw the electrodes alone
         return layers + ([field] if field is not None and field.visible else [])
@@ -98,12 +96,15 @@ class SessionFrames:
         # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
         contacts, field = self.cases.electrodes(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
         layers = self._styled_layers(case, controls, max(float((hi - lo).max()), 1e-3) / max(width, height), field)
+        layers_3d = [styled_3d(layer, controls.ct_look) for layer in layers]
+        for layer in layers_3d:
+            layer.peel_mm = controls.peel_mm if layer.kind == "volume" else 0.0  # scalp and skull, not the activity
         cursor = controls.cursor_mm or list(centre)
         crop = controls.crop_mm
         workstation = request.client != "cardboard"
         layout = controls.layout if workstation else None
         w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
-        camera = self._camera(request, self._visible_box(layers) or (lo, hi), w3, h3)
+        camera = self._camera(request, self._visible_box(layers_3d) or (lo, hi), w3, h3)
         out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request.shm, width * height * 3))
         if layout in ("axial", "coronal", "sagittal"):  # one slice view fills the frame: no ray casting at all
             ms, planar = self._planar(
@@ -113,7 +114,7 @@ class SessionFrames:
         # The workstation frame is 2×2: 3D top left, axial top right, coronal bottom left, sagittal bottom right,
         # or the 3D view alone (w3 × h3).
         frame = self.caster.frame(
-            layers, camera, w3, h3, controls.mode,
+            layers_3d, camera, w3, h3, controls.mode,
             quality=Quality(resolution_scale=request.scale), contacts=contacts,
             shafts=shafts(contacts), crop=(crop[:3], crop[3:]) if crop else None,
             planes=Planes(tuple(cursor)) if controls.planes else None,  # type: ignore[arg-type]

@@ -11,7 +11,7 @@ from render_service.model.scene import PlaneFrame
 from stereotax_proto.errors import StereotaxError
 from stereotax_proto.models.messages import FrameView, Pose
 from stereotax_proto.models.render import RendererInfo
-from stereotax_proto.models.sessions import PEEL_MM, Client, Controls
+from stereotax_proto.models.sessions import PEEL_MM, Client, Controls, CtLook
 
 SnapshotView = Literal["axial", "coronal", "sagittal", "oblique", "3d"]
 
@@ -47,6 +47,7 @@ class SnapshotRequest:
     mr_preset: str | None = None
     activity: bool = True  # with time_s: the activity field as a layer
     peel_mm: float = PEEL_MM  # 3D: the skin peel of the volumes
+    ct_look: CtLook = "bone-metal"  # 3D: CT as translucent bone and opaque metal, or "window" (the old look)
 
 
 @dataclass(frozen=True)

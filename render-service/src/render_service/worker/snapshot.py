@@ -23,7 +23,7 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
     """One snapshot: the case's layers at the level the output needs, then MPR or ray casting."""
     from render_service.model.camera import OrbitCamera
     from render_service.model.limits import MAX_CONTACTS
-    from render_service.model.raymodel import Planes, style_3d
+    from render_service.model.raymodel import Planes, styled_3d
     from render_service.model.scene import shafts
 
     case = cases.case(request.case_id)
@@ -41,8 +41,8 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
                                 normal=request.normal, contacts=contacts, slab_mm=request.slab_mm,
                                 crosshair=request.crosshair)  # fmt: skip
         return SnapshotAnswer(png(img), PlanarSnapshot(plane, [float(c) for c in cursor]))
+    layers = [styled_3d(layer, request.ct_look) for layer in layers]
     for layer in layers:
-        style_3d(layer)
         layer.peel_mm = request.peel_mm if layer.kind == "volume" else 0.0
     radius = float(np.linalg.norm(hi - lo)) / 2
     target = (float(centre[0]), float(centre[1]), float(centre[2]))

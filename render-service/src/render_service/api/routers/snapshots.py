@@ -15,7 +15,7 @@ from stereotax_proto.auth import Principal
 from stereotax_proto.errors import InvalidParameter, InvalidRequest
 from stereotax_proto.ids import CaseId
 from stereotax_proto.models.messages import MAX_T_S
-from stereotax_proto.models.sessions import PEEL_MM
+from stereotax_proto.models.sessions import PEEL_MM, CtLook
 
 router = APIRouter(tags=["snapshot"])
 PNG = {200: {"content": {"image/png": {}}, "description": "The image (planar views: X-Stereotax-* geometry headers)"}}
@@ -124,6 +124,9 @@ async def snapshot(
         allow_inf_nan=False,
         description="3d: the skin peel (mm skipped after a ray meets the head; 0: the whole head)",
     ),
+    ct_look: CtLook = Query(
+        "bone-metal", description="3d: CT as translucent bone and opaque metal, or 'window' (opacity over its window)"
+    ),
     who: Principal = Depends(principal),
 ) -> Response:
     """One image rendered by a snapshot worker: planar views frame the whole slice of the case's volumes."""
@@ -135,7 +138,7 @@ async def snapshot(
         raise InvalidParameter("bad_normal", "give normal=nx,ny,nz with view=oblique, and only then")
     request = SnapshotRequest(case_id, view, width, height, cursor, convention, azimuth, elevation, mode, box,
                               plane_normal, planes, crosshair, slab_mm, t, feature, ct_preset, mr_preset,
-                              activity, peel_mm)  # fmt: skip
+                              activity, peel_mm, ct_look)  # fmt: skip
     answer = await services.worker.snapshot(request)  # a WorkerError answers with the worker's status and body
     await services.audit.record(who, "snapshot", case_id, once_per_s=60)
     if not isinstance(answer.frame, PlanarSnapshot):  # 3d

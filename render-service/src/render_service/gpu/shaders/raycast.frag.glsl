@@ -46,6 +46,7 @@ uniform vec3 texels[MAX_LAYERS];            // each layer's grid size (uniforms:
 uniform ivec3 bricks[MAX_LAYERS];           // each layer's brick-grid size
 const float BRICK_VOXELS = float(BRICK);    // voxels per brick edge
 uniform float peel[MAX_LAYERS];             // composite: per layer, mm skipped after the ray first meets the head
+uniform float peel_spares[MAX_LAYERS];      // composite: per layer, windowed values never peeled from here (metal)
 uniform int use_planes;                     // bit k: show the MPR plane through the cursor normal to axis k
 uniform vec3 cursor_local;
 out vec4 frag;
@@ -364,9 +365,9 @@ void main() {
                     float alpha = s.a;  // opacity-corrected for this step in the table (no pow per sample)
 #if PEEL == 1
                     // Branch-free (a branch here halves llvmpipe's speed): the first visible sample of a peeled
-                    // layer marks the head; the layer is not drawn until the peel depth past it.
+                    // layer marks the head; the layer is not drawn until the peel depth past it, but for its metal.
                     head = (peel[i] > 0.0 && alpha > 0.0 && head > 1e29) ? t : head;
-                    alpha = (peel[i] > 0.0 && t < head + peel[i]) ? 0.0 : alpha;
+                    alpha = (peel[i] > 0.0 && t < head + peel[i] && g < peel_spares[i]) ? 0.0 : alpha;
 #endif
                     acc.rgb += (1.0 - acc.a) * alpha * s.rgb;
                     acc.a += (1.0 - acc.a) * alpha;
