@@ -129,6 +129,6 @@ def test_the_clients_colour_scales_are_the_renderers() -> None:
     from render_service.model.colormaps import SCALES_JSON, client_scales
 
     committed = json.loads((Path(__file__).resolve().parents[2] / SCALES_JSON).read_text())
-    assert committed == json.loads(json.dumps(client_scales(activity.WINDOW, activity.COLORMAP))), (
-        f"{SCALES_JSON} is stale: python -m render_service.model.colormaps"
-    )
+    assert committed == json.loads(
+        json.dumps(client_scales(activity.WINDOW, activity.COLORMAP, activity.VALUE_WINDOW_S))
+    ), f"{SCALES_JSON} is stale: python -m render_service.model.colormaps"

@@ -28,6 +28,10 @@ WINDOW = (2.75, 2.5)  # robust z-scores 1.5 (transparent) to 4 (white-hot)
 COLORMAP = "hot"
 OPACITY = 0.85  # over the planes
 TF_OPACITY = 0.35  # 3D: opacity per mm at the top of the window (a glow with depth, not a wall)
+# The value drawn at the time cursor t is the feature's mean over (t - VALUE_WINDOW_S, t]: one 20 ms frame of a
+# robust z-score is noise (on the demo, some contact of 110 reaches z 2.5 in most pre-ictal frames); sustained
+# ictal activity keeps its level over a second, and the colours follow playback a second behind at most.
+VALUE_WINDOW_S = 1.0
 LABEL = "iEEG activity"
 VOLUME_ID = "activity"  # the layer's id in the session's layer list
 MAX_VOXELS = 4_000_000  # contacts spread over more than 32 cm × 32 cm × 32 cm: coarser spacing

@@ -18,8 +18,14 @@ CONTROL_POINTS: dict[str, list[tuple[float, float, float, float, float]]] = {
     "bone": [(0.0, 0, 0, 0, 1), (0.4, 0.55, 0.45, 0.35, 1), (0.8, 0.93, 0.87, 0.76, 1), (1.0, 1, 1, 0.95, 1)],
     # CT in 3D at fixed HU (raymodel.CT_3D_WINDOW, -200 … 3000 HU): ivory bone up to 2300 HU, steel-blue metal from
     # 2500 HU (g 0.84).
-    "bone-metal": [(0.0, 0, 0, 0, 1), (0.125, 0.55, 0.45, 0.35, 1), (0.5625, 0.93, 0.87, 0.76, 1),
-                   (0.78, 1.0, 0.97, 0.9, 1), (0.84, 0.62, 0.78, 1.0, 1), (1.0, 0.85, 0.93, 1.0, 1)],
+    "bone-metal": [
+        (0.0, 0, 0, 0, 1),
+        (0.125, 0.55, 0.45, 0.35, 1),
+        (0.5625, 0.93, 0.87, 0.76, 1),
+        (0.78, 1.0, 0.97, 0.9, 1),
+        (0.84, 0.62, 0.78, 1.0, 1),
+        (1.0, 0.85, 0.93, 1.0, 1),
+    ],
     # Electrode values (robust z-scores): blue below, white at the centre, red above; perceptually even.
     "coolwarm": [(0.0, 0.23, 0.30, 0.75, 1), (0.5, 0.87, 0.87, 0.87, 1), (1.0, 0.71, 0.02, 0.15, 1)],
     # Electrode activity from rest to seizure: dark purple to yellow (viridis-like, readable on grey).
@@ -62,7 +68,9 @@ def colour_of(value: float, name: str, lo: float, hi: float) -> tuple[float, flo
     return float(c[0]), float(c[1]), float(c[2])
 
 
-def client_scales(activity_window: tuple[float, float], activity_colormap: str) -> dict[str, Any]:
+def client_scales(
+    activity_window: tuple[float, float], activity_colormap: str, value_window_s: float
+) -> dict[str, Any]:
     """The colour scales the clients' colour bars draw, from the tables the renderer uses: the contacts' values and
     the activity field (its window: transparent below the bottom, the threshold)."""
     centre, width = activity_window
@@ -71,6 +79,7 @@ def client_scales(activity_window: tuple[float, float], activity_colormap: str) 
         "contacts": {"colormap": VALUE_COLORMAP, "range": list(VALUE_RANGE), "stops": CONTROL_POINTS[VALUE_COLORMAP]},
         "activity": {"colormap": activity_colormap, "range": [centre - width / 2, centre + width / 2],
                      "stops": CONTROL_POINTS[activity_colormap]},
+        "value_window_s": value_window_s,
     }  # fmt: skip
 
 
@@ -81,7 +90,9 @@ def _write() -> None:
     from render_service.model import activity
 
     out = Path(__file__).resolve().parents[4] / SCALES_JSON
-    out.write_text(json.dumps(client_scales(activity.WINDOW, activity.COLORMAP), indent=1) + "\n")
+    out.write_text(
+        json.dumps(client_scales(activity.WINDOW, activity.COLORMAP, activity.VALUE_WINDOW_S), indent=1) + "\n"
+    )
     print(f"written {out}")
 
 

@@ -207,7 +207,8 @@ class CaseData:
         return None if grid is None else activity.layer(grid, values, f"{feature}:{round(time_s * rate)}")
 
     def _feature_frame(self, case_id: str, rec: IeegRecord, time_s: float, feature: str) -> dict[str, float] | None:
-        """Every channel's feature value at ``time_s`` (None outside the recording or without that feature)."""
+        """Every channel's feature value at ``time_s``: its mean over the frames of the activity.VALUE_WINDOW_S up
+        to it (None outside the recording or without that feature)."""
         if feature not in rec.features.names:
             raise InvalidRequest(
                 "unknown_feature",
@@ -216,11 +217,15 @@ class CaseData:
         if not 0 <= time_s < rec.duration_s:
             return None
         rate = rec.features.rate_hz
+        t0 = max(0.0, time_s + 1.0 / rate - activity.VALUE_WINDOW_S)
         r = self._get(f"/api/v1/cases/{case_id}/ieeg/{rec.id}/features?feature={feature}&format=npy"
-                      f"&t0={time_s:.6f}&t1={time_s + 1.0 / rate:.6f}")  # fmt: skip
-        frame = np.load(io.BytesIO(r.content))  # channels × 1, float16
+                      f"&t0={t0:.6f}&t1={time_s + 1.0 / rate:.6f}")  # fmt: skip
+        frames = np.load(io.BytesIO(r.content)).astype(np.float32)  # channels × frames (float16 stored)
+        finite = np.isfinite(frames)
+        counts = finite.sum(axis=1)
+        means = np.where(finite, frames, 0.0).sum(axis=1) / np.maximum(counts, 1)
         names = [c.name for c in rec.channels]
-        return {n: float(v) for n, v in zip(names, frame[:, 0], strict=True) if np.isfinite(v)}
+        return {n: float(v) for n, v, k in zip(names, means, counts, strict=True) if k > 0}
 
     def _volume(self, rec: Volume) -> CachedVolume:
         """The volume's manifest, fetched again when the record's geometry changed (a registration): the level

@@ -145,5 +145,13 @@ async def snapshot(
         return Response(content=answer.png, media_type="image/png", headers={"Cache-Control": "no-store"})
     plane = answer.frame.plane
     headers = {"X-Stereotax-Edge-Labels": ",".join(f"{k}={v}" for k, v in plane.labels.items()),
-               "X-Stereotax-Mm-Per-Pixel": f"{plane.mm_per_pixel:.6g}", "Cache-Control": "no-store"}  # fmt: skip
+               "X-Stereotax-Mm-Per-Pixel": f"{plane.mm_per_pixel:.6g}", "Cache-Control": "no-store",
+               # Where each pixel lies, as the frame message says it: the top-left pixel's centre and one pixel right
+               # and up (world RAS mm).
+               "X-Stereotax-Top-Left-Mm": _triple(plane.origin), "X-Stereotax-Right-Mm": _triple(plane.dx),
+               "X-Stereotax-Up-Mm": _triple(plane.dy)}  # fmt: skip
     return Response(content=answer.png, media_type="image/png", headers=headers)
+
+
+def _triple(v: Any) -> str:
+    return ",".join(f"{float(c):.6g}" for c in v)
