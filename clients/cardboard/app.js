@@ -1,26 +1,26 @@
 // The Cardboard viewer: head orientation from the phone's motion sensors goes to the render service every animation
 // frame; the latest stereo frame is reprojected to the head pose of now and pre-distorted for the lenses, so turning
-// the head feels immediate even when the network and the server add 50–100 ms. One tap opens a ring menu.
+// the head feels immediate even when the network and the server add 50–100 ms. One tap opens a ring menu. Shaft names,
+// the contact under the reticle and the colour bar are text drawn here (overlay.js), not in the video.
 import { openCatalogue } from "../shared/api.js";
-import { caseExtent, centre } from "../shared/geometry.js";
+import { loadScales } from "../shared/colourbar.js";
+import { FEATURES, featureValue, loadOverview } from "../shared/features.js";
+import { caseExtent, centre, shafts } from "../shared/geometry.js";
 import { axisAngle, conjugate, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
 import { StreamClient } from "../shared/stream.js";
 import { Display } from "./display.js";
+import { Overlay, menuItems, reticleContact } from "./overlay.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
 const TAP_PX = 10;
-const ITEMS = [
-  { id: "layer", label: "layer", at: [0, 0.2] },
-  { id: "play", label: "play", at: [0.2, 0] },
-  { id: "crop", label: "crop", at: [0, -0.2] },
-  { id: "recenter", label: "centre", at: [-0.2, 0] },
-];
+const OVERVIEW_POINTS = 600; // time buckets of the feature overview the reticle's contact value is read from
 
 const ui = {
   api: null, caseRecord: null, stream: null, display: null, sensor: null,
   drag: { yaw: 0, pitch: 0 }, shown: null, menu: null, highlighted: null, layerMode: 0, playing: false,
-  cropped: false, latency: [], serverMs: [], displayed: [], poses: 0,
+  cropped: false, latency: [], serverMs: [], displayed: [], poses: 0, items: [], groups: [], contacts: [],
+  overview: null, scales: null, overlay: null, reticle: null,
 };
 window.stereotax = ui; // for the browser tests and for support
 
@@ -61,6 +61,8 @@ async function enter(caseId) {
   try {
     ui.caseRecord = await ui.api.get(`/api/v1/cases/${caseId}`);
     ui.extent = caseExtent(ui.caseRecord);
+    ui.groups = shafts(ui.caseRecord);
+    ui.contacts = ui.groups.flatMap((g) => g.contacts).filter((c) => c.position_mm);
   } catch (exc) {
     $("enter").disabled = false;
     return status(`The case could not be opened: ${exc.message}`);
@@ -69,12 +71,15 @@ async function enter(caseId) {
   $("display").hidden = false;
   $("hud").hidden = false;
   ui.display = await Display.create($("display"), $("video"));
+  ui.overlay = new Overlay();
+  loadScales().then((s) => { ui.scales = s; });
   if (params.get("distortion") === "0") ui.display.distort = false;
   if (params.get("screen_mm")) ui.display.screenMm = Number(params.get("screen_mm"));
   const [w, h] = (params.get("size") ?? "1280x640").split("x").map(Number);
   const even = (v) => Math.max(32, Math.floor(v / 2) * 2);
   ui.stream = new StreamClient(ui.api, { caseId, client: "cardboard", width: even(w), height: even(h), video: $("video") });
   ui.stream.addEventListener("status", (e) => { ui.state = e.detail; });
+  ui.stream.addEventListener("state", () => refreshOverview());
   ui.stream.addEventListener("frame", (e) => { if (!ui.shown) ui.shown = e.detail; });
   ui.stream.addEventListener("displayed", (e) => {
     const { meta, latencyMs } = e.detail;
@@ -95,7 +100,32 @@ async function enter(caseId) {
     $("hud").textContent = `The stream could not start: ${exc.message}`;
     return;
   }
+  ui.items = menuItems(ui.stream.session?.layers ?? []);
   requestAnimationFrame(loop);
+}
+
+/** The feature overview of the case's recording for the session's feature (the reticle's contact value). */
+async function refreshOverview() {
+  const feature = ui.stream.controls?.feature ?? "hg_power";
+  const rec = (ui.caseRecord.ieeg ?? [])[0];
+  if (!rec || ui.overviewFor === feature) return;
+  ui.overviewFor = feature;
+  ui.overview = await loadOverview(ui.api, ui.caseRecord.id, rec, feature, OVERVIEW_POINTS);
+}
+
+/** Shaft names for the frame on screen, and the HUD: the reticle's contact and, with a time cursor, the colour bar. */
+function overlays(q) {
+  const video = $("video");
+  if (ui.shown?.views && video.videoWidth && ui.overlay.drawLabels(ui.shown, ui.groups, video.videoWidth, video.videoHeight)) {
+    ui.display.upload("labels", ui.overlay.labels);
+  }
+  const t = ui.shown?.time_s ?? ui.stream.controls?.time_s ?? null;
+  ui.reticle = ui.shown ? reticleContact(ui.shown, q, ui.contacts) : null;
+  const value = ui.reticle ? featureValue(ui.overview, ui.reticle, t) : null;
+  const feature = ui.stream.controls?.feature ?? "hg_power";
+  const bar = ui.scales && t !== null && (ui.caseRecord.ieeg ?? []).length
+    ? { scales: ui.scales, title: `${FEATURES[feature] ?? feature} (z, ${ui.scales.value_window_s} s mean)`, subtitle: `t = ${t.toFixed(1)} s` } : null;
+  if (ui.overlay.drawHud(ui.reticle, value, bar)) ui.display.upload("hud", ui.overlay.hud);
 }
 
 /** The head orientation now: the sensors' once they have spoken (a still phone may fall silent), else drag to look. */
@@ -111,12 +141,13 @@ function loop() {
     // Where the reticle points, in the plane of the menu.
     const d = rotate(multiply(conjugate(ui.menu.rotation), q), [0, 0, -1]); // the reticle, in the menu's frame
     const p = d[2] < 0 ? [d[0] / -d[2], d[1] / -d[2]] : [9, 9];
-    const near = ITEMS.find((it) => Math.hypot(it.at[0] - p[0], it.at[1] - p[1]) < 0.08)?.id ?? null;
+    const near = ui.items.find((it) => Math.hypot(it.at[0] - p[0], it.at[1] - p[1]) < 0.08)?.id ?? null;
     if (near !== ui.highlighted) {
       ui.highlighted = near;
-      ui.display.drawMenu(ITEMS, near);
+      ui.display.drawMenu(ui.items, near);
     }
   }
+  overlays(q);
   ui.display.draw(q, ui.shown, ui.menu);
   hud();
   requestAnimationFrame(loop);
@@ -148,9 +179,12 @@ function choose(id) {
     // The half of the head nearer the viewer is cut away (the front half when looking from the front).
     ui.stream.control({ op: "crop", box_mm: ui.cropped ? [lo[0], lo[1], lo[2], hi[0], c[1], hi[2]] : null });
   } else if (id === "layer") {
-    const n = (ui.stream.session?.layers ?? []).length;
-    ui.layerMode = (ui.layerMode + 1) % (n + 1); // all layers, then each one alone
-    for (let i = 0; i < n; i++) ui.stream.control({ op: "layer", index: i, visible: ui.layerMode === 0 || ui.layerMode === i + 1 });
+    const volumes = (ui.stream.session?.layers ?? []).filter((l) => l.modality !== "ACTIVITY");
+    ui.layerMode = (ui.layerMode + 1) % (volumes.length + 1); // all volumes, then each one alone
+    volumes.forEach((l, k) => ui.stream.control({ op: "layer", index: l.index, visible: ui.layerMode === 0 || ui.layerMode === k + 1 }));
+  } else if (id === "activity") {
+    const field = (ui.stream.session?.layers ?? []).find((l) => l.modality === "ACTIVITY");
+    if (field) ui.stream.control({ op: "layer", index: field.index, visible: !(L.layers?.[String(field.index)]?.visible ?? true) });
   }
 }
 
@@ -158,7 +192,7 @@ function tap() {
   if (!ui.menu) {
     ui.menu = { rotation: head() };
     ui.highlighted = null;
-    ui.display.drawMenu(ITEMS, null);
+    ui.display.drawMenu(ui.items, null);
     return;
   }
   const id = ui.highlighted;

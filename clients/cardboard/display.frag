@@ -1,6 +1,7 @@
 // One eye of the Cardboard display: each screen pixel is turned into the direction the eye sees it in through the
 // lens (Cardboard v2 radial distortion), then into the frame rendered for an older head pose (rotational timewarp),
-// and sampled from that eye's half of the video. A gaze reticle and the ring menu are drawn over it.
+// and sampled from that eye's half of the video with the shaft names drawn for that frame. The head-locked HUD, the
+// gaze reticle and the ring menu are drawn over it.
 precision highp float;
 
 uniform sampler2D u_video;
@@ -17,6 +18,9 @@ uniform float u_menuOn;
 uniform mat3 u_headToMenu;     // directions of the head frame now -> the frame the menu was opened in
 uniform sampler2D u_menu;      // the ring menu's picture, spanning tangents -MENU_HALF..MENU_HALF
 uniform float u_menuHalf;
+uniform sampler2D u_labels;    // the shaft names, in the video's pixel layout (transparent elsewhere)
+uniform sampler2D u_hud;       // head-locked: the reticle's contact and the colour bar, spanning ±u_hudHalf in tangent
+uniform float u_hudHalf;
 
 void main() {
   vec2 screen = (gl_FragCoord.xy - u_lensCentre) * u_tanPerPx;
@@ -30,7 +34,14 @@ void main() {
     if (all(greaterThanEqual(src, vec2(0.0))) && all(lessThanEqual(src, vec2(1.0)))) {
       vec2 px = vec2(u_eyeRect.x + src.x * u_eyeRect.z, u_eyeRect.y + (1.0 - src.y) * u_eyeRect.w);
       color = texture2D(u_video, px / u_videoSize).rgb;
+      vec4 label = texture2D(u_labels, px / u_videoSize);
+      color = mix(color, label.rgb, label.a);
     }
+  }
+  vec2 hm = eye / (2.0 * u_hudHalf) + 0.5;
+  if (all(greaterThanEqual(hm, vec2(0.0))) && all(lessThanEqual(hm, vec2(1.0)))) {
+    vec4 hud = texture2D(u_hud, vec2(hm.x, 1.0 - hm.y));
+    color = mix(color, hud.rgb, hud.a);
   }
   if (u_menuOn > 0.5) {
     vec3 d = u_headToMenu * normalize(vec3(eye, -1.0));

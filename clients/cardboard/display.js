@@ -1,8 +1,10 @@
 // The Cardboard display in WebGL 1: both eyes of the latest video frame, reprojected for the current head pose and
-// pre-distorted for the lenses, with the gaze reticle and the ring menu.
+// pre-distorted for the lenses, with the gaze reticle, the ring menu, the shaft names (in the frame's picture space)
+// and the head-locked HUD (overlay.js).
 import { CARDBOARD_V2 } from "../shared/distortion.js";
 import { relativeRotation, reprojectionMatrix } from "../shared/reproject.js";
 import { CARDBOARD_V2_VIEWER, lensCentrePx } from "../shared/viewer.js";
+import { HUD_HALF } from "./overlay.js";
 
 export const MENU_HALF = 0.35; // the menu spans ±0.35 in tangent (about ±19°)
 const IDENTITY = [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
@@ -54,19 +56,21 @@ export class Display {
     gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
     this.videoTex = this.texture();
     this.menuTex = this.texture();
+    this.labelsTex = this.texture([0, 0, 0, 0]); // transparent until the first names and HUD are drawn
+    this.hudTex = this.texture([0, 0, 0, 0]);
     this.menuCanvas = document.createElement("canvas");
     this.menuCanvas.width = this.menuCanvas.height = 256;
     this.distort = true;
     this.screenMm = null;
   }
 
-  texture() {
+  texture(rgba = [0, 0, 0, 255]) {
     const gl = this.gl;
     const tex = gl.createTexture();
     gl.bindTexture(gl.TEXTURE_2D, tex);
     for (const [k, v] of [[gl.TEXTURE_MIN_FILTER, gl.LINEAR], [gl.TEXTURE_MAG_FILTER, gl.LINEAR],
       [gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE]]) gl.texParameteri(gl.TEXTURE_2D, k, v);
-    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, 1, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array([0, 0, 0, 255]));
+    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, 1, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(rgba));
     return tex;
   }
 
@@ -76,7 +80,6 @@ export class Display {
     const ctx = c.getContext("2d");
     ctx.clearRect(0, 0, c.width, c.height);
     const toPx = (t) => (t / (2 * MENU_HALF) + 0.5) * c.width;
-    ctx.font = "bold 18px system-ui, sans-serif";
     ctx.textAlign = "center";
     ctx.textBaseline = "middle";
     for (const item of items) {
@@ -90,12 +93,21 @@ export class Display {
       ctx.strokeStyle = "#4fb3ff";
       ctx.stroke();
       ctx.fillStyle = "#fff";
+      ctx.font = `bold ${item.label.length > 6 ? 14 : 18}px system-ui, sans-serif`;
       ctx.fillText(item.label, x, y);
     }
     const gl = this.gl;
     gl.bindTexture(gl.TEXTURE_2D, this.menuTex);
     gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
     gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, gl.RGBA, gl.UNSIGNED_BYTE, c);
+  }
+
+  /** Upload a canvas (the shaft names or the HUD, overlay.js) to its texture. */
+  upload(which, canvas) {
+    const gl = this.gl;
+    gl.bindTexture(gl.TEXTURE_2D, which === "labels" ? this.labelsTex : this.hudTex);
+    gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
+    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, gl.RGBA, gl.UNSIGNED_BYTE, canvas);
   }
 
   /** Size the canvas to the window's device pixels. */
@@ -128,6 +140,13 @@ export class Display {
     gl.bindTexture(gl.TEXTURE_2D, this.menuTex);
     gl.uniform1i(this.u.u_menu, 1);
     gl.uniform1f(this.u.u_menuHalf, MENU_HALF);
+    gl.activeTexture(gl.TEXTURE2);
+    gl.bindTexture(gl.TEXTURE_2D, this.labelsTex);
+    gl.uniform1i(this.u.u_labels, 2);
+    gl.activeTexture(gl.TEXTURE3);
+    gl.bindTexture(gl.TEXTURE_2D, this.hudTex);
+    gl.uniform1i(this.u.u_hud, 3);
+    gl.uniform1f(this.u.u_hudHalf, HUD_HALF);
     gl.uniform1f(this.u.u_hasVideo, hasVideo ? 1 : 0);
     gl.uniform2f(this.u.u_videoSize, video.videoWidth || 1, video.videoHeight || 1);
     gl.uniform2f(this.u.u_k, CARDBOARD_V2.k1, CARDBOARD_V2.k2);

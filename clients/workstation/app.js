@@ -208,7 +208,7 @@ function drawScale(ctx, x0, y0, w, h, dpr) {
   const t = ui.local?.time_s;
   if (!scales || t === null || t === undefined || !(ui.caseRecord?.ieeg ?? []).length) return;
   const box = { x: x0 + w - 64 * dpr, y: y0 + h - 108 * dpr, w: 10 * dpr, h: 90 * dpr };
-  drawColourBar(ctx, scales, box, `${ui.timebar.featureName()} (z)`, `t = ${t.toFixed(1)} s`, dpr);
+  drawColourBar(ctx, scales, box, `${ui.timebar.featureName()} (z, ${scales.value_window_s} s mean)`, `t = ${t.toFixed(1)} s`, dpr);
 }
 
 /** Shaft names at each shaft's entry in the 3D view, drawn crisp over the video from the frame's eye geometry. */

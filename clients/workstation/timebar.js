@@ -2,10 +2,11 @@
 // play/pause and speed, and a trace strip of the selected channels from the decimated signal endpoint. The 3D
 // contact colours follow the time cursor on the server; this only draws the recording.
 
+import { FEATURES, featureValue, loadOverview } from "../shared/features.js";
+
 const $ = (id) => document.getElementById(id);
 const TRACE_WINDOW_S = 10;
 const MAX_TRACES = 8;
-const FEATURES = { hg_power: "high-gamma power", line_length: "line length" };
 
 export class TimeBar {
   constructor(actions) {
@@ -109,18 +110,8 @@ export class TimeBar {
 
   async loadOverview() {
     const asked = (this.overviewAsked = (this.overviewAsked ?? 0) + 1);
-    const rec = this.rec;
-    if (!rec || !(rec.features?.names ?? []).includes(this.feature())) {
-      this.overview = null;
-      return this.draw();
-    }
     const width = Math.max(100, Math.round($("overview").clientWidth || 800));
-    let overview = null;
-    try {
-      overview = await this.ui.api.get(`/api/v1/cases/${this.ui.caseRecord.id}/ieeg/${rec.id}/features?feature=${this.feature()}&max_points=${width}`);
-    } catch {
-      overview = null;
-    }
+    const overview = await loadOverview(this.ui.api, this.ui.caseRecord.id, this.rec, this.feature(), width);
     if (asked !== this.overviewAsked) return; // a newer request (another feature or recording) answers instead
     this.overview = overview;
     this.draw();
@@ -128,14 +119,7 @@ export class TimeBar {
 
   /** A contact's feature value at the time cursor (mean over its channels), or null. */
   valueOf(contact) {
-    const o = this.overview;
-    const t = this.now();
-    if (!o || t === null || t === undefined || !o.step_s) return null;
-    const bucket = Math.floor((t - o.start_s) / o.step_s);
-    const picked = (contact.channels ?? [contact.name])
-      .map((name) => o.channels.indexOf(name)).filter((i) => i >= 0)
-      .map((i) => o.values[i][bucket]).filter((v) => Number.isFinite(v));
-    return picked.length ? picked.reduce((a, b) => a + b, 0) / picked.length : null;
+    return featureValue(this.overview, contact, this.now());
   }
 
   selectContact(contact, add) {
