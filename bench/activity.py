@@ -1,7 +1,8 @@
 """What the clinical picture costs: ms per stereo frame (2 × 640 × 720, the Cardboard size) of the demo case in the
-old look (no peel, no activity), with the skin peel (the default 12 mm), and with the peel and the iEEG activity
-layer (contacts at their minimum on-screen size in all), the field's CPU time per time step, and
-(``--reference``) PSNR of each against the float64 reference renderer.
+old look (no peel, no activity, CT by its window), with the skin peel (the default 12 mm), with the peel and CT as
+translucent bone and opaque metal (the new default look), and with those and the iEEG activity layer (contacts at
+their minimum on-screen size in all), the field's CPU time per time step, and (``--reference``) PSNR of each
+against the float64 reference renderer.
 
     .venv/bin/python bench/activity.py [--frames 7]
 
@@ -48,9 +49,9 @@ def cameras(target: tuple[float, float, float], radius: float, n: int) -> list[H
     return out
 
 
-def onset() -> tuple[Any, list[float], list[Any], activity.Grid]:
+def onset(ct_look: str = "bone-metal") -> tuple[Any, list[float], list[Any], activity.Grid]:
     """The demo scene at seizure onset: its values, its contacts coloured by them, and the activity grid."""
-    sc = demo()
+    sc = demo(ct_look)
     values = [5.0 if c.name in ONSET else 0.5 for c in sc.contacts]
     coloured = scene.with_values(sc.contacts, values, VALUE_COLORMAP, VALUE_RANGE)
     grid = activity.grid([c.position for c in sc.contacts])
@@ -70,11 +71,13 @@ def main() -> None:
     parser.add_argument("--reference", action="store_true", help="also the float64 reference (minutes per image)")
     args = parser.parse_args()
     sc, values, coloured, grid = onset()
+    old = demo("window").layers
     field = activity.layer(grid, values, "onset")
     variants = {
-        "old look": (sc.layers, 0.0),
-        "peel": (sc.layers, PEEL_MM),
-        "peel and activity": ([*sc.layers, field], PEEL_MM),
+        "old look": (old, 0.0),
+        "peel": (old, PEEL_MM),
+        "peel and bone-metal CT": (sc.layers, PEEL_MM),
+        "new look and activity": ([*sc.layers, field], PEEL_MM),
     }
     ctx, renderer = create_context()
     rc = RayCaster(ctx)
@@ -94,7 +97,7 @@ def main() -> None:
     for name, ms in times.items():
         result["variants"][name] = {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms)}
     base = result["variants"]["old look"]["median_ms"]
-    for name in ("peel", "peel and activity"):
+    for name in list(variants)[1:]:
         result["variants"][name]["cost_over_old_look"] = round(result["variants"][name]["median_ms"] / base - 1.0, 3)
     field_ms = []
     for k in range(20):

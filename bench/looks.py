@@ -1,6 +1,6 @@
 """The 3D looks compared on the demo case at seizure onset (LH1–LH4 at z 5, the rest at 0.5), seen from the patient's
-left: rows with the skin peel at 0 (the old look), 12 mm (the default) and 20 mm; columns without and with the iEEG
-activity layer. Written to bench/results/looks-demo-onset.png (480 × 480 per image, llvmpipe or a GPU).
+left: rows with the skin peel at 0 (the old look), 12 mm (the default) and 20 mm; columns: CT by its window (the old
+look), CT as translucent bone and opaque metal (the default), and that with the iEEG activity layer. Written to bench/results/looks-demo-onset.png (480 × 480 per image, llvmpipe or a GPU).
 
     .venv/bin/python bench/looks.py"""
 
@@ -28,6 +28,7 @@ SIZE = 480
 
 def main() -> None:
     sc, values, coloured, grid = onset()
+    old = onset("window")[0].layers
     field = activity.layer(grid, values, "onset")
     ctx, _ = create_context()
     rc = RayCaster(ctx)
@@ -35,7 +36,7 @@ def main() -> None:
     rows = []
     for peel in PEELS:
         images = []
-        for layers in (sc.layers, [*sc.layers, field]):
+        for layers in (old, sc.layers, [*sc.layers, field]):
             peeled(layers, peel)
             images.append(rc.frame(layers, camera, SIZE, SIZE, contacts=coloured, shafts=sc.shafts).pixels)
         rows.append(np.hstack(images))

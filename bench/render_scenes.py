@@ -65,7 +65,7 @@ def _phantom(n: int, seed: int) -> np.ndarray:
     return np.asfortranarray(np.rint(data).astype(np.int16))
 
 
-def demo() -> Scene:
+def demo(ct_look: str = "bone-metal") -> Scene:
     """The demo case: real Colin27 T1 (a faint haze) with the synthetic CT (0.5×0.5×1.5 mm, tilted) as translucent bone and opaque
     metal, and its 110 sEEG contacts on 10 shafts — the case the demo serves, loaded with nibabel, styled as the
     render worker styles a case in 3D."""
@@ -89,7 +89,7 @@ def demo() -> Scene:
             window = ((p1 + p99) / 2, p99 - p1)
         layer = Layer(np.asfortranarray(data), np.asarray(img.affine, dtype=np.float64), slope, inter, window,
                       colormap, opacity, modality=modality)  # fmt: skip
-        layers.append(styled_3d(layer))  # as the render worker draws the case in 3D
+        layers.append(styled_3d(layer, ct_look))  # as the render worker draws the case in 3D
     contacts = []
     with open(folder / "sub-demo" / "ieeg" / "sub-demo_space-ScanRAS_electrodes.tsv") as fh:
         for row in csv.DictReader(fh, delimiter="\t"):
