@@ -1,8 +1,8 @@
 """What the clinical picture costs: ms per stereo frame (2 × 640 × 720, the Cardboard size) of the demo case in the
 old look (no peel, no activity, CT by its window), with the skin peel (the default 12 mm), with the peel and CT as
-translucent bone and opaque metal (the new default look), and with those and the iEEG activity layer (contacts at
-their minimum on-screen size in all), the field's CPU time per time step, and (``--reference``) PSNR of each
-against the float64 reference renderer.
+translucent bone and opaque metal (the new default look), with those and the iEEG activity layer (contacts at their
+minimum on-screen size in all), and with every contact at z 3 (the field's shown box as large as it gets); the
+field's CPU time per time step, and (``--reference``) PSNR of each against the float64 reference renderer.
 
     .venv/bin/python bench/activity.py [--frames 7]
 
@@ -78,6 +78,10 @@ def main() -> None:
         "peel": (old, PEEL_MM),
         "peel and bone-metal CT": (sc.layers, PEEL_MM),
         "new look and activity": ([*sc.layers, field], PEEL_MM),
+        "new look, activity on every contact": (
+            [*sc.layers, activity.layer(grid, [3.0] * len(values), "all")],
+            PEEL_MM,
+        ),
     }
     ctx, renderer = create_context()
     rc = RayCaster(ctx)

@@ -4,6 +4,8 @@ pre-ictal time differ around the onset contacts, over a visible area, and nowher
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import moderngl
 import numpy as np
 import pytest
@@ -76,6 +78,32 @@ def test_the_activity_layer_matches_the_reference_renderer(rc: RayCaster) -> Non
     cam = OrbitCamera((0.0, 0.0, 0.0), 60, 20, 160)
     img = rc.render(layers, cam, 96, 72, quality=EXACT, contacts=contacts, shafts=shafts(contacts))
     check("activity", img, reference.render(layers, cam, 96, 72, contacts=contacts, shafts=shafts(contacts)))
+
+
+def test_the_field_is_marched_only_in_its_shown_box(rc: RayCaster) -> None:
+    """The ray caster samples the field only inside the box of its voxels above the threshold (a march of its own
+    between two marches of the other layers): the frame is the one the whole grid gives (the same field drawn as an
+    ordinary volume layer), and at the ictal values the box holds B1-B2 and their reach, not the whole grid."""
+    layers, contacts = scene(ICTAL)
+    field = layers[-1]
+    box = activity.shown_box(field, 0.0)
+    assert box is not None
+    onset = np.asarray([c.position for c in CONTACTS if c.name in ONSET])
+    reach = activity.RADIUS_MM + 2 * activity.SPACING_MM
+    assert np.all(box[0] >= onset.min(axis=0) - reach) and np.all(box[1] <= onset.max(axis=0) + reach), box
+    assert np.all(box[0] <= onset.min(axis=0) - activity.RADIUS_MM + activity.SPACING_MM), box
+    cam = OrbitCamera((0.0, 0.0, 0.0), 60, 20, 160)
+    boxed = rc.render(layers, cam, 96, 72, quality=EXACT, contacts=contacts, shafts=shafts(contacts))
+    whole = replace(field, kind="volume")
+    plain = rc.render([*layers[:-1], whole], cam, 96, 72, quality=EXACT, contacts=contacts, shafts=shafts(contacts))
+    assert any(key[-1] for key in rc._variants), "the shown-box variant was not used"
+    diff = np.abs(boxed.astype(int) - plain.astype(int))
+    assert diff.max() <= 1, f"the box changes the frame by up to {diff.max()}/255"
+    assert (boxed != layers_only(rc, layers[:-1], cam, contacts)).any(), "the field is drawn"
+
+
+def layers_only(rc: RayCaster, layers: list[Layer], cam: OrbitCamera, contacts: list[Contact]) -> np.ndarray:
+    return rc.render(layers, cam, 96, 72, quality=EXACT, contacts=contacts, shafts=shafts(contacts))
 
 
 def near_onset(eye: object, width: int, height: int, margin_mm: float) -> np.ndarray:

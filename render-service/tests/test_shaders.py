@@ -48,6 +48,7 @@ VARIANT_SWITCHES = {
     "MODE",
     "ESS",
     "PEEL",
+    "SHOWN_BOX",
 }  # compiled per variant by the renderers, with defaults in the source
 
 

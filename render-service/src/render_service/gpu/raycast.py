@@ -15,7 +15,7 @@ import numpy.typing as npt
 from render_service.gpu import shaders
 from render_service.gpu.shaders import uniform, write_array
 from render_service.gpu.volumes import FullscreenPass, TextureCache, layer_key, set_layers
-from render_service.model import bricks
+from render_service.model import activity, bricks
 from render_service.model.camera import Camera, Eye
 from render_service.model.limits import CHUNK, MAX_CHUNKS, MAX_CONTACTS, MAX_LAYERS, TABLE_SIZE
 from render_service.model.raymodel import (
@@ -96,7 +96,7 @@ class RayCaster(FullscreenPass):
         self._ranges: OrderedDict[Any, tuple[Layer, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]]
         self._ranges = OrderedDict()
         self._occupancy: OrderedDict[Any, tuple[moderngl.Texture3D, float]] = OrderedDict()
-        self._variants: dict[tuple[int, Mode, bool, bool], tuple[moderngl.Program, moderngl.VertexArray]] = {}
+        self._variants: dict[tuple[int, Mode, bool, bool, bool], tuple[moderngl.Program, moderngl.VertexArray]] = {}
         self._no_occupancy = ctx.texture3d((1, 1, 1), 1, b"\xff", dtype="f1")  # binds units ESS does not use
 
     def render(self, layers: list[Layer], camera: Camera, width: int, height: int, mode: Mode = "composite",
@@ -126,7 +126,8 @@ class RayCaster(FullscreenPass):
         # bricks for little gain (the demo's MR haze, 63 % of bricks: 0.8–1.0× on llvmpipe), so it is left off.
         ess = quality.ess and mode != "mip" and bool(visible) and max(f for _, f in occupancy) <= ESS_MAX_OCCUPIED
         peel = mode == "composite" and any(layer.peel_mm > 0 for layer in visible)
-        self.prog, self.vao = self._variant(max(1, len(visible)), mode, ess, peel)
+        shown = mode == "composite" and len(visible) > 1 and visible[-1].kind == "activity"
+        self.prog, self.vao = self._variant(max(1, len(visible)), mode, ess, peel, shown)
         maps = set_layers(self.prog, self.ctx, layers, reference, self._textures)
         tf = self._transfer_texture(table_)
         self._set_occupancy(visible, [tex for tex, _ in occupancy] if ess else [])
@@ -134,6 +135,8 @@ class RayCaster(FullscreenPass):
         eyes = camera.eyes(width, height)
         self._set_electrodes(*on_screen(contacts, shafts, eyes, height), reference)
         self._set_cuts(crop, clip, planes, reference)
+        if shown:
+            self._set_shown_box(visible[-1], support[len(visible) - 1], reference)
         try:
             pixels = self._draw(eyes, width, height, quality.resolution_scale, reference)
         finally:
@@ -186,6 +189,17 @@ class RayCaster(FullscreenPass):
         write_array(self.prog, "peel_spares", spares)
         self._u("gradient_mm").value = 0.5 * finest
 
+    def _set_shown_box(
+        self, field: Layer, support: npt.NDArray[np.float32], reference: npt.NDArray[np.float64]
+    ) -> None:
+        """The box of the activity field's voxels its transfer function shows (``support``: the table's opacities),
+        in the local frame; an empty box when it shows none."""
+        nonzero = np.flatnonzero(support > 0)
+        box = activity.shown_box(field, max(int(nonzero[0]) - 1, 0) / (TABLE_SIZE - 1)) if len(nonzero) else None
+        lo, hi = (np.full(3, 1e30), np.full(3, -1e30)) if box is None else (box[0] - reference, box[1] - reference)
+        self._u("shown_min").value = tuple(float(v) for v in lo)
+        self._u("shown_max").value = tuple(float(v) for v in hi)
+
     def _set_cuts(self, crop: tuple[Sequence[float], Sequence[float]] | None,
                   clip: tuple[Sequence[float], Sequence[float]] | None, planes: Planes | None,
                   reference: npt.NDArray[np.float64]) -> None:  # fmt: skip
@@ -205,15 +219,16 @@ class RayCaster(FullscreenPass):
             np.asarray(planes.cursor if planes is not None else reference, dtype=np.float64) - reference
         )
 
-    def _variant(self, n_layers: int, mode: Mode, ess: bool,
-                 peel: bool = False) -> tuple[moderngl.Program, moderngl.VertexArray]:  # fmt: skip
+    def _variant(self, n_layers: int, mode: Mode, ess: bool, peel: bool = False,
+                 shown: bool = False) -> tuple[moderngl.Program, moderngl.VertexArray]:  # fmt: skip
         """The ray-casting program compiled for this layer count, mode and skipping: its layer loops unroll (every
         sampler indexed by a constant: llvmpipe samples a dynamically indexed sampler array much slower) and no
-        sample pays a branch on the mode; the skin peel only where it is on. At most 4 × 3 × 2 × 2 small programs,
-        compiled when first used."""
-        key = (n_layers, mode, ess, peel)
+        sample pays a branch on the mode; the skin peel only where it is on; the activity field (``shown``) only in
+        its shown box. At most 4 × 3 × 2 × 2 × 2 small programs, compiled when first used."""
+        key = (n_layers, mode, ess, peel, shown)
         if key not in self._variants:
-            defines = {"N_LAYERS": n_layers, "MODE": MODES.index(mode), "ESS": int(ess), "PEEL": int(peel)}
+            defines = {"N_LAYERS": n_layers, "MODE": MODES.index(mode), "ESS": int(ess), "PEEL": int(peel),
+                       "SHOWN_BOX": int(shown)}  # fmt: skip
             prog = shaders.program(self.ctx, "fullscreen.vert.glsl", "raycast.frag.glsl", defines)
             self._variants[key] = (prog, self.ctx.vertex_array(prog, []))
         return self._variants[key]

@@ -96,3 +96,19 @@ def layer(g: Grid, values: Sequence[float | None], time_key: str) -> Layer:
     data = field(g, values)
     return Layer(data, g.affine, window=WINDOW, colormap=COLORMAP, opacity=OPACITY, tf_opacity=TF_OPACITY,
                  kind="activity", key=(f"activity:{g.key}:{time_key}", 0))  # fmt: skip
+
+
+def shown_box(layer: Layer, g_from: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
+    """The world box (min and max corners) of the field's voxels whose windowed value reaches ``g_from`` (where its
+    transfer function stops being transparent), one voxel wider for trilinear sampling; None when none does. The ray
+    caster samples the field only inside it: at a seizure onset a few cm of each ray instead of the whole brain."""
+    centre, width = layer.window
+    shown = layer.data * layer.slope + layer.inter >= centre - width / 2 + g_from * width
+    if not shown.any():
+        return None
+    idx = [np.flatnonzero(shown.any(axis=tuple(k for k in range(3) if k != axis))) for axis in range(3)]
+    lo = np.array([i[0] - 1.0 for i in idx])
+    hi = np.array([i[-1] + 1.0 for i in idx])
+    corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    world = corners @ layer.affine[:3].T
+    return world.min(axis=0), world.max(axis=0)

@@ -22,6 +22,14 @@ uniform float termination;    // stop when accumulated opacity reaches this (ear
 #ifndef PEEL
 #define PEEL 0
 #endif
+// SHOWN_BOX 1: the last layer (the activity field) is sampled only on the ray's part inside shown_min…shown_max (the
+// box of its voxels above its threshold), in a march of its own between two marches of the other layers: in
+// llvmpipe only loop trip counts save work (a branch runs both sides), so a sub-box costs only its own samples.
+#ifndef SHOWN_BOX
+#define SHOWN_BOX 0
+#endif
+uniform vec3 shown_min;
+uniform vec3 shown_max;
 uniform float iso_level[MAX_LAYERS];  // isosurface: the world value of each layer's surface
 uniform int iso_use[MAX_LAYERS];      // isosurface: 1 when the layer has a surface
 uniform float gradient_mm;            // isosurface: central-difference distance for normals
@@ -51,54 +59,7 @@ uniform int use_planes;                     // bit k: show the MPR plane through
 uniform vec3 cursor_local;
 out vec4 frag;
 
-// Nearest electrode hit (t >= 0) along the ray: contact spheres and shaft cylinders; -1 when none.
-// ``colour`` gets the head-lit colour of the hit (diffuse: the surface facing the eye is brightest).
-float hit_electrodes(vec3 o, vec3 d, out vec3 colour) {
-    float best = 1e30;
-    vec3 normal = vec3(0.0), base = vec3(0.0);
-    for (int k = 0; k < MAX_CHUNKS; ++k) {
-        if (k >= n_chunks) break;
-        vec3 oc0 = o - chunk_bound[k].xyz;
-        float b0 = dot(oc0, d);
-        float c0 = dot(oc0, oc0) - chunk_bound[k].w * chunk_bound[k].w;
-        if (b0 * b0 - c0 < 0.0 || (b0 > 0.0 && c0 > 0.0)) continue;  // misses the chunk, or it lies behind
-        ivec4 r = chunk_range[k];
-        for (int i = r.x; i < r.x + r.y; ++i) {
-            vec3 oc = o - contact[i].xyz;
-            float b = dot(oc, d);
-            float c = dot(oc, oc) - contact[i].w * contact[i].w;
-            float disc = b * b - c;
-            if (disc < 0.0) continue;
-            float t = -b - sqrt(disc);
-            if (t < 0.0) t = -b + sqrt(disc);  // the eye inside a contact sees its far side
-            if (t >= 0.0 && t < best) {
-                best = t;
-                normal = normalize(o + t * d - contact[i].xyz);
-                vec4 c = contact_colour[i];
-                base = dot(normal, -d) < c.w ? c.rgb * OUTLINE_SHADE : c.rgb;
-            }
-        }
-        for (int i = r.z; i < r.z + r.w; ++i) {  // open cylinders: their ends lie inside the contacts
-            vec3 a = shaft_start[i].xyz, ba = shaft_end[i] - a, oc = o - a;
-            float rad = shaft_start[i].w;
-            float baba = dot(ba, ba), bard = dot(ba, d), baoc = dot(ba, oc);
-            float k2 = baba - bard * bard;
-            if (k2 < 1e-9 * baba) continue;  // a ray along the axis sees only the end contacts
-            float k1 = baba * dot(oc, d) - baoc * bard;
-            float k0 = baba * dot(oc, oc) - baoc * baoc - rad * rad * baba;
-            float h = k1 * k1 - k2 * k0;
-            if (h < 0.0) continue;
-            float t = (-k1 - sqrt(h)) / k2;
-            float y = baoc + t * bard;
-            if (t < 0.0 || y < 0.0 || y > baba || t >= best) continue;
-            best = t;
-            normal = (oc + t * d - ba * (y / baba)) / rad;
-            base = shaft_colour;
-        }
-    }
-    colour = base * (0.35 + 0.65 * max(dot(normal, -d), 0.0));
-    return best < 1e30 ? best : -1.0;
-}
+#include "electrodes.glsl"
 
 // 1/v with zero components replaced by a tiny value of the same sign: a ray parallel to a face whose
 // origin lies exactly on it gives 0·huge = 0, not 0·inf = NaN (which would empty the ray).
@@ -283,6 +244,47 @@ float hit_planes(vec3 o, vec3 d, float ta, float tb, out vec3 colour) {
     return best;
 }
 
+// The march's state along one ray: composite colour and opacity and where the skin peel counts from; MIP peaks.
+vec4 acc = vec4(0.0);
+float head = 1e30;  // where the ray first met a visible sample of a peeled layer: the skin peel counts from there
+float peak[MAX_LAYERS];
+bool seen[MAX_LAYERS];
+float check_at = -1e30;  // occupancy is looked up again only from here (the end of the current bricks)
+
+// Samples start + n·step from n = n_from while t <= to, through the first ``used`` layers; returns the n it stopped
+// at (the next march's first), with ``done`` set when the ray is opaque.
+int march(float start, int n_from, float to, int used, inout bool done) {
+    int n = n_from;
+    for (; n < MAX_SAMPLES; ++n) {  // a bound for the compiler; rays end at t1
+        float t = start + float(n) * step_mm;  // on a lattice: skipping changes no sample position
+        if (t > to) break;
+        if (ESS == 1 && MODE == 0 && skip_empty(n, start, t, check_at)) continue;
+        for (int i = 0; i < N_LAYERS; ++i) {
+            if (i >= used || i >= n_layers) break;
+            bool valid;
+            float g = sample_g_tex(i, tex_o[i] + t * tex_d[i], valid);
+            if (!valid) continue;
+            if (MODE == 1) {
+                peak[i] = max(peak[i], g);
+                seen[i] = true;
+            } else {
+                vec4 s = transfer(i, g);
+                float alpha = s.a;  // opacity-corrected for this step in the table (no pow per sample)
+#if PEEL == 1
+                // Branch-free (a branch here halves llvmpipe's speed): the first visible sample of a peeled layer
+                // marks the head; the layer is not drawn until the peel depth past it, but for its metal.
+                head = (peel[i] > 0.0 && alpha > 0.0 && head > 1e29) ? t : head;
+                alpha = (peel[i] > 0.0 && t < head + peel[i] && g < peel_spares[i]) ? 0.0 : alpha;
+#endif
+                acc.rgb += (1.0 - acc.a) * alpha * s.rgb;
+                acc.a += (1.0 - acc.a) * alpha;
+            }
+        }
+        if (MODE == 0 && acc.a >= termination) { done = true; break; }
+    }
+    return n;
+}
+
 void main() {
     vec2 px = (gl_FragCoord.xy - view_rect.xy) / view_rect.zw;  // 0…1 across this eye's viewport
     vec3 dir = normalize(cam_forward + mix(frustum.x, frustum.y, px.x) * cam_right
@@ -324,9 +326,6 @@ void main() {
         if (t_plane >= 0.0) { t_surface = t_plane; surface_colour = plane_colour; }
     }
     if (t_surface >= 0.0) t1 = min(t1, t_surface);
-    vec4 acc = vec4(0.0);
-    float peak[MAX_LAYERS];
-    bool seen[MAX_LAYERS];
     for (int i = 0; i < MAX_LAYERS; ++i) { peak[i] = 0.0; seen[i] = false; }
     if (MODE == 2) {
         int layer_hit = -1;  // stays -1 when the ray misses every volume (first_surface is not called)
@@ -344,37 +343,24 @@ void main() {
         }
         return;
     }
-    float head = 1e30;  // where the ray first met a visible sample of a peeled layer: the skin peel counts from there
     if (t0 < t1) {
         float start = t0 + jitter * hash(gl_FragCoord.xy) * step_mm;
-        float check_at = -1e30;  // occupancy is looked up again only from here (the end of the current bricks)
-        for (int n = 0; n < MAX_SAMPLES; ++n) {  // a bound for the compiler; rays end at t1
-            float t = start + float(n) * step_mm;  // on a lattice: skipping changes no sample position
-            if (t > t1) break;
-            if (ESS == 1 && MODE == 0 && skip_empty(n, start, t, check_at)) continue;
-            for (int i = 0; i < N_LAYERS; ++i) {
-                if (i >= n_layers) break;
-                bool valid;
-                float g = sample_g_tex(i, tex_o[i] + t * tex_d[i], valid);
-                if (!valid) continue;
-                if (MODE == 1) {
-                    peak[i] = max(peak[i], g);
-                    seen[i] = true;
-                } else {
-                    vec4 s = transfer(i, g);
-                    float alpha = s.a;  // opacity-corrected for this step in the table (no pow per sample)
-#if PEEL == 1
-                    // Branch-free (a branch here halves llvmpipe's speed): the first visible sample of a peeled
-                    // layer marks the head; the layer is not drawn until the peel depth past it, but for its metal.
-                    head = (peel[i] > 0.0 && alpha > 0.0 && head > 1e29) ? t : head;
-                    alpha = (peel[i] > 0.0 && t < head + peel[i] && g < peel_spares[i]) ? 0.0 : alpha;
-#endif
-                    acc.rgb += (1.0 - acc.a) * alpha * s.rgb;
-                    acc.a += (1.0 - acc.a) * alpha;
-                }
-            }
-            if (MODE == 0 && acc.a >= termination) break;
+        bool done = false;
+#if SHOWN_BOX == 1
+        vec3 inv = safe_inverse(dir);
+        vec3 a = (shown_min - eye_local) * inv, b = (shown_max - eye_local) * inv;
+        float ta = max(max(max(min(a.x, b.x), min(a.y, b.y)), min(a.z, b.z)), t0);
+        float tb = min(min(min(max(a.x, b.x), max(a.y, b.y)), max(a.z, b.z)), t1);
+        if (ta < tb) {
+            int n = march(start, 0, ta, N_LAYERS - 1, done);
+            if (!done) n = march(start, n, tb, N_LAYERS, done);
+            if (!done) march(start, n, t1, N_LAYERS - 1, done);
+        } else {
+            march(start, 0, t1, N_LAYERS - 1, done);
         }
+#else
+        march(start, 0, t1, N_LAYERS, done);
+#endif
     }
     if (MODE == 0 && t_surface >= 0.0 && acc.a < 1.0) {
         acc.rgb += (1.0 - acc.a) * surface_colour;
