@@ -74,18 +74,24 @@ def test_the_workstation_view_fills_80_percent_of_its_short_side(rc: RayCaster, 
     assert max(rows / h, cols / w) >= 0.8, f"the head spans {rows}/{h} rows and {cols}/{w} columns"
 
 
-def test_the_cardboard_view_holds_the_whole_head_and_is_nearer_than_the_grid_would_put_it(rc: RayCaster,
-                                                                                          head: Layer) -> None:  # fmt: skip
-    """Cardboard's eye sees about 90°: 80 % of it would put the eye inside the head, so the head's largest semi-axis
-    fits the narrowest half-angle (uncut at any turn); framed on the grid instead, it would be 1.3× smaller or more."""
+def test_the_cardboard_view_fills_80_percent_of_an_eye_seen_as_a_model_at_a_comfortable_distance(rc: RayCaster,
+                                                                                               head: Layer) -> None:  # fmt: skip
+    """Facing the head (the identity pose), it spans at least 80 % of each eye's height (90°, its short side) and is
+    not cut at either side; the stereo base is scaled so that the face, 26 mm from the eyes in the volume's mm, is
+    seen at NEAREST_MM (the eyes converge as on a model of the head enlarged that much), and life-size once the
+    viewer zooms out beyond it."""
     lo, hi = framing.visible_box([head])  # type: ignore[misc]
     fov = (50.0, 40.0, 45.0, 45.0)
-    cam = HeadPoseCamera(tuple((lo + hi) / 2), (1.0, 0.0, 0.0, 0.0), distance_mm=framing.cardboard_distance(lo, hi, min(fov), 63.0), ipd_mm=63.0,
-                         fov_deg=fov)  # fmt: skip
-    img = rc.render([head], cam, 256, 144, quality=Quality(jitter=False))
-    rows, cols, edge = spans(img[:, :128])
-    assert not edge and max(rows / 144, cols / 128) >= 0.35, f"{rows}/144 rows, {cols}/128 columns, edge {edge}"
-    corners = np.array([c.corners() for c in [head]]).reshape(-1, 3)
-    grid_radius = float(np.linalg.norm(corners.max(axis=0) - corners.min(axis=0))) / 2
-    old = grid_radius / math.sin(math.radians(min(fov)))
-    assert old / cam.distance_mm > 1.3, f"distance {cam.distance_mm:.0f} mm against {old:.0f} mm framed on the grid"
+    distance = framing.cardboard_distance(lo, hi, fov, 63.0)
+    base = framing.stereo_base(distance, lo, hi, 63.0)
+    cam = HeadPoseCamera(tuple((lo + hi) / 2), (1.0, 0.0, 0.0, 0.0), distance_mm=distance, ipd_mm=base, fov_deg=fov)
+    img = rc.render([head], cam, 256, 128, quality=Quality(jitter=False))
+    for eye in (img[:, :128], img[:, 128:]):
+        rows, cols, _ = spans(eye)
+        seen = eye.max(axis=2) > 6
+        assert rows / 128 >= 0.8, f"the head spans {rows}/128 rows of an eye"
+        assert not (seen[:, 0].any() or seen[:, -1].any()), f"the head is cut at a side ({cols}/128 columns)"
+    near = distance - (hi[1] - lo[1]) / 2
+    assert near * 63.0 / base == pytest.approx(framing.NEAREST_MM), "the face is not seen at NEAREST_MM"
+    far = 4 * framing.NEAREST_MM
+    assert framing.stereo_base(far, lo, hi, 63.0) == 63.0, "zoomed out beyond NEAREST_MM: life-size"

@@ -155,9 +155,9 @@ class SessionFrames:
         if request.client == "cardboard":
             pose = request.pose or Pose(type="pose", seq=0, t_ms=0.0, orientation=[1.0, 0.0, 0.0, 0.0])
             q = relative_to(pose.orientation, controls.recenter)
-            distance = controls.distance_scale * framing.cardboard_distance(lo, hi, min(CARDBOARD_FOV), IPD_MM)
+            distance = controls.distance_scale * framing.cardboard_distance(lo, hi, CARDBOARD_FOV, IPD_MM)
             return HeadPoseCamera(target, q, tuple(pose.position_mm or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-                                  distance, ipd_mm=IPD_MM, fov_deg=CARDBOARD_FOV,
+                                  distance, ipd_mm=framing.stereo_base(distance, lo, hi, IPD_MM), fov_deg=CARDBOARD_FOV,
                                   seq=pose.seq if request.pose else -1)  # fmt: skip
         look = OrbitCamera(target, controls.azimuth_deg, controls.elevation_deg)  # type: ignore[arg-type]
         _, right, up, _ = look.basis()
