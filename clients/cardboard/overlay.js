@@ -104,8 +104,8 @@ export class Overlay {
       ctx.fillText(text, x, y);
     }
     if (bar) {
-      const [x, top] = hudPixel(0.28, -0.2);
-      const [, bottom] = hudPixel(0.28, -0.5);
+      const [x, top] = hudPixel(-0.52, -0.14); // lower left, its text running right within the HUD
+      const [, bottom] = hudPixel(-0.52, -0.44);
       drawColourBar(ctx, bar.scales, { x, y: top, w: 16, h: bottom - top }, bar.title, bar.subtitle, 1.6);
     }
     return true;
