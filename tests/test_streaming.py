@@ -85,7 +85,16 @@ def test_cardboard_stream_follows_the_head_and_reports_latency(services: tuple[s
     text = httpx.get(f"{render_url}/metrics").text
     sent = [line for line in text.splitlines() if line.startswith("stereotax_frames_sent_total")]
     assert sent and float(sent[0].split()[-1]) >= report.frames_decoded
+    # The GPU converted the frames to I420 (320 × 180 fits its layout) and libx264 took the planes as they were.
+    assert report.last_meta["convert_ms"] > 0, report.last_meta
+    assert 'stereotax_frames_by_path_total{encoder="libx264",pixel_format="yuv420p"}' in text
+    video = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()["video"]
+    assert video["gpu_yuv"] is True
+    assert {"pixel_format": "yuv420p", "encoder": "libx264"} in [
+        {k: p[k] for k in ("pixel_format", "encoder")} for p in video["paths"] if p["frames"] > 0
+    ], video
     for name in ("stereotax_frame_render_seconds_bucket", "stereotax_frame_encode_seconds_bucket",
+                 "stereotax_frame_convert_seconds_bucket",
                  "stereotax_pose_to_send_seconds_bucket", "stereotax_sessions_active", "stereotax_worker_restarts"):  # fmt: skip
         assert name in text, name
 

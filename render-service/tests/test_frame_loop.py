@@ -26,7 +26,9 @@ class BlockingEncoder:
         self.total = -1
         self.skip = False  # set when the buffer is already gone: reading it would crash the test run
 
-    def encode(self, rgb: np.ndarray, pts: int, keyframe: bool) -> list[Any]:
+    name = "blocking"
+
+    def encode(self, rgb: np.ndarray, pts: int, keyframe: bool, pixel_format: str = "rgb24") -> list[Any]:
         self.started.set()
         self.go.wait(10)
         if self.skip:
@@ -49,7 +51,7 @@ async def test_release_waits_for_an_encode_whose_track_was_cancelled() -> None:
     encoder = BlockingEncoder()
     frames = loop_with(encoder)
     np.ndarray((32, 64, 3), np.uint8, buffer=frames.shm.buf)[:] = 1
-    encode = asyncio.ensure_future(frames._encode())
+    encode = asyncio.ensure_future(frames._encode("rgb24"))
     await asyncio.get_running_loop().run_in_executor(None, encoder.started.wait, 10)
     encode.cancel()  # what the peer connection's close does to the track mid-encode
     await asyncio.gather(encode, return_exceptions=True)

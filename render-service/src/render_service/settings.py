@@ -72,6 +72,19 @@ class Settings(ServiceSettings):
     )
     video_codec: Literal["h264", "vp8"] = Field("h264", description="Preferred codec; the other is the fallback.")
     hardware_encoder: bool = Field(True, description="Use NVENC for H.264 when the GPU has it (H100/H200 do not).")
+    encoder_threads: int = Field(
+        1,
+        ge=0,
+        le=16,
+        description="Software encoder threads per session (0: the encoder's own choice, libx264 1.5 per core). One "
+        "costs the least CPU per frame (bench/stream_cpu.py: 2 and 4 threads 10-30 % more) and sessions spread over "
+        "the cores; more only lowers one large session's encode latency.",
+    )
+    gpu_yuv: bool = Field(
+        True,
+        description="Render workers convert each frame to YUV 4:2:0 on the GPU (1.5 bytes per pixel read back, no "
+        "colour conversion on the CPU); off: RGB read back and converted by swscale before encoding.",
+    )
     bitrate_kbps: int = Field(6000, ge=100, le=100_000, description="Video bitrate per session.")
     keyframe_interval_s: float = Field(2.0, gt=0, le=60, description="Keyframe period, also while the view is idle.")
     connect_timeout_s: float = Field(30.0, gt=0, description="A peer connection not connected by then is closed.")

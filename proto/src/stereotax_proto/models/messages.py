@@ -204,7 +204,10 @@ class Frame(Model):
     rendered_ms: float = Field(description="server clock: the frame was read back")
     sent_ms: float = Field(description="server clock: the encoded frame went to the sender")
     render_ms: float = Field(ge=0)
-    encode_ms: float = Field(ge=0)
+    convert_ms: Annotated[float, Field(ge=0)] | SkipJsonSchema[None] = Field(
+        None, description="the render worker's YUV 4:2:0 conversion on the GPU and its read-back (0: RGB read back)"
+    )
+    encode_ms: float = Field(ge=0, description="the encoder, the colour conversion of an RGB frame included")
     width: int = Field(ge=16, le=8192)
     height: int = Field(ge=16, le=8192)
     scale: Annotated[float, Field(gt=0, le=1)] | SkipJsonSchema[None] = Field(

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import moderngl
@@ -31,6 +31,7 @@ from render_service.model.raymodel import (
 from render_service.model.scene import Contact, Layer, Shaft, on_screen
 
 MODES: tuple[Mode, ...] = ("composite", "mip", "iso")  # raycast.frag.glsl's MODE values
+Reader = Callable[[moderngl.Texture], npt.NDArray[np.uint8]]  # reads a finished frame on the GPU (gpu.yuv)
 ESS_MAX_OCCUPIED = 0.5  # empty-space skipping only while every layer has at most this fraction of bricks visible
 TF_UNIT, OCCUPANCY_UNIT = MAX_LAYERS + 1, MAX_LAYERS + 2  # texture units after the volumes and colormaps
 
@@ -111,7 +112,7 @@ class RayCaster(FullscreenPass):
               quality: Quality = Quality(), contacts: Sequence[Contact] = (),
               crop: tuple[Sequence[float], Sequence[float]] | None = None,
               clip: tuple[Sequence[float], Sequence[float]] | None = None, shafts: Sequence[Shaft] = (),
-              planes: Planes | None = None) -> RenderedFrame:  # fmt: skip
+              planes: Planes | None = None, reader: Reader | None = None) -> RenderedFrame:  # fmt: skip
         """One frame. ``crop`` is a world box (min corner, max corner); ``clip`` a plane (point, normal) whose
         normal side is kept; both cut the volumes and planes, never the electrodes."""
         started = time.perf_counter()
@@ -138,7 +139,7 @@ class RayCaster(FullscreenPass):
         if shown:
             self._set_shown_box(visible[-1], support[len(visible) - 1], reference)
         try:
-            pixels = self._draw(eyes, width, height, quality.resolution_scale, reference)
+            pixels = self._draw(eyes, width, height, quality.resolution_scale, reference, reader)
         finally:
             maps.release()
             tf.release()
@@ -269,8 +270,10 @@ class RayCaster(FullscreenPass):
         write_array(self.prog, "shaft_end", ends)
         uniform(self.prog, "shaft_colour", optional=True).value = shafts[0].colour if shafts else SHAFT_COLOUR
 
-    def _draw(self, eyes: list[Eye], width: int, height: int, scale: float, reference: npt.NDArray[np.float64]) -> npt.NDArray[np.uint8]:  # fmt: skip
-        """Ray-cast every eye into its viewport (at ``scale``), upscale if needed, read back top row first."""
+    def _draw(self, eyes: list[Eye], width: int, height: int, scale: float, reference: npt.NDArray[np.float64],
+              reader: Reader | None = None) -> npt.NDArray[np.uint8]:  # fmt: skip
+        """Ray-cast every eye into its viewport (at ``scale``), upscale if needed, read back top row first; or, with
+        ``reader``, hand it the finished image as a texture (GL rows bottom-up) and return what it reads."""
         small_h = max(1, round(height * scale))
         small = [(x0, max(1, round(w * scale))) for x0, w in (e.viewport for e in eyes)]
         offsets = np.concatenate([[0], np.cumsum([w for _, w in small])]).astype(int)
@@ -280,7 +283,7 @@ class RayCaster(FullscreenPass):
             target = self.ctx.texture((int(offsets[-1]), small_h), 4)
             target.filter = (moderngl.LINEAR, moderngl.LINEAR)
         else:
-            target = self.ctx.renderbuffer((width, height), 4)
+            target = self.ctx.texture((width, height), 4) if reader else self.ctx.renderbuffer((width, height), 4)
         fbo = self.ctx.framebuffer(color_attachments=[target])
         out_rb = out_fbo = None
         try:
@@ -297,11 +300,14 @@ class RayCaster(FullscreenPass):
                 u("view_rect").value = tuple(float(v) for v in rect)
                 fbo.viewport = rect
                 self.vao.render(moderngl.TRIANGLES, vertices=3)
+            if not scaled and reader is not None:
+                assert isinstance(target, moderngl.Texture)
+                return reader(target)
             if not scaled:
                 data = fbo.read(viewport=(0, 0, width, height), components=3, alignment=1)
             else:
                 assert isinstance(target, moderngl.Texture)
-                out_rb = self.ctx.renderbuffer((width, height), 4)
+                out_rb = self.ctx.texture((width, height), 4) if reader else self.ctx.renderbuffer((width, height), 4)
                 out_fbo = self.ctx.framebuffer(color_attachments=[out_rb])
                 out_fbo.use()
                 target.use(location=0)
@@ -312,6 +318,9 @@ class RayCaster(FullscreenPass):
                     uniform(self._upscale, "dst_rect").value = (float(x0), 0.0, float(w), float(height))
                     out_fbo.viewport = (x0, 0, w, height)
                     self._upscale_vao.render(moderngl.TRIANGLES, vertices=3)
+                if reader is not None:
+                    assert isinstance(out_rb, moderngl.Texture)
+                    return reader(out_rb)
                 data = out_fbo.read(viewport=(0, 0, width, height), components=3, alignment=1)
         finally:
             for obj in (fbo, target, out_fbo, out_rb):

@@ -34,7 +34,7 @@ class Encoder:
     have no NVENC: libx264 there)."""
 
     def __init__(self, codec: str, width: int, height: int, fps: int, bitrate_kbps: int, keyframe_s: float,
-                 hardware: bool = True) -> None:  # fmt: skip
+                 hardware: bool = True, threads: int = 0) -> None:  # fmt: skip
         gop = str(max(1, round(4 * fps * keyframe_s)))  # a backstop: keyframes are forced every keyframe_s
         last: Exception | None = None
         for name, options in _candidates(codec, gop, hardware):
@@ -42,7 +42,8 @@ class Encoder:
             ctx.width, ctx.height, ctx.pix_fmt = width, height, "yuv420p"
             ctx.time_base, ctx.framerate = Fraction(1, VIDEO_CLOCK), Fraction(fps, 1)
             ctx.bit_rate = bitrate_kbps * 1000
-            ctx.options = options
+            # threads 0: the software encoder's own choice (libx264: 1.5 per core, sliced under zerolatency)
+            ctx.options = options | ({"threads": str(threads)} if threads and name != "h264_nvenc" else {})
             try:
                 ctx.open()  # a listed hardware encoder may still lack its device or driver: then the next one
             except (av.FFmpegError, OSError) as exc:
@@ -53,8 +54,13 @@ class Encoder:
             return
         raise RuntimeError(f"no {codec} encoder could be opened: {last}")
 
-    def encode(self, rgb: np.ndarray, pts: int, keyframe: bool) -> list[Any]:
-        frame = av.VideoFrame.from_ndarray(rgb, format="rgb24").reformat(format="yuv420p")
+    def encode(self, pixels: np.ndarray, pts: int, keyframe: bool, pixel_format: str = "rgb24") -> list[Any]:
+        """One frame: ``pixels`` RGB (height × width × 3, converted here by swscale) or I420 as the GPU wrote it
+        (1.5 height × width: only copied into the encoder's frame)."""
+        if pixel_format == "yuv420p":
+            frame = av.VideoFrame.from_ndarray(pixels, format="yuv420p")
+        else:
+            frame = av.VideoFrame.from_ndarray(pixels, format="rgb24").reformat(format="yuv420p")
         frame.pts, frame.time_base = pts, Fraction(1, VIDEO_CLOCK)
         if keyframe:
             frame.pict_type = av.video.frame.PictureType.I

@@ -78,7 +78,7 @@ class StreamSession:
         try:  # opening a hardware encoder can take a while: not on the event loop
             self.frames.encoder = await asyncio.get_running_loop().run_in_executor(
                 None, Encoder, self.codec, s.width, s.height, s.fps, cfg.bitrate_kbps, cfg.keyframe_interval_s,
-                cfg.hardware_encoder,
+                cfg.hardware_encoder, cfg.encoder_threads,
             )  # fmt: skip
         except RuntimeError as exc:
             log.warning("session %s: no %s encoder: %s", self.session.id, self.codec, exc)

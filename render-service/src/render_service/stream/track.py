@@ -19,11 +19,12 @@ import numpy as np
 from aiortc.mediastreams import MediaStreamError, MediaStreamTrack
 
 from render_service.metrics import Metrics
+from render_service.model.yuv import packable
 from render_service.stream.adaptive import AdaptiveResolution
 from render_service.stream.encoder import VIDEO_CLOCK, Encoder
 from render_service.stream.playclock import PlayClock
 from render_service.worker.pool import WorkerPool
-from render_service.worker.protocol import FrameAnswer, FrameRequest
+from render_service.worker.protocol import FrameAnswer, FrameRequest, PixelFormat
 from stereotax_proto.models.messages import Frame, Pose
 from stereotax_proto.models.sessions import Session
 
@@ -106,8 +107,9 @@ class FrameLoop:
 
     async def _render(self, scale: float) -> tuple[FrameRequest, FrameAnswer]:
         s = self.session
+        fmt: PixelFormat = "yuv420p" if self.cfg.gpu_yuv and packable(s.width, s.height) else "rgb24"
         request = FrameRequest(s.case_id, s.client, s.width, s.height, self.clock.now(s.controls), self.pose,
-                               self.shm.name, scale)  # fmt: skip
+                               self.shm.name, scale, fmt)  # fmt: skip
         return request, await self.worker.frame(request, s.id)
 
     async def _frame(self) -> Any:
@@ -127,10 +129,11 @@ class FrameLoop:
         # every session lowers its resolution to keep its frame deadline, not only the one that renders slowly.
         self.adaptive.record(scale, (time.perf_counter() - asked) * 1000.0)
         self.metrics.render.observe(answer.render_ms / 1000.0)
+        self.metrics.convert.labels(answer.pixel_format).observe(answer.convert_ms / 1000.0)
         self.rendered_pose_seq = pose.seq if pose is not None else -1
         if scale < 1.0:
             self.changed.set()  # the view may rest now: the next frame refines it to full resolution
-        keyframe, pts, packets, encode_ms = await self._encode()
+        keyframe, pts, packets, encode_ms = await self._encode(answer.pixel_format)
         sent = now_ms()
         if moving and pose is not None:  # the latency of a new pose, not the age of a resting one
             self.metrics.pose_to_send.observe(max(sent - received, 0.0) / 1000.0)
@@ -138,16 +141,18 @@ class FrameLoop:
         meta = Frame(type="frame", frame=self.frame_no, pose_seq=pose.seq if pose else -1,
                      pose_t_ms=pose.t_ms if pose else 0.0, orientation=pose.orientation if pose else IDENTITY,
                      received_ms=received, rendered_ms=rendered, sent_ms=sent, render_ms=answer.render_ms,
-                     encode_ms=encode_ms, width=s.width, height=s.height, scale=scale, keyframe=keyframe,
-                     time_s=request.controls.time_s, views=answer.views, pts=pts, ack=ack)  # fmt: skip
+                     convert_ms=answer.convert_ms, encode_ms=encode_ms, width=s.width, height=s.height, scale=scale,
+                     keyframe=keyframe, time_s=request.controls.time_s, views=answer.views, pts=pts, ack=ack)  # fmt: skip
         self.frame_no += 1
         self.announce(meta)
         return packets[0]
 
-    async def _encode(self) -> tuple[bool, int, list[Any], float]:
-        """The frame in shared memory, encoded off the loop: keyframe or not, pts, packets, ms taken."""
+    async def _encode(self, pixel_format: str) -> tuple[bool, int, list[Any], float]:
+        """The frame in shared memory (as the worker wrote it), encoded off the loop: keyframe or not, pts, packets,
+        ms taken."""
         s = self.session
-        rgb = np.ndarray((s.height, s.width, 3), np.uint8, buffer=self.shm.buf)
+        shape = (s.height * 3 // 2, s.width) if pixel_format == "yuv420p" else (s.height, s.width, 3)
+        pixels = np.ndarray(shape, np.uint8, buffer=self.shm.buf)
         due = time.monotonic() - self.last_keyframe >= self.cfg.keyframe_interval_s
         keyframe, self.force_keyframe = self.force_keyframe or due, False
         if keyframe:
@@ -155,7 +160,7 @@ class FrameLoop:
         pts = int((time.monotonic() - self.started) * VIDEO_CLOCK)
         t = time.perf_counter()
         assert self.encoder is not None  # set when the offer was answered, before the track is asked for frames
-        job = asyncio.get_running_loop().run_in_executor(None, self.encoder.encode, rgb, pts, keyframe)
+        job = asyncio.get_running_loop().run_in_executor(None, self.encoder.encode, pixels, pts, keyframe, pixel_format)
         self._encoding = job
         # Shielded: when the track is cancelled (the peer connection closing stops it) the encoder thread still reads
         # the shared memory, so the handle must stay until the thread is done, for release() to wait for it.
@@ -166,6 +171,7 @@ class FrameLoop:
                 self._encoding = None
         encode_ms = (time.perf_counter() - t) * 1000.0
         self.metrics.encode.observe(encode_ms / 1000.0)
+        self.metrics.frames_by_path.labels(pixel_format, self.encoder.name).inc()
         if not packets:
             self.metrics.dropped.labels("encoder_buffering").inc()
             raise RuntimeError("the encoder returned no packet")

@@ -16,6 +16,7 @@ from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
 from render_service.model.limits import MAX_CONTACTS
 from render_service.model.raymodel import Planes, Quality, styled_3d
 from render_service.model.scene import preset_window, shafts
+from render_service.model.yuv import i420_bytes, packable
 from render_service.worker.casedata import CaseData
 from render_service.worker.protocol import ForgetAnswer, FrameAnswer, FrameRequest
 from stereotax_proto.models.cases import Case
@@ -32,8 +33,9 @@ MAX_MAPPED_BYTES = 256 * 1024**2  # frame buffers kept mapped (live sessions re-
 class SessionFrames:
     """Renders session frames for the main process: pixels into shared memory, metadata back over the pipe."""
 
-    def __init__(self, cases: CaseData, caster: Any, mpr: Any = None) -> None:
-        self.cases, self.caster, self.mpr = cases, caster, mpr
+    def __init__(self, cases: CaseData, caster: Any, mpr: Any = None, packer: Any = None) -> None:
+        self.cases, self.caster, self.mpr, self.packer = cases, caster, mpr, packer
+        self._rgb: np.ndarray | None = None  # the composed frame before the GPU converts it (yuv420p requests)
         self._case: dict[str, tuple[float, Case]] = {}
         self._shm: OrderedDict[str, shared_memory.SharedMemory] = OrderedDict()
         self._boxes: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
@@ -85,9 +87,40 @@ class SessionFrames:
         return layers + ([field] if field is not None and field.visible else [])
 
     def render(self, request: FrameRequest) -> FrameAnswer:
-        """One frame: the session's controls and latest pose in; RGB into shared memory, metadata out."""
+        """One frame: the session's controls and latest pose in; the frame into shared memory (RGB, or I420 converted
+        on the GPU when asked and the size allows), metadata out."""
         if request.shm not in self._shm:  # a session's first frame: its case as it is now (a registration just done)
             self._case.pop(request.case_id, None)
+        width, height = request.width, request.height
+        if request.pixel_format != "yuv420p" or self.packer is None or not packable(width, height):
+            out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request.shm, width * height * 3))
+            return self._compose(request, out)
+        if self._rgb is None or self._rgb.shape != (height, width, 3):
+            self._rgb = np.empty((height, width, 3), np.uint8)
+        i420 = np.ndarray(
+            (height * 3 // 2, width), np.uint8, buffer=self._buffer(request.shm, i420_bytes(width, height))
+        )
+        answer = self._compose(request, self._rgb, i420)
+        if answer.pixel_format == "yuv420p":
+            return answer
+        started = time.perf_counter()  # composed on the CPU (slices): uploaded, converted, read back
+        self.packer.pack(self._rgb, out=i420)
+        return replace(answer, pixel_format="yuv420p", convert_ms=(time.perf_counter() - started) * 1000.0)
+
+    def _reader(self, i420: np.ndarray, took: list[float]) -> Any:
+        """Reads a frame rendered on the GPU as I420 into ``i420`` (shared memory), noting the ms it took."""
+
+        def read(texture: Any) -> np.ndarray:
+            started = time.perf_counter()
+            out: np.ndarray = self.packer.pack_texture(texture, out=i420)
+            took.append((time.perf_counter() - started) * 1000.0)
+            return out
+
+        return read
+
+    def _compose(self, request: FrameRequest, out: np.ndarray, i420: np.ndarray | None = None) -> FrameAnswer:
+        """The frame's views drawn into ``out`` (height × width × 3); a 3D view alone straight into ``i420`` (then
+        the answer says yuv420p) when given."""
         case = self._case_record(request.case_id)
         controls = request.controls
         width, height = request.width, request.height
@@ -105,19 +138,22 @@ class SessionFrames:
         layout = controls.layout if workstation else None
         w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
         camera = self._camera(request, self._visible_box(layers_3d) or (lo, hi), w3, h3)
-        out = np.ndarray((height, width, 3), np.uint8, buffer=self._buffer(request.shm, width * height * 3))
         if layout in ("axial", "coronal", "sagittal"):  # one slice view fills the frame: no ray casting at all
             ms, planar = self._planar(
                 out, controls.convention, layers, cursor, contacts, [(layout, 0, 0, width, height)]
             )
             return FrameAnswer(ms, planar, False)
         # The workstation frame is 2×2: 3D top left, axial top right, coronal bottom left, sagittal bottom right,
-        # or the 3D view alone (w3 × h3).
+        # or the 3D view alone (w3 × h3). A 3D view alone, asked as I420, is converted where it was rendered.
+        alone = not workstation or layout == "3d"
+        converted: list[float] = []
+        reader = self._reader(i420, converted) if alone and i420 is not None else None
         frame = self.caster.frame(
             layers_3d, camera, w3, h3, controls.mode,
             quality=Quality(resolution_scale=request.scale), contacts=contacts,
             shafts=shafts(contacts), crop=(crop[:3], crop[3:]) if crop else None,
             planes=Planes(tuple(cursor)) if controls.planes else None,  # type: ignore[arg-type]
+            reader=reader,
         )  # fmt: skip
         names = ["left-eye", "right-eye"] if len(frame.eyes) == 2 else ["3d"]
         views = [FrameView(view=n, x=e.viewport[0], y=0, width=e.viewport[1], height=h3,
@@ -125,7 +161,9 @@ class SessionFrames:
                            eye_mm=e.position.tolist(), eye_axes=[e.right.tolist(), e.up.tolist(), e.forward.tolist()])
                  for n, e in zip(names, frame.eyes, strict=True)]  # fmt: skip
         ess = bool(frame.extra.get("ess", False))
-        if not workstation or layout == "3d":
+        if reader is not None:  # the I420 planes are in shared memory already
+            return FrameAnswer(frame.render_ms - converted[0], views, ess, "yuv420p", converted[0])
+        if alone:
             out[:] = frame.pixels
             return FrameAnswer(frame.render_ms, views, ess)
         out[:] = 0

@@ -51,7 +51,9 @@ def worker_main(conn: Connection, case_url: str, token: str, device_index: int |
     textures = TextureCache(ctx, max_texture_bytes)  # shared: a volume level is uploaded once for both views
     mpr, caster = MprRenderer(ctx, textures), RayCaster(ctx, textures)
     cases = CaseData(case_url, token, max_texture_bytes, fetch_timeout_s)
-    frames = SessionFrames(cases, caster, mpr)
+    from render_service.gpu.yuv import YuvPacker
+
+    frames = SessionFrames(cases, caster, mpr, YuvPacker(ctx))
     while True:
         try:
             request = conn.recv()

@@ -75,6 +75,9 @@ class SnapshotAnswer:
     frame: PlanarSnapshot | OrbitSnapshot
 
 
+PixelFormat = Literal["rgb24", "yuv420p"]
+
+
 @dataclass(frozen=True)
 class FrameRequest:
     """One frame of a session, rendered into its shared memory ``shm``."""
@@ -87,15 +90,19 @@ class FrameRequest:
     pose: Pose | None
     shm: str
     scale: float = 1.0
+    pixel_format: PixelFormat = "rgb24"  # yuv420p: converted on the GPU (gpu.yuv), when the worker can
 
 
 @dataclass(frozen=True)
 class FrameAnswer:
-    """The frame is in shared memory: how long it took and where each view lies in it."""
+    """The frame is in shared memory in ``pixel_format`` (rgb24: height × width × 3; yuv420p: I420, 1.5 bytes per
+    pixel): how long rendering and the GPU conversion with its read-back took, and where each view lies in it."""
 
     render_ms: float
     views: list[FrameView]
     ess: bool = False
+    pixel_format: PixelFormat = "rgb24"
+    convert_ms: float = 0.0
 
 
 @dataclass(frozen=True)

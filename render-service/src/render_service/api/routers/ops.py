@@ -21,6 +21,22 @@ from stereotax_proto.models.tokens import Role
 router = APIRouter(tags=["ops"])
 
 
+class FramePath(Model):
+    """Frames sent along one path since start: the render worker's pixel format and the encoder."""
+
+    pixel_format: Literal["rgb24", "yuv420p"] = Field(description="yuv420p: converted on the GPU; rgb24: by swscale")
+    encoder: str = Field(description="h264_nvenc, libx264 or libvpx")
+    frames: int
+
+
+class VideoPath(Model):
+    """How frames become video on this server."""
+
+    gpu_yuv: bool = Field(description="STEREOTAX_GPU_YUV: render workers convert frames to YUV 4:2:0 on the GPU")
+    nvenc_listed: bool = Field(description="this FFmpeg build lists h264_nvenc (it opens only on cards that have it)")
+    paths: list[FramePath] = Field(description="the paths frames took since start, with their counts")
+
+
 class Health(Model):
     """For admins: the renderer the first stream worker got, every worker process, and why not ready."""
 
@@ -34,6 +50,7 @@ class Health(Model):
     worker_pid: int | None = Field(description="the first stream worker's process id")
     workers: list[WorkerStatus] = Field(description="the stream workers sessions are pinned to")
     snapshot_workers: list[WorkerStatus] = Field(description="the lower-priority workers rendering snapshots")
+    video: VideoPath
 
 
 async def _problems(services: ServicesDep) -> list[str]:
@@ -67,7 +84,16 @@ async def health(services: ServicesDep, who: Principal = Depends(principal)) -> 
     w, problems = services.worker, await _problems(services)
     return Health(status="ok", service="render-service", version=__version__, ready=not problems, problems=problems,
                   renderer=w.renderer, worker_restarts=w.restarts, worker_pid=w.pid, workers=w.public(),
-                  snapshot_workers=[s.public() for s in w.snapshot_workers])  # fmt: skip
+                  snapshot_workers=[s.public() for s in w.snapshot_workers], video=_video(services))  # fmt: skip
+
+
+def _video(services: ServicesDep) -> VideoPath:
+    import av  # the encoders' library, imported by the streaming code already
+
+    paths = [FramePath(pixel_format=s.labels["pixel_format"], encoder=s.labels["encoder"], frames=int(s.value))
+             for metric in services.metrics.frames_by_path.collect() for s in metric.samples
+             if s.name.endswith("_total")]  # fmt: skip
+    return VideoPath(gpu_yuv=services.cfg.gpu_yuv, nvenc_listed="h264_nvenc" in av.codecs_available, paths=paths)
 
 
 @router.get("/metrics", response_class=Response,
