@@ -125,14 +125,15 @@ def error(img: npt.NDArray[np.uint8], ref: npt.NDArray[np.float64] | None) -> di
     return {"psnr_db": round(value, 2), "max_err": round(max_err, 2), "ssim": round(ssim(img, ref), 4)}
 
 
-def ours(rc: RayCaster, scene: Scene, frames: int, sizes: tuple[tuple[int, int], ...], gpu: bool, full: bool) -> list[dict[str, Any]]:  # fmt: skip
-    """Our stereo grid on one scene."""
+def ours(rc: RayCaster, scene: Scene, frames: int, sizes: tuple[tuple[int, int], ...], gpu: bool, full: bool,
+         steps: tuple[float, ...] = STEPS, error_max_px: int | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Our stereo grid on one scene; error against the reference up to ``error_max_px`` pixels per eye when given."""
     rows = []
     for w, h in sizes:
         largest = (w, h) == sizes[-1] and not (gpu or full) and len(sizes) > 2
-        measure_error = gpu or full or w * h <= 320 * 360
+        measure_error = w * h <= error_max_px if error_max_px is not None else gpu or full or w * h <= 320 * 360
         ref = reference_image(scene, stereo_camera(scene), 2 * w, h) if measure_error else None
-        for step in STEPS:
+        for step in steps:
             if largest and step not in (1.0, 0.5):
                 continue
             combos = [(ess, ert) for ess in (True, False) for ert in (True, False)]
@@ -273,6 +274,14 @@ def main() -> None:
     parser.add_argument("--scenes", default="synthetic-256,demo")
     parser.add_argument("--no-vtk", action="store_true")
     parser.add_argument("--full-grid", action="store_true", help="the whole grid even on llvmpipe (hours)")
+    parser.add_argument(
+        "--error-max-pixels",
+        type=int,
+        default=None,
+        help="PSNR against the reference only up to this many pixels per eye (its CPU time)",
+    )
+    parser.add_argument("--dry-run", action="store_true",
+                        help="one small size and step, no adaptive run: checks the script (bench/gpu.sh without a GPU)")  # fmt: skip
     args = parser.parse_args()
     started = time.perf_counter()
     ctx, renderer = create_context()
@@ -289,18 +298,19 @@ def main() -> None:
     for name in args.scenes.split(","):
         scene = makers[name]()
         print(f"scene {name}: {', '.join(str(layer.data.shape) for layer in scene.layers)}, {len(scene.contacts)} contacts", flush=True)  # fmt: skip
-        result["stereo"] += ours(
-            rc, scene, frames, GPU_SIZES if gpu or args.full_grid else CPU_SIZES, gpu, args.full_grid
-        )
-        result.setdefault("adaptive", []).append(
-            adaptive(rc, scene, (1280, 1440) if gpu else (640, 720), 8.0 if gpu else 250.0)
-        )
+        sizes = ((160, 180),) if args.dry_run else GPU_SIZES if gpu or args.full_grid else CPU_SIZES
+        steps = (1.0,) if args.dry_run else STEPS
+        result["stereo"] += ours(rc, scene, frames, sizes, gpu, args.full_grid, steps, args.error_max_pixels)
+        if not args.dry_run:
+            result.setdefault("adaptive", []).append(
+                adaptive(rc, scene, (1280, 1440) if gpu else (640, 720), 8.0 if gpu else 250.0)
+            )
         if name == "synthetic-256" and not args.no_vtk:
             result["versus_vtk"] = versus_vtk(rc, scene, frames)
     result["ess_ert_speedup"] = ess_ert_gain(result["stereo"])
     result["wall_s"] = round(time.perf_counter() - started, 1)
     RESULTS.mkdir(exist_ok=True)
-    tag = f"render-{'gpu' if gpu else 'cpu'}-{time.strftime('%Y%m%d-%H%M%S')}"
+    tag = f"render-{'gpu' if gpu else 'cpu'}{'-dry' if args.dry_run else ''}-{time.strftime('%Y%m%d-%H%M%S')}"
     (RESULTS / f"{tag}.json").write_text(json.dumps(result, indent=1, default=lambda o: asdict(o)))
     plot(result, RESULTS / f"{tag}.png")
     print(f"wrote {RESULTS / tag}.json and .png in {result['wall_s']} s")
