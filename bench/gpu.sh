@@ -71,7 +71,8 @@ for arg in sys.argv[5:]:
     log = (logs / f"{name}.log").read_text(errors="replace")
     files = sorted(set(re.findall(r"bench/results/[\w.+-]+\.(?:json|png)", log)))
     if dry:  # a dry run's small numbers stay out of bench/results (beside its logs, which git ignores)
-        files = [str(Path(f).rename(logs / Path(f).name)) for f in files if Path(f).exists()]
+        files += [str(Path(f).with_suffix(".png")) for f in files if Path(f).with_suffix(".png").exists()]
+        files = [str(Path(f).rename(logs / Path(f).name)) for f in sorted(set(files)) if Path(f).exists()]
     steps[name] = {"outcome": outcome, "seconds": int(seconds), "results": files, "last_line": log.strip().splitlines()[-1:] }
 card = probe["chosen"]["renderer"]
 summary = {"card": card, "nvidia": probe["nvidia"], "h264_encoder": probe["h264"], "egl_devices": probe["devices"],
