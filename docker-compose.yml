@@ -131,6 +131,7 @@ services:
     environment:
       STEREOTAX_SITE: ${STEREOTAX_SITE:?set STEREOTAX_SITE in .env (the name or IP address phones and workstations use)}
       STEREOTAX_TLS: ${STEREOTAX_TLS:-internal}
+      STEREOTAX_RENDER_UPSTREAMS: ${STEREOTAX_RENDER_UPSTREAMS:-127.0.0.1:8100}
     volumes:
       - ./deploy/Caddyfile:/etc/caddy/Caddyfile:ro
       - caddy-data:/data
