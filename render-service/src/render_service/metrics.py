@@ -50,6 +50,7 @@ class Metrics:
         if snapshots is not None:
             r.register(SnapshotCollector(snapshots))
         self.render = Histogram("stereotax_frame_render_seconds", "Render worker time per frame (render and read-back).", buckets=BUCKETS, registry=r)  # fmt: skip
+        self.queue = Histogram("stereotax_frame_queue_seconds", "A frame's wait for its render worker (shared with other sessions) before rendering starts.", buckets=BUCKETS, registry=r)  # fmt: skip
         self.convert = Histogram("stereotax_frame_convert_seconds", "Colour conversion to YUV 4:2:0 and read-back in the render worker per frame, by the format it delivered (yuv420p: on the GPU; rgb24: none there, swscale converts in the encoder).", ["pixel_format"], buckets=BUCKETS, registry=r)  # fmt: skip
         self.frames_by_path = Counter("stereotax_frames_by_path_total", "Frames sent by the worker's pixel format (yuv420p: converted on the GPU) and the encoder that ran (h264_nvenc, libx264, libvpx).", ["pixel_format", "encoder"], registry=r)  # fmt: skip
         self.encode = Histogram("stereotax_frame_encode_seconds", "Video encoding time per frame.", buckets=BUCKETS, registry=r)  # fmt: skip

@@ -203,6 +203,9 @@ class Frame(Model):
     received_ms: float = Field(description="server clock: the pose arrived")
     rendered_ms: float = Field(description="server clock: the frame was read back")
     sent_ms: float = Field(description="server clock: the encoded frame went to the sender")
+    queue_ms: Annotated[float, Field(ge=0)] | SkipJsonSchema[None] = Field(
+        None, description="the frame's wait for its render worker before rendering began"
+    )
     render_ms: float = Field(ge=0)
     convert_ms: Annotated[float, Field(ge=0)] | SkipJsonSchema[None] = Field(
         None, description="the render worker's YUV 4:2:0 conversion on the GPU and its read-back (0: RGB read back)"

@@ -120,7 +120,7 @@ class FrameLoop:
         if time.monotonic() - self.last_save > self.cfg.session_ttl_s / 4:  # a live session never expires
             self.last_save = time.monotonic()
             self.save()
-        asked, ack = time.perf_counter(), s.ack  # the frame shows the controls up to this ack
+        asked, asked_s, ack = time.perf_counter(), time.monotonic(), s.ack  # the frame shows the controls to this ack
         request, answer = await self._render(scale)
         if self.closed:
             raise MediaStreamError
@@ -128,6 +128,8 @@ class FrameLoop:
         # The time until the frame is back, waiting for a shared worker included: when the machine is loaded
         # every session lowers its resolution to keep its frame deadline, not only the one that renders slowly.
         self.adaptive.record(scale, (time.perf_counter() - asked) * 1000.0)
+        queue_ms = max(answer.started_s - asked_s, 0.0) * 1000.0  # waiting for the session's worker
+        self.metrics.queue.observe(queue_ms / 1000.0)
         self.metrics.render.observe(answer.render_ms / 1000.0)
         self.metrics.convert.labels(answer.pixel_format).observe(answer.convert_ms / 1000.0)
         self.rendered_pose_seq = pose.seq if pose is not None else -1
@@ -140,9 +142,9 @@ class FrameLoop:
         self.metrics.frames.inc()
         meta = Frame(type="frame", frame=self.frame_no, pose_seq=pose.seq if pose else -1,
                      pose_t_ms=pose.t_ms if pose else 0.0, orientation=pose.orientation if pose else IDENTITY,
-                     received_ms=received, rendered_ms=rendered, sent_ms=sent, render_ms=answer.render_ms,
-                     convert_ms=answer.convert_ms, encode_ms=encode_ms, width=s.width, height=s.height, scale=scale,
-                     keyframe=keyframe, time_s=request.controls.time_s, views=answer.views, pts=pts, ack=ack)  # fmt: skip
+                     received_ms=received, rendered_ms=rendered, sent_ms=sent, queue_ms=queue_ms,
+                     render_ms=answer.render_ms, convert_ms=answer.convert_ms, encode_ms=encode_ms, width=s.width,
+                     height=s.height, scale=scale, keyframe=keyframe, time_s=request.controls.time_s, views=answer.views, pts=pts, ack=ack)  # fmt: skip
         self.frame_no += 1
         self.announce(meta)
         return packets[0]

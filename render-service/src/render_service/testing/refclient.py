@@ -44,6 +44,7 @@ class Report:
     frame_size: tuple[int, int] | None = None
     decode_times_s: list[float] = field(default_factory=list)  # since the stream started
     last_meta: dict[str, Any] | None = None
+    stages_ms: dict[str, list[float]] = field(default_factory=dict)  # per frame message: queue, render, convert, encode
 
     @property
     def fps(self) -> float:
@@ -99,6 +100,9 @@ class _Connection:
         self.metas[meta["frame"]] = meta
         self.report.frames_announced += 1
         self.report.last_meta = meta
+        for stage in ("queue", "render", "convert", "encode"):
+            if meta.get(f"{stage}_ms") is not None:
+                self.report.stages_ms.setdefault(stage, []).append(float(meta[f"{stage}_ms"]))
 
     def _on_control(self, data: str | bytes) -> None:
         message = messages.parse(data, ("state", "error"))

@@ -89,6 +89,11 @@ class SessionFrames:
     def render(self, request: FrameRequest) -> FrameAnswer:
         """One frame: the session's controls and latest pose in; the frame into shared memory (RGB, or I420 converted
         on the GPU when asked and the size allows), metadata out."""
+        begun = time.monotonic()
+        answer = self._deliver(request)
+        return replace(answer, started_s=begun)
+
+    def _deliver(self, request: FrameRequest) -> FrameAnswer:
         if request.shm not in self._shm:  # a session's first frame: its case as it is now (a registration just done)
             self._case.pop(request.case_id, None)
         width, height = request.width, request.height

@@ -103,6 +103,7 @@ class FrameAnswer:
     ess: bool = False
     pixel_format: PixelFormat = "rgb24"
     convert_ms: float = 0.0
+    started_s: float = 0.0  # time.monotonic() when the worker began the frame (one clock for every process)
 
 
 @dataclass(frozen=True)
