@@ -5,14 +5,14 @@
   the service's options before this change (its threads left to libx264);
 - **gpu**: a frame rendered on the GPU (a Cardboard or 3D-only frame: here uploaded to a texture before the clock
   starts) converted to I420 there (``gpu.yuv.YuvPacker.pack_texture``: the conversion, a read-back of 1.5 bytes per
-  pixel), copied into the encoder's frame, libx264 with ``threads`` (each setting measured);
+  pixel), wrapped as the encoder's frame without a copy, libx264 with ``threads`` (each setting measured);
 - **gpu, composed on the CPU**: the same with the RGB frame uploaded first (the workstation's 2 × 2 frame, whose
   slices are composed on the CPU).
 
 Per stage, process CPU time (every thread of this process: libx264's and llvmpipe's), medians over the frames; and
 the projected number of 60 fps sessions per 16 cores, 16 000 / (60 × CPU ms per frame). On llvmpipe the GPU's
 conversion itself runs on these CPUs: it is reported apart ("convert"), and the projection for a GPU server counts
-only the CPU stages left there (upload and read-back copies, the frame copy, the encoder).
+only the CPU stages left there (the upload and read-back copies, the encoder).
 
     .venv/bin/python bench/stream_cpu.py [--frames 24] [--sizes 1280x640,1920x1080,2560x1440]
 
@@ -100,8 +100,8 @@ def run_path(seq: list[np.ndarray], path: str, threads: str | None, packer: YuvP
             clock("swscale")
         else:
             i420 = packer.pack_texture(rendered, stages=clock) if path == "gpu" else packer.pack(rgb, stages=clock)
-            frame = av.VideoFrame.from_ndarray(i420, format="yuv420p")
-            clock("frame copy")
+            frame = Encoder.frame(i420, "yuv420p")  # the planes wrapped, not copied
+            clock("frame")
         frame.pts, frame.time_base = k * 1500, Fraction(1, VIDEO_CLOCK)
         packets = list(enc.ctx.encode(frame))
         clock("encode")

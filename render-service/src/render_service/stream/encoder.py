@@ -54,13 +54,18 @@ class Encoder:
             return
         raise RuntimeError(f"no {codec} encoder could be opened: {last}")
 
-    def encode(self, pixels: np.ndarray, pts: int, keyframe: bool, pixel_format: str = "rgb24") -> list[Any]:
-        """One frame: ``pixels`` RGB (height × width × 3, converted here by swscale) or I420 as the GPU wrote it
-        (1.5 height × width: only copied into the encoder's frame)."""
+    @staticmethod
+    def frame(pixels: np.ndarray, pixel_format: str = "rgb24") -> Any:
+        """The encoder's input: I420 as the GPU wrote it (1.5 height × width) wrapped where it lies, without a copy
+        (the encoder copies it into its own picture before ``encode`` returns); RGB (height × width × 3) converted
+        by swscale."""
         if pixel_format == "yuv420p":
-            frame = av.VideoFrame.from_ndarray(pixels, format="yuv420p")
-        else:
-            frame = av.VideoFrame.from_ndarray(pixels, format="rgb24").reformat(format="yuv420p")
+            return av.VideoFrame.from_numpy_buffer(pixels, format="yuv420p")
+        return av.VideoFrame.from_ndarray(pixels, format="rgb24").reformat(format="yuv420p")
+
+    def encode(self, pixels: np.ndarray, pts: int, keyframe: bool, pixel_format: str = "rgb24") -> list[Any]:
+        """One frame of ``pixels`` in ``pixel_format`` (``frame``)."""
+        frame = self.frame(pixels, pixel_format)
         frame.pts, frame.time_base = pts, Fraction(1, VIDEO_CLOCK)
         if keyframe:
             frame.pict_type = av.video.frame.PictureType.I
