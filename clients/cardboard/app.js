@@ -8,6 +8,7 @@ import { FEATURES, featureValue, loadOverview } from "../shared/features.js";
 import { caseExtent, centre, shafts } from "../shared/geometry.js";
 import { axisAngle, conjugate, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
 import { StreamClient } from "../shared/stream.js";
+import { streamSize } from "../shared/viewer.js";
 import { Display } from "./display.js";
 import { Overlay, menuItems, reticleContact } from "./overlay.js";
 
@@ -75,9 +76,10 @@ async function enter(caseId) {
   loadScales().then((s) => { ui.scales = s; });
   if (params.get("distortion") === "0") ui.display.distort = false;
   if (params.get("screen_mm")) ui.display.screenMm = Number(params.get("screen_mm"));
-  const [w, h] = (params.get("size") ?? "1280x640").split("x").map(Number);
-  const even = (v) => Math.max(32, Math.floor(v / 2) * 2);
-  ui.stream = new StreamClient(ui.api, { caseId, client: "cardboard", width: even(w), height: even(h), video: $("video") });
+  const dpr = window.devicePixelRatio || 1;
+  const asked = (params.get("size") ?? "1280x640").split("x").map(Number);
+  const [w, h] = streamSize(asked, window.innerWidth * dpr, window.innerHeight * dpr);
+  ui.stream = new StreamClient(ui.api, { caseId, client: "cardboard", width: w, height: h, video: $("video") });
   ui.stream.addEventListener("status", (e) => { ui.state = e.detail; });
   ui.stream.addEventListener("state", () => refreshOverview());
   ui.stream.addEventListener("frame", (e) => { if (!ui.shown) ui.shown = e.detail; });

@@ -26,3 +26,14 @@ export function pxPerMm(widthPx, screenMm) {
   if (!(screenMm > 0)) throw new RangeError(`screen width must be positive, got ${screenMm}`);
   return widthPx / screenMm;
 }
+
+/** The stream's size: the one asked (the page's `size`, 1280 × 640 by default), never more pixels across or down
+ * than the panel shows (device pixels, landscape), both even: a phone's panel gets what it can show, not more. */
+export function streamSize([width, height], panelWidth, panelHeight) {
+  const even = (v) => Math.max(32, Math.floor(v / 2) * 2);
+  const wide = Math.max(panelWidth, panelHeight);
+  const tall = Math.min(panelWidth, panelHeight);
+  if (!(wide > 0 && tall > 0)) return [even(width), even(height)];
+  const k = Math.min(1, wide / width, tall / height);
+  return [even(width * k), even(height * k)];
+}

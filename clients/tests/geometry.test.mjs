@@ -76,3 +76,11 @@ test("Cardboard v2 lens centres sit 63.9 mm apart, 31.5 mm above the screen's bo
   close(screenTangent([l[0] + 39.3 * ppm, l[1]], l, ppm), [1, 0]); // 39.3 mm from the lens: tangent 1
   assert.throws(() => pxPerMm(100, 0), RangeError);
 });
+
+test("the Cardboard stream is never larger than the panel, aspect kept, sides even", async () => {
+  const { streamSize } = await import("../shared/viewer.js");
+  assert.deepEqual(streamSize([1280, 640], 2400, 1080), [1280, 640], "a large phone: the size asked");
+  assert.deepEqual(streamSize([1280, 640], 960, 540), [960, 480], "a small panel: scaled to its width");
+  assert.deepEqual(streamSize([1280, 640], 540, 960), [960, 480], "held upright: its landscape size counts");
+  assert.deepEqual(streamSize([1281, 641], 0, 0), [1280, 640], "no panel size known: the size asked, even");
+});

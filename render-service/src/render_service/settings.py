@@ -77,7 +77,7 @@ class Settings(ServiceSettings):
         ge=0,
         le=16,
         description="Software encoder threads per session (0: the encoder's own choice, libx264 1.5 per core). One "
-        "costs the least CPU per frame (bench/stream_cpu.py: 2 and 4 threads 10-30 % more) and sessions spread over "
+        "costs the least CPU per frame (bench/stream_cpu.py: 2 and 4 threads 10-20 % more) and sessions spread over "
         "the cores; more only lowers one large session's encode latency.",
     )
     gpu_yuv: bool = Field(
