@@ -59,9 +59,7 @@ def pixel_of(world: tuple[float, float, float]) -> tuple[int, int]:
 
 
 def looked(look: str, peel_mm: float) -> Layer:
-    layer = styled_3d(ct(), look)
-    layer.peel_mm = peel_mm
-    return layer
+    return styled_3d(ct(), look, peel_mm)
 
 
 def test_bone_is_translucent_and_metal_opaque(rc: RayCaster) -> None:

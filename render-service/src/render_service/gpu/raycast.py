@@ -27,6 +27,7 @@ from render_service.model.raymodel import (
     RenderedFrame,
     finest_voxel_mm,
     tf3d_table,
+    transparent_up_to,
 )
 from render_service.model.scene import Contact, Layer, Shaft, on_screen
 
@@ -195,8 +196,8 @@ class RayCaster(FullscreenPass):
     ) -> None:
         """The box of the activity field's voxels its transfer function shows (``support``: the table's opacities),
         in the local frame; an empty box when it shows none."""
-        nonzero = np.flatnonzero(support > 0)
-        box = activity.shown_box(field, max(int(nonzero[0]) - 1, 0) / (TABLE_SIZE - 1)) if len(nonzero) else None
+        g_from = transparent_up_to(support)
+        box = activity.shown_box(field, g_from) if g_from is not None else None
         lo, hi = (np.full(3, 1e30), np.full(3, -1e30)) if box is None else (box[0] - reference, box[1] - reference)
         self._u("shown_min").value = tuple(float(v) for v in lo)
         self._u("shown_max").value = tuple(float(v) for v in hi)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from render_service.model.raymodel import shown_voxels
 from render_service.model.scene import Layer
 
 RADIUS_MM = 10.0  # MNE stc_near_sensors' default distance for sEEG (1 cm)
@@ -102,8 +103,7 @@ def shown_box(layer: Layer, g_from: float) -> tuple[npt.NDArray[np.float64], npt
     """The world box (min and max corners) of the field's voxels whose windowed value reaches ``g_from`` (where its
     transfer function stops being transparent), one voxel wider for trilinear sampling; None when none does. The ray
     caster samples the field only inside it: at a seizure onset a few cm of each ray instead of the whole brain."""
-    centre, width = layer.window
-    shown = layer.data * layer.slope + layer.inter >= centre - width / 2 + g_from * width
+    shown = shown_voxels(layer, layer.data, g_from)
     if not shown.any():
         return None
     idx = [np.flatnonzero(shown.any(axis=tuple(k for k in range(3) if k != axis))) for axis in range(3)]

@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from render_service.model import bricks
-from render_service.model.raymodel import tf3d_table
+from render_service.model.raymodel import shown_voxels, tf3d_table, transparent_up_to
 from render_service.model.scene import Layer
 
 Vec = npt.NDArray[np.float64]
@@ -40,8 +40,7 @@ def visible_box(layers: Sequence[Layer]) -> tuple[Vec, Vec] | None:
                 continue
             first = where.min(axis=0) * bricks.BRICK
             last = np.minimum((where.max(axis=0) + 1) * bricks.BRICK, shape)
-            shown = np.flatnonzero(alpha > 0)
-            first, last = _narrowed(layer, first, last, max(int(shown[0]) - 1, 0) / (len(alpha) - 1))
+            first, last = _narrowed(layer, first, last, transparent_up_to(alpha) or 0.0)
         corners = np.array([(*c, 1.0) for c in itertools.product(*zip(first - 0.5, last - 0.5, strict=True))])
         world = (layer.affine @ corners.T)[:3].T
         lo, hi = np.minimum(lo, world.min(axis=0)), np.maximum(hi, world.max(axis=0))
@@ -52,8 +51,6 @@ def _narrowed(layer: Layer, first: npt.NDArray[np.int64], last: npt.NDArray[np.i
               g_from: float) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:  # fmt: skip
     """The voxel box [first, last) narrowed, along each axis, to the voxels of its outer brick slabs whose windowed
     value reaches ``g_from``: six slabs a brick thick are read, not the volume."""
-    centre, width = layer.window
-    threshold = (centre - width / 2 + g_from * width - layer.inter) / layer.slope  # in stored values
     box = [slice(int(f), int(e)) for f, e in zip(first, last, strict=True)]
     out_first, out_last = first.copy(), last.copy()
     for axis in range(3):
@@ -62,8 +59,7 @@ def _narrowed(layer: Layer, first: npt.NDArray[np.int64], last: npt.NDArray[np.i
             stop = int(last[axis]) if at_end else min(int(first[axis]) + bricks.BRICK, int(last[axis]))
             slab = list(box)
             slab[axis] = slice(start, stop)
-            data = layer.data[tuple(slab)]
-            shown = data > threshold if layer.slope > 0 else data < threshold  # at g_from itself: transparent
+            shown = shown_voxels(layer, layer.data[tuple(slab)], g_from)
             hits = np.flatnonzero(shown.any(axis=tuple(k for k in range(3) if k != axis)))
             if len(hits) and at_end:
                 out_last[axis] = start + int(hits[-1]) + 1

@@ -70,6 +70,22 @@ def tf3d_table(layer: Layer) -> npt.NDArray[np.float64]:
     return rgba
 
 
+def transparent_up_to(alpha: npt.NDArray[Any]) -> float | None:
+    """The windowed value up to which a transfer function is transparent (``alpha``: its table's opacities; the
+    entry before the first opaque one, between which the table interpolates), or None when it is transparent
+    throughout."""
+    opaque = np.flatnonzero(alpha > 0)
+    return max(int(opaque[0]) - 1, 0) / (len(alpha) - 1) if len(opaque) else None
+
+
+def shown_voxels(layer: Layer, stored: npt.NDArray[Any], g_from: float) -> npt.NDArray[np.bool_]:
+    """Which of the layer's ``stored`` values (voxels as stored, before slope and intercept) lie above the windowed
+    value ``g_from`` (``transparent_up_to``): those its transfer function shows."""
+    centre, width = layer.window
+    threshold = (centre - width / 2 + g_from * width - layer.inter) / layer.slope
+    return np.asarray(stored > threshold if layer.slope > 0 else stored < threshold)
+
+
 def finest_voxel_mm(layers: list[Layer]) -> float:
     return float(min(np.linalg.norm(layer.affine[:3, :3], axis=0).min() for layer in layers if layer.visible))
 
@@ -87,14 +103,15 @@ def _g(hu: float, window: tuple[float, float]) -> float:
     return (hu - (window[0] - window[1] / 2)) / window[1]
 
 
-def styled_3d(layer: Layer, ct_look: str = "bone-metal") -> Layer:
+def styled_3d(layer: Layer, ct_look: str = "bone-metal", peel_mm: float = 0.0) -> Layer:
     """The 3D look of a layer styled for planar views, as a copy (the slices keep theirs; the voxels are shared).
+    Volumes get the skin peel ``peel_mm`` (scalp and skull); the activity field is never peeled.
 
     A grey base (MR) becomes a faint haze above its background with its skin as isosurface. CT, with ``ct_look``
     "bone-metal", becomes translucent bone and opaque metal (CT_OPACITY_HU); with "window" (the old look) an overlay
     becomes ivory bone and metal with opacity rising over its window. 400 HU is CT's isosurface. The activity field
     keeps its look: a hot glow above its threshold."""
-    out = replace(layer)
+    out = replace(layer, peel_mm=peel_mm if layer.kind == "volume" else 0.0)
     if layer.kind == "activity":
         return out
     if layer.modality == "CT" and ct_look == "bone-metal":

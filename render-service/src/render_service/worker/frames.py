@@ -134,9 +134,7 @@ class SessionFrames:
         # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
         contacts, field = self.cases.electrodes(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
         layers = self._styled_layers(case, controls, max(float((hi - lo).max()), 1e-3) / max(width, height), field)
-        layers_3d = [styled_3d(layer, controls.ct_look) for layer in layers]
-        for layer in layers_3d:
-            layer.peel_mm = controls.peel_mm if layer.kind == "volume" else 0.0  # scalp and skull, not the activity
+        layers_3d = [styled_3d(layer, controls.ct_look, controls.peel_mm) for layer in layers]
         cursor = controls.cursor_mm or list(centre)
         crop = controls.crop_mm
         workstation = request.client != "cardboard"

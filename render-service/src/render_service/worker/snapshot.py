@@ -41,9 +41,7 @@ def serve(request: SnapshotRequest, cases: Any, mpr: Any, caster: Any) -> Snapsh
                                 normal=request.normal, contacts=contacts, slab_mm=request.slab_mm,
                                 crosshair=request.crosshair)  # fmt: skip
         return SnapshotAnswer(png(img), PlanarSnapshot(plane, [float(c) for c in cursor]))
-    layers = [styled_3d(layer, request.ct_look) for layer in layers]
-    for layer in layers:
-        layer.peel_mm = request.peel_mm if layer.kind == "volume" else 0.0
+    layers = [styled_3d(layer, request.ct_look, request.peel_mm) for layer in layers]
     radius = float(np.linalg.norm(hi - lo)) / 2
     target = (float(centre[0]), float(centre[1]), float(centre[2]))
     camera = OrbitCamera.framing(target, radius, request.azimuth, request.elevation)
