@@ -144,7 +144,8 @@ class FrameLoop:
                      pose_t_ms=pose.t_ms if pose else 0.0, orientation=pose.orientation if pose else IDENTITY,
                      received_ms=received, rendered_ms=rendered, sent_ms=sent, queue_ms=queue_ms,
                      render_ms=answer.render_ms, convert_ms=answer.convert_ms, encode_ms=encode_ms, width=s.width,
-                     height=s.height, scale=scale, keyframe=keyframe, time_s=request.controls.time_s, views=answer.views, pts=pts, ack=ack)  # fmt: skip
+                     height=s.height, scale=scale, keyframe=keyframe, time_s=request.controls.time_s,
+                     views=answer.views, pts=pts, ack=ack)  # fmt: skip
         self.frame_no += 1
         self.announce(meta)
         return packets[0]
