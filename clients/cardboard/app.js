@@ -3,7 +3,7 @@
 // the head feels immediate even when the network and the server add 50–100 ms. One tap opens a ring menu. Shaft names,
 // the contact under the reticle and the colour bar are text drawn here (overlay.js), not in the video.
 import { openCatalogue } from "../shared/api.js";
-import { loadScales } from "../shared/colourbar.js";
+import { barTitle, loadScales } from "../shared/colourbar.js";
 import { FEATURES, featureValue, loadOverview } from "../shared/features.js";
 import { caseExtent, centre, shafts } from "../shared/geometry.js";
 import { axisAngle, conjugate, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
@@ -126,7 +126,7 @@ function overlays(q) {
   const value = ui.reticle ? featureValue(ui.overview, ui.reticle, t) : null;
   const feature = ui.stream.controls?.feature ?? "hg_power";
   const bar = ui.scales && t !== null && (ui.caseRecord.ieeg ?? []).length
-    ? { scales: ui.scales, title: `${FEATURES[feature] ?? feature} (z, ${ui.scales.value_window_s} s mean)`, subtitle: `t = ${t.toFixed(1)} s` } : null;
+    ? { scales: ui.scales, title: barTitle(FEATURES[feature] ?? feature, ui.scales), subtitle: `t = ${t.toFixed(1)} s` } : null;
   if (ui.overlay.drawHud(ui.reticle, value, bar)) ui.display.upload("hud", ui.overlay.hud);
 }
 

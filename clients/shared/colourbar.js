@@ -9,6 +9,11 @@ export function loadScales() {
   return scalesPromise;
 }
 
+/** The bar's title: the feature, its unit and the mean the renderer takes of it (scales.json's value_window_s). */
+export function barTitle(featureName, scales) {
+  return `${featureName} (z, ${scales.value_window_s} s mean)`;
+}
+
 /** A scale's control points as canvas gradient stops: [[offset 0…1, "rgb(r, g, b)"], …]. */
 export function cssStops(scale) {
   return scale.stops.map(([at, r, g, b]) => [at, `rgb(${Math.round(r * 255)}, ${Math.round(g * 255)}, ${Math.round(b * 255)})`]);

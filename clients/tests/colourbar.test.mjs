@@ -1,7 +1,7 @@
 import assert from "node:assert/strict";
 import { readFile } from "node:fs/promises";
 import { test } from "node:test";
-import { cssStops, position } from "../shared/colourbar.js";
+import { barTitle, cssStops, position } from "../shared/colourbar.js";
 
 const scales = JSON.parse(await readFile(new URL("../shared/scales.json", import.meta.url)));
 
@@ -14,4 +14,8 @@ test("the colour bar draws the renderer's contact colormap over its range, with 
   assert.equal(position(scales.contacts, scales.activity.range[0]), 1.5 / 4);
   assert.equal(position(scales.contacts, 9), 1);
   assert.equal(position(scales.contacts, -1), 0);
+});
+
+test("the bar's title says the mean the renderer takes of the feature", () => {
+  assert.equal(barTitle("high-gamma power", scales), "high-gamma power (z, 1 s mean)");
 });

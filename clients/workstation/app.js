@@ -3,7 +3,7 @@
 // and labels them from the frame messages.
 import { ApiError, askToken, forgetToken, openCatalogue } from "../shared/api.js";
 import { caseExtent, centre, contactAt, contactAt3d, finestSpacing, orbitBasis, shaftLabels, sliceNormal, viewPixelToWorld } from "../shared/geometry.js";
-import { drawColourBar, loadScales } from "../shared/colourbar.js";
+import { barTitle, drawColourBar, loadScales } from "../shared/colourbar.js";
 import { StreamClient } from "../shared/stream.js";
 import { Panel } from "./panel.js";
 import { PacsPanel } from "./pacs.js";
@@ -208,7 +208,7 @@ function drawScale(ctx, x0, y0, w, h, dpr) {
   const t = ui.local?.time_s;
   if (!scales || t === null || t === undefined || !(ui.caseRecord?.ieeg ?? []).length) return;
   const box = { x: x0 + w - 64 * dpr, y: y0 + h - 108 * dpr, w: 10 * dpr, h: 90 * dpr };
-  drawColourBar(ctx, scales, box, `${ui.timebar.featureName()} (z, ${scales.value_window_s} s mean)`, `t = ${t.toFixed(1)} s`, dpr);
+  drawColourBar(ctx, scales, box, barTitle(ui.timebar.featureName(), scales), `t = ${t.toFixed(1)} s`, dpr);
 }
 
 /** Shaft names at each shaft's entry in the 3D view, drawn crisp over the video from the frame's eye geometry. */
