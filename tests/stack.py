@@ -148,3 +148,13 @@ def usage(pid: int) -> tuple[float, int]:
 
 def percentile(values: list[float], p: float) -> float | None:
     return round(values[min(len(values) - 1, int(p / 100 * len(values)))], 1) if values else None
+
+
+def caddy_buffering(caddy: str) -> dict[str, str]:
+    """The Caddyfile's request buffering as this Caddy spells it: 2.6 (Debian's) knows only ``buffer_requests``;
+    2.7 and later (compose runs 2.9.1) the Caddyfile's default, ``request_buffers``. A build without a version
+    (``go install``) is a recent one."""
+    out = subprocess.run([caddy, "version"], capture_output=True, text=True, timeout=10).stdout.strip()
+    parts = out.lstrip("v").split(".")
+    old = len(parts) > 1 and parts[0] == "2" and parts[1].isdigit() and int(parts[1]) <= 6
+    return {"STEREOTAX_CADDY_BUFFERING": "buffer_requests"} if old else {}

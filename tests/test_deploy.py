@@ -16,6 +16,7 @@ from typing import Any
 import pytest
 import yaml
 from apps import app_of, route_paths
+from stack import caddy_buffering
 
 from case_service.metrics import CaseMetrics
 from case_service.settings import Settings as CaseSettings
@@ -172,6 +173,7 @@ def test_the_gpu_profile_gets_the_gpu_for_egl_and_nvenc_and_the_cpu_profile_none
 
 def caddy_routes(tmp: Path) -> list[dict[str, Any]]:
     env = {"PATH": os.environ["PATH"], "HOME": str(tmp), "STEREOTAX_SITE": "stx.lan", "STEREOTAX_TLS": "internal"}
+    env |= caddy_buffering(tool("caddy"))
     r = subprocess.run([tool("caddy"), "adapt", "--config", str(ROOT / "deploy/Caddyfile"), "--adapter", "caddyfile"],
                        capture_output=True, text=True, env=env, timeout=60)  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -304,7 +306,16 @@ def test_grafana_dashboard_queries_exported_metrics() -> None:
     used = {n for e in exprs for n in metric_names(e)}
     assert {n for n in used if not known(n)} == set(), used
     titles = " ".join(p["title"].lower() for p in dashboard["panels"])
-    for topic in ("sessions", "frames per second", "pose → frame", "render time", "encode time", "gpu memory"):
+    for topic in (
+        "sessions",
+        "frames per second",
+        "pose → frame",
+        "render time",
+        "encode time",
+        "gpu memory",
+        "frame stages",
+        "by path",
+    ):
         assert topic in titles, topic
     provisioning = yaml.safe_load((ROOT / "deploy/grafana/provisioning/dashboards/stereotax.yml").read_text())
     mounted = {v.split(":")[1] for v in SERVICES["grafana"]["volumes"]}

@@ -17,7 +17,7 @@ from typing import Any
 
 import httpx
 import pytest
-from stack import ADMIN, free_port, marker_case, start, wait_healthy
+from stack import ADMIN, caddy_buffering, free_port, marker_case, start, wait_healthy
 
 from render_service.testing import refclient
 
@@ -41,7 +41,7 @@ def proxied(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterato
     proxy_env = {"PATH": os.environ["PATH"], "HOME": str(tmp), "XDG_DATA_HOME": str(tmp / "caddy"),
                  "STEREOTAX_SITE": f"http://127.0.0.1:{proxy_port}", "STEREOTAX_TLS": "internal",
                  "STEREOTAX_CADDY_ADMIN": f"127.0.0.1:{admin_port}", "STEREOTAX_CASE_UPSTREAM": f"127.0.0.1:{case_port}",
-                 "STEREOTAX_RENDER_UPSTREAMS": " ".join(f"127.0.0.1:{p}" for p in ports)}  # fmt: skip
+                 "STEREOTAX_RENDER_UPSTREAMS": " ".join(f"127.0.0.1:{p}" for p in ports)} | caddy_buffering(caddy)  # fmt: skip
     log = open(tmp / "caddy.log", "wb")  # noqa: SIM115
     proxy = subprocess.Popen([caddy, "run", "--config", str(ROOT / "deploy" / "Caddyfile"), "--adapter", "caddyfile"],
                              env=proxy_env, stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
