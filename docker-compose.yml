@@ -34,7 +34,7 @@ x-render: &render
   restart: unless-stopped
   command: ["uvicorn", "render_service.app:app", "--host", "127.0.0.1", "--port", "8100", "--proxy-headers",
              "--http", "stereotax_proto.server:Protocol", "--timeout-keep-alive", "5"]
-  # Frames travel from the render workers through /dev/shm: 11 MB per 2560×1440 session, more than Docker's 64 MB.
+  # Frames travel from the render workers through /dev/shm: two 11 MB buffers per 2560×1440 session, more than Docker's 64 MB.
   shm_size: 1gb
   healthcheck:
     test: ["CMD", "python", "-c", "import urllib.request,sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8100/readyz').status != 200)"]

@@ -54,7 +54,7 @@ def test_concurrent_sessions_share_the_renderer_fairly(stack: tuple[str, str, in
                "mean_fps": round(statistics.mean(fps), 2), "min_fps": round(min(fps), 2),
                "latency_ms": {f"p{p}": percentile(latency, p) for p in (50, 95, 99)},
                "stage_ms_median": {stage: percentile(sorted(v for r in reports for v in r.stages_ms.get(stage, [])), 50)
-                                   for stage in ("queue", "render", "convert", "encode")},
+                                   for stage in ("queue", "render", "convert", "encode", "send")},
                "errors": sum(len(r.errors) for r in reports), "service_cpu_s": round(cpu1 - cpu0, 2),
                "service_rss_mib": round(rss / 2**20, 1)}  # fmt: skip
         results.append(row)

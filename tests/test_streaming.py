@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import time
 from collections.abc import Iterator
@@ -404,3 +405,51 @@ def test_a_slow_3d_snapshot_does_not_stall_a_stream(services: tuple[str, str], t
     health = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()
     assert len(health["snapshot_workers"]) == 2, "one for 3D snapshots, one for cheap (planar) ones"
     assert all(w["pid"] != health["worker_pid"] for w in health["snapshot_workers"])
+
+
+def metric(render_url: str, name: str) -> float:
+    lines = [line for line in httpx.get(f"{render_url}/metrics").text.splitlines() if line.startswith(name + " ")]
+    assert lines, f"{name} not in the metrics"
+    return float(lines[0].split()[-1])
+
+
+def test_frames_that_did_not_change_are_not_encoded_or_sent(services: tuple[str, str], tmp_path: Path) -> None:
+    """At high quality (no adaptive resolution), for 3 s the head holds still but its quaternion flips sign at
+    every pose (q and −q are one rotation; a client's sensor fusion may send either): every pose is new, so each
+    renders, but the picture is the same as the last frame sent, so it is neither encoded nor announced. Then the head turns, and every turn is sent again. Each
+    frame message names how long the previous frame took to packetise and send."""
+    case_url, render_url = services
+    case_id = marker_case(case_url, tmp_path)
+    still = [math.cos(0.1), 0.0, math.sin(0.1), 0.0]
+
+    def head(t: float, seq: int) -> list[float]:
+        if t < 3.0:
+            return still if seq % 2 == 0 else [-v for v in still]
+        return refclient.yaw_sweep(t - 3.0 + 1.0)  # turning, from 7.5° onwards
+
+    unchanged_before = metric(render_url, "stereotax_frames_unchanged_total")
+    report = asyncio.run(
+        refclient.run(
+            render_url,
+            ADMIN,
+            case_id,
+            "cardboard",
+            320,
+            180,
+            seconds=5.0,
+            pose_hz=30,
+            head=head,
+            controls=[{"op": "render", "quality": "high"}],
+        )
+    )
+    unchanged = metric(render_url, "stereotax_frames_unchanged_total") - unchanged_before
+    still_frames = [t for t in report.decode_times_s if t < 2.9]
+    turning = [t for t in report.decode_times_s if t > 3.3]
+    # Still: the first frame, the periodic keyframe (every 2 s) and the first after a pose change may be sent.
+    assert len(still_frames) <= 5, f"{len(still_frames)} frames sent while the picture stood still"
+    assert unchanged >= 20, f"only {unchanged} rendered frames were found unchanged ({report.summary()})"
+    assert len(turning) >= 8, f"only {len(turning)} frames while the head turned: {report.summary()}"
+    sends = report.stages_ms.get("send", [])
+    assert sends and all(0 <= ms < 1000 for ms in sends), sends
+    text = httpx.get(f"{render_url}/metrics").text
+    assert "stereotax_frame_send_seconds_bucket" in text

@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from dataclasses import replace
 from types import SimpleNamespace
 from typing import Any
 
@@ -14,7 +15,7 @@ import numpy as np
 
 from render_service.metrics import Metrics
 from render_service.stream.playclock import PlayClock
-from render_service.stream.track import FrameLoop
+from render_service.stream.track import FrameLoop, SentFrame
 from stereotax_proto.models.sessions import Session
 
 
@@ -62,3 +63,40 @@ async def test_release_waits_for_an_encode_whose_track_was_cancelled() -> None:
     await asyncio.wait_for(release, 10)
     assert not released_early, "the buffer was released while the encoder thread still read it"
     assert encoder.finished.is_set() and encoder.total == 64 * 32 * 3, "the encoder read the whole frame first"
+
+
+def test_a_frame_differing_in_any_one_byte_is_a_changed_frame() -> None:
+    """The unchanged-frame test (which spares the encoder) compares the two buffers in bands: one byte changed at the
+    start, in the middle, at a band's edge, in the last 8-byte word or in the tail past it is a change; the same
+    bytes with another ack, time or format are a change too."""
+    session = Session(
+        id="s_test1234",
+        case_id="c",
+        client="cardboard",
+        width=66,
+        height=34,
+        fps=60,
+        owner="o",
+        created_at=time.time(),
+        secret_hash="h",
+    )  # fmt: skip  (66 × 34 × 1.5 bytes: not words only)
+    cfg = SimpleNamespace(keyframe_interval_s=2.0)
+    frames = FrameLoop(session, None, Metrics(), cfg, PlayClock(), lambda _: None, lambda: None)  # type: ignore[arg-type]
+    try:
+        shown = SentFrame("yuv420p", [("left-eye", 0, 0, 33, 34)], 3, 1.5)
+        new, old = (frames._pixels(i, "yuv420p").reshape(-1) for i in (0, 1))
+        rng = np.random.default_rng(5)
+        old[:] = rng.integers(0, 256, old.size, dtype=np.uint8)
+        new[:] = old
+        frames.current, frames.sent = 0, shown
+        assert frames._unchanged(shown), "the same bytes were taken for a change"
+        size = new.size
+        for at in (0, 1, size // 2, (size // 8 // 8) * 8, (size // 8 // 8) * 8 * 4 - 1, size - size % 8 - 1, size - 1):
+            new[at] ^= 1
+            assert not frames._unchanged(shown), f"one byte changed at {at} of {size} went unseen"
+            new[at] ^= 1
+        for other in (replace(shown, ack=4), replace(shown, time_s=1.52), replace(shown, pixel_format="rgb24"),
+                      replace(shown, views=[("left-eye", 0, 0, 32, 34)])):  # fmt: skip
+            assert not frames._unchanged(other), other
+    finally:
+        asyncio.run(frames.release())

@@ -54,6 +54,8 @@ class Metrics:
         self.convert = Histogram("stereotax_frame_convert_seconds", "Colour conversion to YUV 4:2:0 and read-back in the render worker per frame, by the format it delivered (yuv420p: on the GPU; rgb24: none there, swscale converts in the encoder).", ["pixel_format"], buckets=BUCKETS, registry=r)  # fmt: skip
         self.frames_by_path = Counter("stereotax_frames_by_path_total", "Frames sent by the worker's pixel format (yuv420p: converted on the GPU) and the encoder that ran (h264_nvenc, libx264, libvpx).", ["pixel_format", "encoder"], registry=r)  # fmt: skip
         self.encode = Histogram("stereotax_frame_encode_seconds", "Video encoding time per frame.", buckets=BUCKETS, registry=r)  # fmt: skip
+        self.send = Histogram("stereotax_frame_send_seconds", "Packetising a frame and writing its RTP packets to the transport (aiortc: payloader, SRTP, socket), per frame.", buckets=BUCKETS, registry=r)  # fmt: skip
+        self.unchanged = Counter("stereotax_frames_unchanged_total", "Frames rendered but neither encoded nor sent: the same pixels, views, controls and time as the last frame sent.", registry=r)  # fmt: skip
         self.pose_to_send = Histogram("stereotax_pose_to_send_seconds", "From a pose's arrival to its frame going to the sender.", buckets=BUCKETS, registry=r)  # fmt: skip
         self.dropped = Counter("stereotax_frames_dropped_total", "Frames not sent, by reason.", ["reason"], registry=r)
         self.sessions = Gauge("stereotax_sessions_active", "Sessions with a live peer connection.", registry=r)

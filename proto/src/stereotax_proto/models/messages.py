@@ -211,6 +211,11 @@ class Frame(Model):
         None, description="the render worker's YUV 4:2:0 conversion on the GPU and its read-back (0: RGB read back)"
     )
     encode_ms: float = Field(ge=0, description="the encoder, the colour conversion of an RGB frame included")
+    send_ms: Annotated[float, Field(ge=0)] | SkipJsonSchema[None] = Field(
+        None,
+        description="packetising the previous frame sent and writing its RTP packets to the transport (a frame's own "
+        "is known only after its message has gone)",
+    )
     width: int = Field(ge=16, le=8192)
     height: int = Field(ge=16, le=8192)
     scale: Annotated[float, Field(gt=0, le=1)] | SkipJsonSchema[None] = Field(

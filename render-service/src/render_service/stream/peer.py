@@ -186,5 +186,6 @@ class StreamSession:
         await self.frames.release()
         if self._deadline is not None and self._deadline is not asyncio.current_task():
             self._deadline.cancel()  # it would keep this connection alive for 30 s more
-        self._spawn(self.worker.forget(self.frames.shm.name, self.session.id))
+        for shm in self.frames.buffers:
+            self._spawn(self.worker.forget(shm.name, self.session.id))
         collect_soon()

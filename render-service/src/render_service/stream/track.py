@@ -1,6 +1,8 @@
 """The session's video: a track whose every ``recv()`` is the next frame, and the loop that makes it — paced to the
 session's rate, rendered by the session's worker only when the pose, the controls or the playing time changed (or a
-keyframe is due), encoded, and announced by a ``frame`` message.
+keyframe is due), encoded, and announced by a ``frame`` message. A rendered frame identical to the last one sent
+(same pixels, views, controls and time: a head still to below a pixel, the time cursor held at a recording's end) is
+neither encoded nor sent: the client keeps showing the one it has.
 
 Latest pose wins: a pose arriving while a frame renders replaces the previous one, the track asks for at most one
 frame at a time, and nothing queues between pose in and packet out."""
@@ -12,6 +14,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from multiprocessing import shared_memory
 from typing import Any
 
@@ -32,6 +35,17 @@ log = logging.getLogger(__name__)
 IDENTITY = [1.0, 0.0, 0.0, 0.0]
 
 
+@dataclass(frozen=True)
+class SentFrame:
+    """What a frame sent showed, besides its pixels: their format, the views' rectangles, the controls' ack and
+    the time cursor (the clients follow the last two from frame messages)."""
+
+    pixel_format: str
+    views: list[tuple[str, int, int, int, int]]
+    ack: int
+    time_s: float | None
+
+
 def now_ms() -> float:
     return time.time() * 1000.0
 
@@ -50,7 +64,12 @@ class FrameLoop:
                  announce: Callable[[Frame], None], save: Callable[[], None]) -> None:  # fmt: skip
         self.session, self.worker, self.metrics, self.cfg, self.clock = session, worker, metrics, cfg, clock
         self.announce, self.save = announce, save
-        self.shm = shared_memory.SharedMemory(create=True, size=session.width * session.height * 3)
+        # Two frame buffers, written in turn: the last frame sent stays in the other one, to compare the next with.
+        size = session.width * session.height * 3
+        self.buffers = [shared_memory.SharedMemory(create=True, size=size) for _ in range(2)]
+        self.current = 0
+        self.sent: SentFrame | None = None  # what the last frame sent showed, in buffers[1 - current]
+        self.send_ms: float | None = None  # packetising and sending the previous frame
         self.encoder: Encoder | None = None  # made for the codec the answer settles on
         self.adaptive = AdaptiveResolution(target_ms=0.8 * 1000.0 / session.fps)
         self.pose: Pose | None = None
@@ -66,6 +85,11 @@ class FrameLoop:
         self.last_save = time.monotonic()
         self.closed = False
         self._encoding: asyncio.Future[Any] | None = None  # the encode reading the shared memory, if any
+
+    @property
+    def shm(self) -> shared_memory.SharedMemory:
+        """The buffer the next frame is rendered into."""
+        return self.buffers[self.current]
 
     def offer_pose(self, pose: Pose) -> None:
         """A new pose replaces the previous one; an older one (unordered channel) or a still head renders nothing."""
@@ -97,7 +121,9 @@ class FrameLoop:
             if self.session.controls.playing:
                 self.changed.set()  # the time cursor moves: the next frame is needed too
             try:
-                return await self._frame()
+                packet = await self._frame()
+                if packet is not None:
+                    return packet
             except Exception:  # a failed frame is counted; the stream goes on with the next one
                 if self.closed:
                     raise MediaStreamError from None
@@ -112,7 +138,8 @@ class FrameLoop:
                                self.shm.name, scale, fmt)  # fmt: skip
         return request, await self.worker.frame(request, s.id)
 
-    async def _frame(self) -> Any:
+    async def _frame(self) -> Any | None:
+        """Render the latest state; the packet to send, or None when the frame is the same as the last one sent."""
         self.last_frame = time.monotonic()
         pose, received, s = self.pose, self.pose_received_ms, self.session
         moving = pose is not None and pose.seq != self.rendered_pose_seq
@@ -135,7 +162,13 @@ class FrameLoop:
         self.rendered_pose_seq = pose.seq if pose is not None else -1
         if scale < 1.0:
             self.changed.set()  # the view may rest now: the next frame refines it to full resolution
+        shown = SentFrame(answer.pixel_format, [(v.view, v.x, v.y, v.width, v.height) for v in answer.views], ack,
+                          request.controls.time_s)  # fmt: skip
+        if not self._keyframe_needed() and self._unchanged(shown):
+            self.metrics.unchanged.inc()
+            return None
         keyframe, pts, packets, encode_ms = await self._encode(answer.pixel_format)
+        self.sent, self.current = shown, 1 - self.current
         sent = now_ms()
         if moving and pose is not None:  # the latency of a new pose, not the age of a resting one
             self.metrics.pose_to_send.observe(max(sent - received, 0.0) / 1000.0)
@@ -145,19 +178,46 @@ class FrameLoop:
                      received_ms=received, rendered_ms=rendered, sent_ms=sent, queue_ms=queue_ms,
                      render_ms=answer.render_ms, convert_ms=answer.convert_ms, encode_ms=encode_ms, width=s.width,
                      height=s.height, scale=scale, keyframe=keyframe, time_s=request.controls.time_s,
-                     views=answer.views, pts=pts, ack=ack)  # fmt: skip
+                     views=answer.views, pts=pts, ack=ack,
+                     **({} if self.send_ms is None else {"send_ms": self.send_ms}))  # fmt: skip
         self.frame_no += 1
         self.announce(meta)
         return packets[0]
 
+    def _keyframe_needed(self) -> bool:
+        return self.force_keyframe or time.monotonic() - self.last_keyframe >= self.cfg.keyframe_interval_s
+
+    def _pixels(self, index: int, pixel_format: str) -> np.ndarray:
+        s = self.session
+        shape = (s.height * 3 // 2, s.width) if pixel_format == "yuv420p" else (s.height, s.width, 3)
+        return np.ndarray(shape, np.uint8, buffer=self.buffers[index].buf)
+
+    def _unchanged(self, shown: SentFrame) -> bool:
+        """The frame just rendered shows what the last one sent showed (compared 8-byte words, a band at a time,
+        stopping at the first difference: a changed frame costs little to tell apart)."""
+        if self.sent != shown:
+            return False
+        new = self._pixels(self.current, shown.pixel_format).reshape(-1)
+        old = self._pixels(1 - self.current, shown.pixel_format).reshape(-1)
+        whole = new.size - new.size % 8
+        tail_same = bool(np.array_equal(new[whole:], old[whole:]))
+        new64, old64 = new[:whole].view(np.uint64), old[:whole].view(np.uint64)
+        band = max(1, new64.size // 8)
+        for start in (*range(band * 4, new64.size, band), *range(0, band * 4, band)):  # the middle first
+            if not np.array_equal(new64[start : start + band], old64[start : start + band]):
+                return False
+        return tail_same
+
+    def sent_after(self, ms: float) -> None:
+        """The sender packetised and sent the last packet in ``ms`` (told when it asks for the next)."""
+        self.send_ms = ms
+        self.metrics.send.observe(ms / 1000.0)
+
     async def _encode(self, pixel_format: str) -> tuple[bool, int, list[Any], float]:
         """The frame in shared memory (as the worker wrote it), encoded off the loop: keyframe or not, pts, packets,
         ms taken."""
-        s = self.session
-        shape = (s.height * 3 // 2, s.width) if pixel_format == "yuv420p" else (s.height, s.width, 3)
-        pixels = np.ndarray(shape, np.uint8, buffer=self.shm.buf)
-        due = time.monotonic() - self.last_keyframe >= self.cfg.keyframe_interval_s
-        keyframe, self.force_keyframe = self.force_keyframe or due, False
+        pixels = self._pixels(self.current, pixel_format)
+        keyframe, self.force_keyframe = self._keyframe_needed(), False
         if keyframe:
             self.last_keyframe = time.monotonic()
         pts = int((time.monotonic() - self.started) * VIDEO_CLOCK)
@@ -190,9 +250,10 @@ class FrameLoop:
         if self._encoding is not None:  # the encoder thread may still read the shared memory
             with contextlib.suppress(Exception):
                 await self._encoding
-        self.shm.close()
-        with contextlib.suppress(FileNotFoundError):
-            self.shm.unlink()
+        for shm in self.buffers:
+            shm.close()
+            with contextlib.suppress(FileNotFoundError):
+                shm.unlink()
 
 
 class FrameTrack(MediaStreamTrack):
@@ -203,8 +264,16 @@ class FrameTrack(MediaStreamTrack):
     def __init__(self, frames: FrameLoop) -> None:
         super().__init__()
         self.frames = frames
+        self._handed: float | None = None  # when the last packet went to the sender
 
     async def recv(self) -> Any:  # an av.Packet
+        """The next packet. aiortc's sender asks for it as soon as it has packetised the previous one and written
+        its RTP packets to the transport (SRTP, the socket), so the time since the last was handed is that stage."""
+        if self._handed is not None:
+            self.frames.sent_after((time.perf_counter() - self._handed) * 1000.0)
+            self._handed = None
         if self.readyState != "live":
             raise MediaStreamError
-        return await self.frames.next_packet()
+        packet = await self.frames.next_packet()
+        self._handed = time.perf_counter()
+        return packet

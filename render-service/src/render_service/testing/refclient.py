@@ -15,6 +15,7 @@ import math
 import os
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,7 +45,9 @@ class Report:
     frame_size: tuple[int, int] | None = None
     decode_times_s: list[float] = field(default_factory=list)  # since the stream started
     last_meta: dict[str, Any] | None = None
-    stages_ms: dict[str, list[float]] = field(default_factory=dict)  # per frame message: queue, render, convert, encode
+    stages_ms: dict[str, list[float]] = field(
+        default_factory=dict
+    )  # per frame message: queue, render, convert, encode, send
 
     @property
     def fps(self) -> float:
@@ -67,6 +70,9 @@ def yaw_sweep(t: float, degrees: float = 30.0, period_s: float = 4.0) -> list[fl
     """A head turning left and right: ±degrees about the head's up axis."""
     half = math.radians(degrees * math.sin(2 * math.pi * t / period_s)) / 2
     return [math.cos(half), 0.0, math.sin(half), 0.0]
+
+
+Head = Callable[[float, int], list[float]]
 
 
 class _Connection:
@@ -100,7 +106,7 @@ class _Connection:
         self.metas[meta["frame"]] = meta
         self.report.frames_announced += 1
         self.report.last_meta = meta
-        for stage in ("queue", "render", "convert", "encode"):
+        for stage in ("queue", "render", "convert", "encode", "send"):
             if meta.get(f"{stage}_ms") is not None:
                 self.report.stages_ms.setdefault(stage, []).append(float(meta[f"{stage}_ms"]))
 
@@ -140,14 +146,14 @@ class _Connection:
             report.frames_decoded += 1
             k += 1
 
-    async def poses(self, pose_hz: float) -> None:
+    async def poses(self, pose_hz: float, head: Head) -> None:
         seq = 0
         while not self.stop.is_set():
             t = time.perf_counter() - self.started
             if self.pose_channel.readyState == "open":
                 now = clock_ms()
                 self.pose_channel.send(
-                    json.dumps({"type": "pose", "seq": seq, "t_ms": now, "orientation": yaw_sweep(t)})
+                    json.dumps({"type": "pose", "seq": seq, "t_ms": now, "orientation": head(t, seq)})
                 )
                 self.sent_t[seq] = now
                 seq += 1
@@ -165,11 +171,14 @@ class _Connection:
 async def run(url: str, token: str, case_id: str, client: str = "cardboard", width: int = 320, height: int = 180,
               seconds: float = 5.0, pose_hz: float = 60.0, controls: list[dict[str, Any]] | None = None,
               session: dict[str, Any] | None = None, keep: bool = False, codec: str | None = None,
-              control_interval_s: float = 0.2, min_frames: int = 0, patience_s: float = 10.0) -> Report:  # fmt: skip
+              control_interval_s: float = 0.2, min_frames: int = 0, patience_s: float = 10.0,
+              head: Head | None = None) -> Report:  # fmt: skip
     """One session (created here unless ``session`` gives one to reconnect to) streamed for ``seconds``;
     ``codec`` ('VP8', 'H264') offers only that codec, as a browser without the other would; ``control_interval_s``
     0 sends the controls all at once (a flood). With ``min_frames`` the stream goes on past ``seconds`` until that many
-    frames are decoded or ``patience_s`` more has passed (a loaded machine is slow to the first frame, not wrong)."""
+    frames are decoded or ``patience_s`` more has passed (a loaded machine is slow to the first frame, not wrong).
+    ``head`` gives each pose's orientation from the seconds since the first frame and the pose's seq (default: a
+    ``yaw_sweep``)."""
     auth = {"Authorization": f"Bearer {token}"}
     async with httpx.AsyncClient(base_url=url, headers=auth, timeout=30) as http:
         if session is None:
@@ -179,7 +188,11 @@ async def run(url: str, token: str, case_id: str, client: str = "cardboard", wid
         report = Report(session["session_id"], seconds, 0, 0, 0)
         conn = _Connection(report, codec)
         track = await conn.connect(http, session)
-        jobs = (conn.decode(track), conn.poses(pose_hz), conn.send_controls(controls or [], control_interval_s))
+        jobs = (
+            conn.decode(track),
+            conn.poses(pose_hz, head or (lambda t, _seq: yaw_sweep(t))),
+            conn.send_controls(controls or [], control_interval_s),
+        )
         tasks = [asyncio.ensure_future(job) for job in jobs]
         await asyncio.sleep(seconds)
         waited = 0.0

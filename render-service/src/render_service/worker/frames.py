@@ -27,7 +27,7 @@ CASE_MAX_AGE_S = 5.0  # a session's case record is re-read at most this often (n
 CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)
 IPD_MM = 63.0
 BOXES_KEPT = 32  # framing boxes kept, by the layers' looks
-MAX_MAPPED_BYTES = 256 * 1024**2  # frame buffers kept mapped (live sessions re-map when evicted)
+MAX_MAPPED_BYTES = 512 * 1024**2  # frame buffers kept mapped, two per session (live sessions re-map when evicted)
 
 
 class SessionFrames:
