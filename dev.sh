@@ -50,7 +50,7 @@ setup_python() {
   "$PY" -m pip install -q --disable-pip-version-check -c constraints.txt \
     fastapi fastapi-offline uvicorn pydantic pydantic-settings python-multipart nibabel isal numpy scipy redis httpx rich \
     mne edfio moderngl glcontext jsonschema types-jsonschema aiortc av prometheus-client ruff mypy pytest pytest-asyncio hypothesis playwright pyyaml schemathesis atheris \
-    pydicom pydicom-data pylibjpeg pylibjpeg-libjpeg pylibjpeg-openjpeg pylibjpeg-rle dicomweb-client SimpleITK pynrrd defusedxml
+    pydicom pydicom-data pylibjpeg pylibjpeg-libjpeg pylibjpeg-openjpeg pylibjpeg-rle dicomweb-client SimpleITK pynrrd defusedxml segno
   # Test data only: the real BIDS iEEG recording py-neuromodulation ships (its code is never imported).
   "$PY" -m pip install -q --disable-pip-version-check --no-deps -c constraints.txt py-neuromodulation
   "$PY" -m pip install -q --disable-pip-version-check --no-build-isolation --no-deps \

@@ -80,6 +80,43 @@ def holders(replicas: list[str], session_id: str) -> list[int]:
     return out
 
 
+def test_a_follower_on_another_replica_follows_the_presenter(proxied: dict[str, Any]) -> None:
+    """The presenter streams from replica 0, its follower (joined on replica 1) from replica 1: the presenter's
+    controls reach the follower's frames through Redis pub/sub, and the end of the presentation closes it there."""
+    r0, r1 = proxied["replicas"]
+    case_id = marker_case(proxied["case_url"], proxied["tmp"])
+    presenter = httpx.post(f"{r0}/api/v1/sessions", headers=AUTH, timeout=30,
+                           json={"case_id": case_id, "client": "workstation", "width": 160, "height": 96}).json()  # fmt: skip
+    code = httpx.post(f"{r0}/api/v1/sessions/{presenter['session_id']}/invitations", json={}, headers=AUTH,
+                      timeout=30).json()["code"]  # fmt: skip
+    joined = httpx.post(f"{r1}/api/v1/presentations/join", timeout=30,
+                        json={"code": code, "client": "cardboard", "width": 160, "height": 96})  # fmt: skip
+    assert joined.status_code == 201, joined.text
+    follower = joined.json()
+
+    async def scene() -> tuple[refclient.Report, refclient.Report]:
+        lead = refclient.run(r0, ADMIN, case_id, "workstation", 160, 96, seconds=4.0, session=presenter, keep=True,
+                             controls=[{"op": "render", "mode": "mip"}, {"op": "crop", "box_mm": [-30, -30, -30, 0, 0, 0]}],
+                             control_interval_s=1.0)  # fmt: skip
+        follow = refclient.run(r1, follower["token"], case_id, "cardboard", 160, 96, seconds=7.0,
+                               session=follower["session"], keep=True)  # fmt: skip
+
+        async def end_later() -> None:
+            await asyncio.sleep(5.0)
+            async with httpx.AsyncClient(timeout=30) as http:
+                await http.delete(f"{r0}/api/v1/sessions/{presenter['session_id']}/presentation", headers=AUTH)
+
+        a, b, _ = await asyncio.gather(lead, follow, end_later())
+        return a, b
+
+    _, follow = asyncio.run(scene())
+    shown = [s for s in follow.states if not s.get("presentation", {}).get("ended")][-1]["controls"]
+    assert shown["mode"] == "mip" and shown["crop_mm"] == [-30, -30, -30, 0, 0, 0], shown
+    assert follow.shared_shown and max(seq for _, seq in follow.shared_shown) == 1, follow.shared_shown[-3:]
+    assert follow.states[-1]["presentation"]["ended"] is True, follow.states[-1]
+    assert holders([r0, r1], follower["session"]["session_id"]) == [], "the follower still streams after the end"
+
+
 def test_a_session_stays_on_its_replica_and_moves_when_that_one_is_killed(proxied: dict[str, Any]) -> None:
     url, replicas = proxied["url"], proxied["replicas"]
     case_id = marker_case(proxied["case_url"], proxied["tmp"])  # cases go to the case service through no proxy here

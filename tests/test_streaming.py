@@ -111,9 +111,12 @@ def test_reconnect_resumes_the_session_state(services: tuple[str, str], tmp_path
     first = asyncio.run(refclient.run(render_url, ADMIN, case_id, seconds=1.5, session=session, keep=True,
                                       controls=[{"op": "convention", "value": "neurological"}]))  # fmt: skip
     assert first.states[-1]["controls"]["convention"] == "neurological"
-    second = asyncio.run(refclient.run(render_url, ADMIN, case_id, seconds=1.0, session=session))
+    # A workstation view renders only when something changes (its poses are ignored), and the reference client
+    # decodes a frame once the next one begins: the idle keyframe (2 s) is that next one.
+    second = asyncio.run(refclient.run(render_url, ADMIN, case_id, seconds=1.0, session=session, min_frames=1))
     assert second.states[0]["controls"]["convention"] == "neurological" and second.states[0]["ack"] == 0
     assert second.frames_decoded >= 1 and second.frame_size == (256, 192)
+    assert second.frames_announced <= 3 < second.poses_sent, f"poses re-rendered a workstation view: {second.summary()}"
     views = second.last_meta["views"] if second.last_meta else []
     assert [v["view"] for v in views] == ["3d", "axial", "coronal", "sagittal"], views
     assert [(v["x"], v["y"], v["width"], v["height"]) for v in views] == [(0, 0, 128, 96), (128, 0, 128, 96),

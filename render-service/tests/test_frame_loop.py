@@ -83,7 +83,7 @@ def test_a_frame_differing_in_any_one_byte_is_a_changed_frame() -> None:
     cfg = SimpleNamespace(keyframe_interval_s=2.0)
     frames = FrameLoop(session, None, Metrics(), cfg, PlayClock(), lambda _: None, lambda: None)  # type: ignore[arg-type]
     try:
-        shown = SentFrame("yuv420p", [("left-eye", 0, 0, 33, 34)], 3, 1.5)
+        shown = SentFrame("yuv420p", [("left-eye", 0, 0, 33, 34)], (3, None), 1.5)
         new, old = (frames._pixels(i, "yuv420p").reshape(-1) for i in (0, 1))
         rng = np.random.default_rng(5)
         old[:] = rng.integers(0, 256, old.size, dtype=np.uint8)
@@ -95,7 +95,7 @@ def test_a_frame_differing_in_any_one_byte_is_a_changed_frame() -> None:
             new[at] ^= 1
             assert not frames._unchanged(shown), f"one byte changed at {at} of {size} went unseen"
             new[at] ^= 1
-        for other in (replace(shown, ack=4), replace(shown, time_s=1.52), replace(shown, pixel_format="rgb24"),
+        for other in (replace(shown, ack=(4, None)), replace(shown, ack=(3, 0)), replace(shown, time_s=1.52), replace(shown, pixel_format="rgb24"),
                       replace(shown, views=[("left-eye", 0, 0, 32, 34)])):  # fmt: skip
             assert not frames._unchanged(other), other
     finally:

@@ -36,6 +36,7 @@ class Principal:
     name: str
     role: Role
     cases: frozenset[str] | None = None  # None: every case
+    presentation: str | None = None  # a follower's token: it may only follow this presentation
 
     @property
     def is_admin(self) -> bool:
@@ -75,13 +76,14 @@ class TokenRecord(TokenInfo):
     """What Redis keeps about a token (never the secret itself): its public fields, and the principal it stands for."""
 
     last_used_at: float | None = None
+    presentation: str | None = None
 
     def public(self) -> dict[str, Any]:
-        return self.model_dump(mode="json")
+        return self.model_dump(mode="json", exclude={"presentation"} if self.presentation is None else None)
 
     def principal(self) -> Principal:
         cases = None if self.cases is None else frozenset(self.cases)
-        return Principal(token_id=self.id, name=self.name, role=self.role, cases=cases)
+        return Principal(token_id=self.id, name=self.name, role=self.role, cases=cases, presentation=self.presentation)
 
 
 def hash_token(secret: str) -> str:
@@ -149,6 +151,20 @@ class TokenStore:
             pipe.hset(self._index, record.id, digest)
             await pipe.execute()
         return secret, record
+
+    async def create_follower(self, presentation_id: str, case_id: str, ttl_s: int) -> tuple[str, str, TokenRecord]:
+        """A presentation follower's token: read-only, one case, expiring with the presentation and not listed with
+        the managed tokens. Returns the secret (shown once), the digest ``revoke_digest`` ends it by, the record."""
+        secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
+        digest = hash_token(secret)
+        record = TokenRecord(id=digest[:16], name=f"follower of {presentation_id}", role=Role.VIEWER, cases=[case_id],
+                             created_at=time.time(), created_by=presentation_id, presentation=presentation_id)  # fmt: skip
+        await self._redis.set(self._key(digest), json.dumps(record.public()), ex=max(1, ttl_s))
+        return secret, digest, record
+
+    async def revoke_digest(self, digest: str) -> None:
+        """End a follower's token now."""
+        await self._redis.delete(self._key(digest))
 
     async def all(self) -> list[TokenRecord]:
         digests = await self._redis.hvals(self._index)

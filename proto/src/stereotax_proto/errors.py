@@ -83,3 +83,23 @@ class UpstreamUnavailable(StereotaxError, ConnectionError):
     """Another Stereotax service this request needs did not answer."""
 
     status = 502
+
+
+class Gone(StereotaxError, LookupError):
+    """The resource existed and has ended (e.g. a presentation its presenter closed)."""
+
+    status = 410
+
+
+class RateLimited(StereotaxError, RuntimeError):
+    """Too many attempts in a window; the answer says when to try again."""
+
+    status = 429
+
+    def __init__(self, code: str, message: str, retry_after_s: int = 60) -> None:
+        super().__init__(code, message)
+        self.retry_after_s = retry_after_s
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"Retry-After": str(self.retry_after_s)}

@@ -87,8 +87,23 @@ def install_cors(app: FastAPI, origins: Callable[[], list[str]]) -> None:
 
 # Routes anyone may call: health, metrics (the deployment's proxy keeps them on the host), the API docs, and the
 # client pages with their files (they hold no data and ask for a token before reading anything).
-PUBLIC_PATHS = frozenset({"/healthz", "/readyz", "/metrics", "/docs", "/docs/oauth2-redirect", "/redoc",
-                          "/openapi.json", "/", "/workstation", "/cardboard", "/clients"})  # fmt: skip
+PUBLIC_PATHS = frozenset(
+    {
+        "/healthz",
+        "/readyz",
+        "/metrics",
+        "/docs",
+        "/docs/oauth2-redirect",
+        "/redoc",
+        "/openapi.json",
+        "/",
+        "/workstation",
+        "/cardboard",
+        "/join",
+        "/clients",
+        "/api/v1/presentations/join",
+    }
+)  # fmt: skip  (joining: the code is the credential)
 PUBLIC_PREFIXES = ("/clients/", "/docs/static/")
 
 

@@ -129,8 +129,11 @@ def _parse(data: str | bytes, allowed: tuple[str, ...]) -> tuple[dict[str, Any],
 
 
 def dump(message: models.Message) -> dict[str, Any]:
-    """A model as its wire JSON: the fields it was given (nulls included), and a state's whole controls."""
-    out: dict[str, Any] = message.model_dump(mode="json", exclude_unset=not isinstance(message, models.State))
+    """A model as its wire JSON: the fields it was given (nulls included), and a state's whole controls (its
+    presentation only when it has one)."""
+    state = isinstance(message, models.State)
+    unset = {"presentation"} if isinstance(message, models.State) and message.presentation is None else None
+    out: dict[str, Any] = message.model_dump(mode="json", exclude_unset=not state, exclude=unset)
     return out
 
 

@@ -94,6 +94,23 @@ class Settings(ServiceSettings):
     )
     max_session_pixels: int = Field(2560 * 1440, gt=0, description="Largest streamed frame (width × height).")
     max_sessions_per_token: int = Field(8, ge=1, description="Live sessions one token may hold.")
+    max_followers: int = Field(16, ge=1, le=256, description="Followers one presentation admits.")
+    join_code_ttl_s: int = Field(
+        600,
+        ge=30,
+        le=86_400,
+        description="A presentation's join code admits followers this long (a new one can be made).",
+    )
+    presentation_max_s: int = Field(
+        4 * 3600, ge=60, le=7 * 86_400, description="A presentation ends at the latest this long after it started."
+    )
+    join_attempts_per_minute: int = Field(
+        30,
+        ge=1,
+        le=10_000,
+        description="Join attempts one client address may make per minute (a team behind one NAT "
+        "joins at once; guessing one of 8.5e11 codes stays hopeless).",
+    )
     clients_dir: Path = Field(
         Path(__file__).resolve().parents[3] / "clients", description="Static client pages served under /clients/."
     )

@@ -11,8 +11,10 @@ from pydantic.json_schema import SkipJsonSchema
 
 from .base import Model
 from .sessions import (
+    MAX_SELECTED,
     Azimuth,
     Client,
+    ContactName,
     Controls,
     Convention,
     CtLook,
@@ -160,8 +162,21 @@ class Keyframe(_Control):
     op: Literal["keyframe"]
 
 
+class Select(_Control):
+    """The contacts picked out (replacing the previous pick; empty: none)."""
+
+    op: Literal["select"]
+    contacts: Annotated[list[ContactName], Field(max_length=MAX_SELECTED)]
+
+
+class Follow(_Control):
+    """Followers: back to the presenter's camera after looking around (changes nothing for other sessions)."""
+
+    op: Literal["follow"]
+
+
 Control = Annotated[
-    Orbit | Cursor | Render | Layer | Crop | Time | ConventionOp | Layout | Recenter | Keyframe,
+    Orbit | Cursor | Render | Layer | Crop | Time | ConventionOp | Layout | Recenter | Keyframe | Select | Follow,
     Field(discriminator="op"),
 ]
 
@@ -234,7 +249,24 @@ class Frame(Model):
     ack: Annotated[int, Field(ge=-1)] | SkipJsonSchema[None] = Field(
         None, description="seq of the last control message applied when the frame was rendered"
     )
+    shared_ack: Annotated[int, Field(ge=-1)] | SkipJsonSchema[None] = Field(
+        None, description="followers: seq of the presenter's last control message the frame shows"
+    )
     views: list[FrameView] = Field(min_length=1, max_length=4)
+
+
+class PresentationRole(Sparse):
+    """A session's part in a presentation, in its ``state`` messages."""
+
+    id: str = Field(pattern="^p_[A-Za-z0-9]{8,32}$")
+    role: Literal["presenter", "follower"]
+    followers: Annotated[int, Field(ge=0)] | SkipJsonSchema[None] = Field(
+        None, description="presenter: how many follow"
+    )
+    free_camera: bool | SkipJsonSchema[None] = Field(
+        None, description="follower: its camera left the presenter's (a 'follow' control brings it back)"
+    )
+    ended: bool | SkipJsonSchema[None] = Field(None, description="the presentation has ended: the stream closes")
 
 
 class State(Model):
@@ -247,6 +279,9 @@ class State(Model):
     client: Client
     ack: int = Field(ge=-1, description="seq of the last control message applied (-1: none)")
     controls: Controls
+    presentation: PresentationRole | SkipJsonSchema[None] = Field(
+        None, description="present while the session presents or follows a presentation"
+    )
 
 
 class Error(Sparse):

@@ -37,6 +37,8 @@ Speed = Annotated[float, Field(ge=0.05, le=32)]
 PeelMm = Annotated[float, Field(ge=0, le=60, description="mm of the volumes skipped after a ray meets the head")]
 PEEL_MM = 12.0  # scalp, skull and CSF over the cortex in an adult head: the brain-focused default
 CtLook = Literal["bone-metal", "window"]
+ContactName = Annotated[str, Field(min_length=1, max_length=64)]
+MAX_SELECTED = 32
 
 
 def _check_box(box: list[float]) -> list[float]:
@@ -104,6 +106,9 @@ class Controls(Model):
         default_factory=lambda: [1.0, 0.0, 0.0, 0.0], description="Cardboard: the head pose taken as straight ahead"
     )
     layout: LayoutView | None = Field(None, description="workstation: one view filling the frame, or null for 2×2")
+    selected: Annotated[list[ContactName], Field(max_length=MAX_SELECTED)] = Field(
+        default_factory=list, description="the contacts picked out (their traces shown; followers see them highlighted)"
+    )
 
     def layer(self, index: int) -> LayerStyle:
         return self.layers.get(str(index)) or LayerStyle()
@@ -122,6 +127,9 @@ class SessionPublic(Model):
     created_at: float
     controls: Controls = Field(default_factory=Controls)
     ack: int = Field(-1, description="seq of the last control message applied")
+    presenting: str | None = Field(None, description="the presentation this session presents, if any")
+    follows: str | None = Field(None, description="the presentation this session follows, if any")
+    free_camera: bool = Field(False, description="followers: the camera left the presenter's (looking around)")
 
 
 class Session(SessionPublic):

@@ -17,6 +17,7 @@ from starlette.types import Scope
 from render_service import __version__
 from render_service.api.routers import cases as cases_router
 from render_service.api.routers import ops, pacs, pages, registration, snapshots
+from render_service.api.routers import presentations as presentations_router
 from render_service.api.routers import sessions as sessions_router
 from render_service.api.services import Services
 from render_service.settings import Settings
@@ -72,6 +73,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             supervisor.cancel()
             for stream in list(services.streams.values()):
                 await stream.close()
+            await services.hub.close()
             await services.case_http.aclose()
             await anyio.to_thread.run_sync(worker.stop)
             await redis.aclose()
@@ -87,6 +89,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for router in (
         ops.router,
         sessions_router.router,
+        presentations_router.router,
         pages.router,
         cases_router.router,
         pacs.router,

@@ -12,7 +12,10 @@ from redis.asyncio import Redis
 
 from render_service.metrics import Metrics
 from render_service.settings import Settings
+from render_service.stream.hub import PresentationHub
+from render_service.stream.presentations import PresentationStore
 from render_service.stream.sessions import SessionStore
+from render_service.stream.sharing import Sharing
 from render_service.worker.pool import WorkerPool
 from stereotax_proto.audit import AuditLog
 from stereotax_proto.auth import TokenStore
@@ -34,6 +37,8 @@ class Services:
     sessions: SessionStore
     metrics: Metrics
     case_http: httpx.AsyncClient
+    presentations: PresentationStore
+    hub: PresentationHub
     streams: dict[str, StreamSession] = field(default_factory=dict)
     offer_locks: dict[str, asyncio.Lock] = field(default_factory=dict)
     pages: dict[str, Path] = field(default_factory=dict)
@@ -46,4 +51,10 @@ class Services:
             sessions=SessionStore(redis, cfg.key_prefix, cfg.session_ttl_s), metrics=Metrics(worker.snapshot_stats),
             case_http=httpx.AsyncClient(base_url=cfg.case_service_url,
                                         headers={"Authorization": f"Bearer {cfg.admin_secret()}"}, timeout=10),
+            presentations=(presentations := PresentationStore(redis, cfg.key_prefix)),
+            hub=PresentationHub(redis, presentations.channel),
         )  # fmt: skip
+
+    def sharing(self) -> Sharing:
+        """What a stream needs to present or follow."""
+        return Sharing(self.presentations, self.hub, self.sessions, self.tokens)

@@ -49,6 +49,7 @@ class Contact:
     group: str = ""  # the shaft or grid it belongs to
     kind: str = "seeg"  # seeg (depth shaft: drawn joined), ecog, dbs, …
     outline_cos: float = 0.0  # 3D: the rim where the surface turns further from the eye than this is the outline
+    min_px_scale: float = 1.0  # 3D: times MIN_CONTACT_PX at the least (highlighted contacts are larger)
 
 
 @dataclass(frozen=True)
@@ -86,7 +87,7 @@ def on_screen(contacts: Sequence[Contact], shafts_: Sequence[Shaft], eyes: Seque
     out = []
     for c in contacts:
         per_px = mm_per_px(np.asarray(c.position, dtype=np.float64))
-        radius = max(c.radius_mm, MIN_CONTACT_PX * scale * per_px)
+        radius = max(c.radius_mm, MIN_CONTACT_PX * c.min_px_scale * scale * per_px)
         inner = 1.0 - OUTLINE_PX * scale * per_px / radius if per_px > 0 else 1.0
         out.append(replace(c, radius_mm=radius, outline_cos=float(np.sqrt(1.0 - max(inner, 0.0) ** 2))))
     cylinders = []

@@ -25,8 +25,8 @@ def _layer(old: LayerStyle, msg: m.Layer) -> LayerStyle:
 def apply_control(controls: Controls, message: m.Control, pose: Sequence[float] | None = None) -> Controls:
     """The controls after one (validated) control message; the input is left unchanged.
 
-    ``recenter`` takes the current head orientation ``pose`` as the new straight-ahead; ``keyframe`` changes
-    nothing (the stream sends a keyframe)."""
+    ``recenter`` takes the current head orientation ``pose`` as the new straight-ahead; ``keyframe`` and ``follow``
+    change nothing here (the stream sends a keyframe; a follower's stream takes its presenter's camera back)."""
     update: dict[str, object] = {}
     match message:
         case m.Orbit():
@@ -48,6 +48,8 @@ def apply_control(controls: Controls, message: m.Control, pose: Sequence[float] 
             update = {"convention": message.value}
         case m.Layout():
             update = {"layout": message.view}
+        case m.Select():
+            update = {"selected": list(message.contacts)}
         case m.Recenter():
             update = {"recenter": list(pose) if pose is not None else list(IDENTITY)}
     return controls.model_copy(update=update, deep=True)

@@ -22,6 +22,7 @@ from render_service.stream.gc_hook import collect_soon
 from render_service.stream.playclock import PlayClock
 from render_service.stream.ratelimit import CONTROL_RATE_LIMIT, POSE_RATE_LIMIT, RateWindow
 from render_service.stream.sessions import Session, SessionStore, state_message
+from render_service.stream.sharing import Link, Sharing
 from render_service.stream.track import FrameLoop, FrameTrack
 from render_service.worker.pool import WorkerPool
 from stereotax_proto import messages
@@ -34,7 +35,8 @@ class StreamSession:
     """One live peer connection of a session. ``on_closed`` is called once when it closes, whatever the cause."""
 
     def __init__(self, session: Session, store: SessionStore, worker: WorkerPool, metrics: Metrics, cfg: Any,
-                 on_closed: Callable[[StreamSession], None] | None = None) -> None:  # fmt: skip
+                 on_closed: Callable[[StreamSession], None] | None = None,
+                 sharing: Sharing | None = None) -> None:  # fmt: skip
         self.session, self.store, self.worker, self.metrics, self.cfg = session, store, worker, metrics, cfg
         self.on_closed = on_closed
         servers = [RTCIceServer(**s) for s in cfg.ice_servers]
@@ -43,6 +45,8 @@ class StreamSession:
         self.clock = PlayClock()
         self.frames = FrameLoop(session, worker, metrics, cfg, self.clock, self._announce,
                                 lambda: self._spawn(self.store.save(self.session)))  # fmt: skip
+        # Presenting or following: publishes, or takes, the presentation's shared state.
+        self.link = None if sharing is None else Link(sharing, session, self.clock, self._shared, self._ended)
         self.pose_channel: RTCDataChannel | None = None
         self.control_channel: RTCDataChannel | None = None
         self.closed = False
@@ -84,6 +88,8 @@ class StreamSession:
             log.warning("session %s: no %s encoder: %s", self.session.id, self.codec, exc)
             raise ValueError(f"no {self.codec} encoder could be opened at {s.width}×{s.height}") from exc
         self._deadline = asyncio.ensure_future(self._connect_deadline())
+        if self.link is not None:
+            await self.link.start()
         return self.pc.localDescription
 
     async def _connect_deadline(self) -> None:
@@ -112,6 +118,8 @@ class StreamSession:
             self._send(channel, state_message(self.session))
 
     def _on_pose(self, data: str | bytes) -> None:
+        if self.session.client == "workstation":
+            return  # its camera is the orbit's: a pose would only render the same frame again
         if self._poses.over():
             self.metrics.bad_messages.labels("pose").inc()
             return  # a client flooding poses must not stall the other sessions on this loop
@@ -139,6 +147,8 @@ class StreamSession:
                     )
                 message = messages.read(data, ("control",))
                 assert not isinstance(message, (m.Pose, m.Frame, m.State, m.Error))
+                if self.link is not None and (why := self.link.refuse(message)) is not None:
+                    raise messages.BadMessage("follower_read_only", why)
                 pose = self.frames.pose
                 controls = apply_control(
                     self.clock.now(self.session.controls), message, pose.orientation if pose else None
@@ -149,6 +159,8 @@ class StreamSession:
                 return
             self.session.controls, self.session.ack = controls, message.seq
             self.clock.reset()
+            if self.link is not None:
+                self.link.applied(message)
             if isinstance(message, m.Keyframe):
                 self.frames.force_keyframe = True
             try:
@@ -160,6 +172,34 @@ class StreamSession:
             self.frames.changed.set()
             if self.control_channel is not None:
                 self._send(self.control_channel, state_message(self.session))
+            await self.publish_shared()
+
+    async def publish_shared(self) -> None:
+        """A presenter: its followers' view changes with its own (a failure is logged; the next control retries)."""
+        if self.link is None:
+            return
+        try:
+            await self.link.publish()
+        except Exception as exc:
+            log.warning("session %s: shared state not published: %s", self.session.id, exc)
+
+    def _shared(self, seq: int) -> None:
+        """A follower took its presenter's new state: render it, and tell the page."""
+        self.frames.shared_ack = seq
+        self.frames.changed.set()
+        if self.control_channel is not None:
+            self._send(self.control_channel, state_message(self.session))
+
+    async def _ended(self) -> None:
+        """The followed presentation is over: the page is told, the stream closes, the session is forgotten."""
+        if self.control_channel is not None:
+            self._send(self.control_channel, state_message(self.session, ended=True))
+            await asyncio.sleep(0.2)  # the message leaves before the connection closes
+        await self.close()
+        try:
+            await self.store.delete(self.session.id)
+        except Exception as exc:
+            log.warning("session %s: not deleted after its presentation ended: %s", self.session.id, exc)
 
     def _announce(self, frame: m.Frame) -> None:
         if self.pose_channel is not None:
@@ -182,6 +222,8 @@ class StreamSession:
         self.worker.release(self.session.id)
         if self.on_closed is not None:
             self.on_closed(self)
+        if self.link is not None:
+            await self.link.stop()
         await self.pc.close()
         await self.frames.release()
         if self._deadline is not None and self._deadline is not asyncio.current_task():

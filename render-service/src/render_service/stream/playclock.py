@@ -16,6 +16,11 @@ class PlayClock:
     def reset(self) -> None:
         self.anchor = None
 
+    def restart(self, at_unix: float, t_s: float) -> None:
+        """The cursor was at ``t_s`` at Unix time ``at_unix`` (another process's clock reading; one wall clock for
+        every replica of a presentation, so they play in step)."""
+        self.anchor = (time.monotonic() - (time.time() - at_unix), t_s)
+
     def now(self, controls: Controls) -> Controls:
         """The controls with the time advanced to now while playing (the stored controls keep the anchor)."""
         if not controls.playing or controls.time_s is None:

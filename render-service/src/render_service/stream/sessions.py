@@ -12,7 +12,7 @@ from redis.asyncio import Redis
 
 from stereotax_proto.auth import Principal
 from stereotax_proto.errors import Forbidden, InvalidRequest, NotFound
-from stereotax_proto.models.messages import State
+from stereotax_proto.models.messages import PresentationRole, State
 from stereotax_proto.models.sessions import Client, Session, SessionPublic
 
 __all__ = ["DEFAULT_FPS", "Client", "Session", "SessionStore", "check_size", "public", "state_message"]
@@ -24,10 +24,18 @@ def public(session: Session) -> SessionPublic:
     return SessionPublic.model_validate(session.model_dump(exclude={"secret_hash"}))
 
 
-def state_message(session: Session) -> State:
-    """The ``state`` message: the session's whole state, the controls clients take as authoritative."""
+def state_message(session: Session, ended: bool = False) -> State:
+    """The ``state`` message: the session's whole state, the controls clients take as authoritative, and its part
+    in a presentation (``ended``: the followed one is over)."""
+    role = None
+    if session.follows is not None:
+        role = PresentationRole(id=session.follows, role="follower", free_camera=session.free_camera,
+                                ended=True if ended else None)  # fmt: skip
+    elif session.presenting is not None:
+        role = PresentationRole(id=session.presenting, role="presenter")
+    extra = {} if role is None else {"presentation": role}
     return State(type="state", session_id=session.id, case_id=session.case_id, client=session.client,
-                 ack=session.ack, controls=session.controls)  # fmt: skip
+                 ack=session.ack, controls=session.controls, **extra)  # fmt: skip
 
 
 def _hash(secret: str) -> str:
@@ -72,6 +80,9 @@ class SessionStore:
     def check_secret(session: Session, secret: str | None) -> None:
         if not secret or not hmac.compare_digest(_hash(secret), session.secret_hash):
             raise Forbidden("bad_session_secret", "the offer must carry this session's secret (X-Session-Secret)")
+
+    async def exists(self, session_id: str) -> bool:
+        return bool(await self.redis.exists(self._key(session_id)))
 
     async def delete(self, session_id: str) -> None:
         await self.redis.delete(self._key(session_id))

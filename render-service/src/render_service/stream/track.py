@@ -42,7 +42,7 @@ class SentFrame:
 
     pixel_format: str
     views: list[tuple[str, int, int, int, int]]
-    ack: int
+    ack: tuple[int, int | None]  # the session's own, and (followers) its presenter's
     time_s: float | None
 
 
@@ -70,6 +70,7 @@ class FrameLoop:
         self.current = 0
         self.sent: SentFrame | None = None  # what the last frame sent showed, in buffers[1 - current]
         self.send_ms: float | None = None  # packetising and sending the previous frame
+        self.shared_ack: int | None = None  # followers: the presenter's control seq the session's view shows
         self.encoder: Encoder | None = None  # made for the codec the answer settles on
         self.adaptive = AdaptiveResolution(target_ms=0.8 * 1000.0 / session.fps)
         self.pose: Pose | None = None
@@ -135,7 +136,7 @@ class FrameLoop:
         s = self.session
         fmt: PixelFormat = "yuv420p" if self.cfg.gpu_yuv and packable(s.width, s.height) else "rgb24"
         request = FrameRequest(s.case_id, s.client, s.width, s.height, self.clock.now(s.controls), self.pose,
-                               self.shm.name, scale, fmt)  # fmt: skip
+                               self.shm.name, scale, fmt, highlight=s.follows is not None)  # fmt: skip
         return request, await self.worker.frame(request, s.id)
 
     async def _frame(self) -> Any | None:
@@ -162,8 +163,9 @@ class FrameLoop:
         self.rendered_pose_seq = pose.seq if pose is not None else -1
         if scale < 1.0:
             self.changed.set()  # the view may rest now: the next frame refines it to full resolution
-        shown = SentFrame(answer.pixel_format, [(v.view, v.x, v.y, v.width, v.height) for v in answer.views], ack,
-                          request.controls.time_s)  # fmt: skip
+        shared = self.shared_ack
+        shown = SentFrame(answer.pixel_format, [(v.view, v.x, v.y, v.width, v.height) for v in answer.views],
+                          (ack, shared), request.controls.time_s)  # fmt: skip
         if not self._keyframe_needed() and self._unchanged(shown):
             self.metrics.unchanged.inc()
             return None
@@ -179,7 +181,8 @@ class FrameLoop:
                      render_ms=answer.render_ms, convert_ms=answer.convert_ms, encode_ms=encode_ms, width=s.width,
                      height=s.height, scale=scale, keyframe=keyframe, time_s=request.controls.time_s,
                      views=answer.views, pts=pts, ack=ack,
-                     **({} if self.send_ms is None else {"send_ms": self.send_ms}))  # fmt: skip
+                     **({} if self.send_ms is None else {"send_ms": self.send_ms}),
+                     **({} if shared is None else {"shared_ack": shared}))  # fmt: skip
         self.frame_no += 1
         self.announce(meta)
         return packets[0]

@@ -48,6 +48,10 @@ class Report:
     stages_ms: dict[str, list[float]] = field(
         default_factory=dict
     )  # per frame message: queue, render, convert, encode, send
+    controls_sent_ms: dict[int, float] = field(default_factory=dict)  # control seq → clock_ms() when sent
+    shared_shown: list[tuple[float, int]] = field(default_factory=list)  # followers: (decoded at, presenter's seq)
+    orientations: list[list[float]] = field(default_factory=list)  # the orientation each decoded frame shows
+    times: list[tuple[float, float]] = field(default_factory=list)  # (decoded at, the iEEG time it shows)
 
     @property
     def fps(self) -> float:
@@ -143,6 +147,12 @@ class _Connection:
             meta = self.metas.get(k)
             if meta is not None and meta["pose_seq"] in self.sent_t:  # the k-th decoded frame is the k-th sent
                 report.latency_ms.append(arrived - meta["pose_t_ms"])
+            if meta is not None:
+                report.orientations.append(meta["orientation"])
+                if meta.get("time_s") is not None:
+                    report.times.append((arrived, float(meta["time_s"])))
+                if meta.get("shared_ack") is not None:
+                    report.shared_shown.append((arrived, int(meta["shared_ack"])))
             report.frames_decoded += 1
             k += 1
 
@@ -163,6 +173,7 @@ class _Connection:
     async def send_controls(self, controls: list[dict[str, Any]], interval_s: float) -> None:
         await self.control_open.wait()
         for i, message in enumerate(controls):
+            self.report.controls_sent_ms[i] = clock_ms()
             self.control_channel.send(json.dumps({"type": "control", "seq": i} | message))
             if interval_s > 0:
                 await asyncio.sleep(interval_s)

@@ -13,6 +13,7 @@ import numpy as np
 
 from render_service.model import framing
 from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
+from render_service.model.highlight import highlighted
 from render_service.model.limits import MAX_CONTACTS
 from render_service.model.raymodel import Planes, Quality, styled_3d
 from render_service.model.scene import preset_window, shafts
@@ -132,7 +133,8 @@ class SessionFrames:
         lo, hi = self.cases.extent(case)
         centre = (lo + hi) / 2
         # A feature this case's recordings lack leaves the contacts uncoloured rather than failing every frame.
-        contacts, field = self.cases.electrodes(case, MAX_CONTACTS, controls.time_s, controls.feature, strict=False)
+        room = MAX_CONTACTS - (1 if request.highlight else 0)  # a follower's view adds the presenter's cursor
+        contacts, field = self.cases.electrodes(case, room, controls.time_s, controls.feature, strict=False)
         layers = self._styled_layers(case, controls, max(float((hi - lo).max()), 1e-3) / max(width, height), field)
         layers_3d = [styled_3d(layer, controls.ct_look, controls.peel_mm) for layer in layers]
         cursor = controls.cursor_mm or list(centre)
@@ -153,7 +155,8 @@ class SessionFrames:
         reader = self._reader(i420, converted) if alone and i420 is not None else None
         frame = self.caster.frame(
             layers_3d, camera, w3, h3, controls.mode,
-            quality=Quality(resolution_scale=request.scale), contacts=contacts,
+            quality=Quality(resolution_scale=request.scale),
+            contacts=highlighted(contacts, controls.selected, controls.cursor_mm) if request.highlight else contacts,
             shafts=shafts(contacts), crop=(crop[:3], crop[3:]) if crop else None,
             planes=Planes(tuple(cursor)) if controls.planes else None,  # type: ignore[arg-type]
             reader=reader,

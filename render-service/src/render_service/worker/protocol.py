@@ -91,6 +91,7 @@ class FrameRequest:
     shm: str
     scale: float = 1.0
     pixel_format: PixelFormat = "rgb24"  # yuv420p: converted on the GPU (gpu.yuv), when the worker can
+    highlight: bool = False  # a follower's frame: the presenter's cursor and selected contacts stand out in 3D
 
 
 @dataclass(frozen=True)

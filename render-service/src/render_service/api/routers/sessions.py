@@ -8,14 +8,16 @@ import time
 from fastapi import APIRouter, Depends, Header, Response
 
 from render_service.api.deps import ServicesDep, principal
+from render_service.api.routers.presentations import end_presentation
+from render_service.api.services import Services
 from render_service.stream.peer import StreamSession
 from render_service.stream.sessions import check_size, public
 from render_service.worker.casedata import CaseData
 from stereotax_proto.auth import Principal
-from stereotax_proto.errors import Conflict, InvalidRequest, NotFound
+from stereotax_proto.errors import Conflict, Forbidden, InvalidRequest, NotFound
 from stereotax_proto.ids import SessionId, case_path
 from stereotax_proto.models.cases import Case
-from stereotax_proto.models.sessions import NewSession, Offer, OfferAnswer, SessionCreated, SessionStatus
+from stereotax_proto.models.sessions import NewSession, Offer, OfferAnswer, Session, SessionCreated, SessionStatus
 
 router = APIRouter(prefix="/api/v1/sessions", tags=["sessions"])
 
@@ -24,6 +26,8 @@ router = APIRouter(prefix="/api/v1/sessions", tags=["sessions"])
 async def create(body: NewSession, services: ServicesDep, who: Principal = Depends(principal)) -> SessionCreated:
     """A session on a case; the returned ``secret`` must accompany its offer (header ``X-Session-Secret``)."""
     who.require_read(body.case_id)
+    if who.presentation is not None:
+        raise Forbidden("follower_token", "a follower's token streams only the session its join made")
     cfg = services.cfg
     check_size(body.client, body.width, body.height, cfg.max_session_pixels)
     r = await services.case_http.get(case_path(body.case_id))
@@ -74,7 +78,8 @@ async def offer(session_id: SessionId, body: Offer, services: ServicesDep, who: 
             if streams.get(session_id) is stream:
                 del streams[session_id]
 
-        stream = StreamSession(session, store, services.worker, services.metrics, services.cfg, on_closed=closed)
+        stream = StreamSession(session, store, services.worker, services.metrics, services.cfg, on_closed=closed,
+                               sharing=services.sharing())  # fmt: skip
         streams[session_id] = stream
         try:
             answer = await stream.answer(body.sdp, body.type)
@@ -98,7 +103,8 @@ async def get(session_id: SessionId, services: ServicesDep, who: Principal = Dep
 
 @router.delete("/{session_id}", status_code=204, response_class=Response)
 async def delete(session_id: SessionId, services: ServicesDep, who: Principal = Depends(principal)) -> Response:
-    """Close the session's connection and forget its state (also when the state expired while it streamed)."""
+    """Close the session's connection and forget its state (also when the state expired while it streamed). A
+    presenter's session ends its presentation; a follower's leaves it."""
     store = services.sessions
     stream = services.streams.get(session_id)
     if (
@@ -106,9 +112,21 @@ async def delete(session_id: SessionId, services: ServicesDep, who: Principal = 
         and (stream.session.owner == who.token_id or who.is_admin)
         and who.sees(stream.session.case_id)
     ):
+        session = stream.session
         await stream.close()
-        await store.delete(session_id)
-        return Response(status_code=204)
-    await store.get(session_id, who)
+    else:
+        session = await store.get(session_id, who)
+    await leave_presentation(services, session, who)
     await store.delete(session_id)
     return Response(status_code=204)
+
+
+async def leave_presentation(services: Services, session: Session, who: Principal) -> None:
+    """A presenter's session going ends its presentation; a follower's takes it off the followers and ends its
+    token."""
+    if session.presenting is not None:
+        await end_presentation(services, session, who)
+    elif session.follows is not None:
+        digest = await services.presentations.remove_follower(session.follows, session.id)
+        if digest is not None:
+            await services.tokens.revoke_digest(digest)
