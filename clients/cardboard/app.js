@@ -6,6 +6,7 @@ import { openCatalogue } from "../shared/api.js";
 import { barTitle, loadScales } from "../shared/colourbar.js";
 import { FEATURES, featureValue, loadOverview } from "../shared/features.js";
 import { caseExtent, centre, shafts } from "../shared/geometry.js";
+import { joinError, joinPresentation, takeJoinCode } from "../shared/presentation.js";
 import { axisAngle, conjugate, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
 import { StreamClient } from "../shared/stream.js";
 import { streamSize } from "../shared/viewer.js";
@@ -18,7 +19,7 @@ const TAP_PX = 10;
 const OVERVIEW_POINTS = 600; // time buckets of the feature overview the reticle's contact value is read from
 
 const ui = {
-  api: null, caseRecord: null, stream: null, display: null, sensor: null,
+  api: null, caseRecord: null, stream: null, display: null, sensor: null, joined: null,
   drag: { yaw: 0, pitch: 0 }, shown: null, menu: null, highlighted: null, layerMode: 0, playing: false,
   cropped: false, latency: [], serverMs: [], displayed: [], poses: 0, items: [], groups: [], contacts: [],
   overview: null, scales: null, overlay: null, reticle: null,
@@ -30,6 +31,8 @@ function status(text) {
 }
 
 async function boot() {
+  const code = takeJoinCode();
+  if (code) return follow(code);
   const opened = await openCatalogue(boot, status);
   if (!opened) return;
   ui.api = opened.api;
@@ -43,6 +46,30 @@ async function boot() {
   $("enter").disabled = false;
   $("enter").onclick = () => enter(picker.value);
   if (!window.isSecureContext) status("This page is not secure (http): phones give motion sensors only to https pages. Drag to look.");
+}
+
+/** The stream's size: the asked one (?size=), never more than the panel shows. */
+function streamDims() {
+  const dpr = window.devicePixelRatio || 1;
+  const asked = (params.get("size") ?? "1280x640").split("x").map(Number);
+  return streamSize(asked, window.innerWidth * dpr, window.innerHeight * dpr);
+}
+
+/** A presentation's follower: joined with the code alone (no case to pick, no sign-in); entering needs a tap. */
+async function follow(code) {
+  $("case-picker").closest("label").hidden = true;
+  status("Joining the presentation…");
+  const [w, h] = streamDims();
+  try {
+    ui.joined = await joinPresentation(code, "cardboard", w, h);
+  } catch (exc) {
+    return status(joinError(exc));
+  }
+  ui.api = ui.joined.api;
+  $("enter").textContent = "Tap to join the presentation";
+  $("enter").disabled = false;
+  $("enter").onclick = () => enter(ui.joined.caseId);
+  status("Joined: you will see what the presenter shows, and look around yourself.");
 }
 
 async function enter(caseId) {
@@ -76,9 +103,7 @@ async function enter(caseId) {
   loadScales().then((s) => { ui.scales = s; });
   if (params.get("distortion") === "0") ui.display.distort = false;
   if (params.get("screen_mm")) ui.display.screenMm = Number(params.get("screen_mm"));
-  const dpr = window.devicePixelRatio || 1;
-  const asked = (params.get("size") ?? "1280x640").split("x").map(Number);
-  const [w, h] = streamSize(asked, window.innerWidth * dpr, window.innerHeight * dpr);
+  const [w, h] = ui.joined ? [ui.joined.session.width, ui.joined.session.height] : streamDims();
   ui.stream = new StreamClient(ui.api, { caseId, client: "cardboard", width: w, height: h, video: $("video") });
   ui.stream.addEventListener("status", (e) => { ui.state = e.detail; });
   ui.stream.addEventListener("state", () => refreshOverview());
@@ -97,12 +122,13 @@ async function enter(caseId) {
     }
   });
   try {
-    await ui.stream.start();
+    await ui.stream.start(ui.joined?.session ?? null);
   } catch (exc) {
     $("hud").textContent = `The stream could not start: ${exc.message}`;
     return;
   }
-  ui.items = menuItems(ui.stream.session?.layers ?? []);
+  // A follower's menu holds only what changes its own view: the presenter drives layers, crop and time.
+  ui.items = menuItems(ui.stream.session?.layers ?? []).filter((item) => !ui.joined || item.id === "recenter");
   requestAnimationFrame(loop);
 }
 
@@ -160,7 +186,7 @@ function hud() {
   const sorted = [...ui.latency.slice(-60)].sort((a, b) => a - b);
   const p50 = sorted.length ? Math.round(sorted[Math.floor(sorted.length / 2)]) : null;
   const text = s.state === "streaming"
-    ? `${ui.displayed.length} fps${p50 !== null ? ` · ${p50} ms` : ""}${ui.menu ? " · look at an item, tap" : ""}`
+    ? `${ui.joined ? "following · " : ""}${ui.displayed.length} fps${p50 !== null ? ` · ${p50} ms` : ""}${ui.menu ? " · look at an item, tap" : ""}`
     : s.message || s.state;
   if ($("hud").textContent !== text) $("hud").textContent = text;
 }

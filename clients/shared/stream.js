@@ -4,6 +4,7 @@
 // 'displayed' ({meta, displayedAt, latencyMs, controlLatencyMs}).
 import { ApiError } from "./api.js";
 import { FrameMatcher } from "./framematch.js";
+import { ended } from "./presentation.js";
 
 const GATHER_TIMEOUT_MS = 3000; // the service answers once, without trickle ICE: wait for our candidates
 const CANDIDATES_QUIET_MS = 300;
@@ -138,6 +139,8 @@ export class StreamClient extends EventTarget {
     const message = parsed(data);
     if (message?.type === "state") {
       this.controls = message.controls;
+      this.presentation = message.presentation ?? null;
+      if (ended(message)) this.end();
       this.dispatchEvent(new CustomEvent("state", { detail: message }));
     } else if (message?.type === "error") {
       this.dispatchEvent(new CustomEvent("error", { detail: message }));
@@ -212,6 +215,15 @@ export class StreamClient extends EventTarget {
       pc.onconnectionstatechange = null;
       pc.close();
     }
+  }
+
+  /** The followed presentation ended: the service closes the stream and forgets the session; no reconnecting. */
+  end() {
+    this.stopped = true;
+    this.session = null;
+    clearInterval(this.timer);
+    this.closePeer();
+    this.status("ended", "The presentation has ended.");
   }
 
   /** Close the connection and the session (also on page hide: the DELETE is sent with keepalive). */

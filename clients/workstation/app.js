@@ -4,9 +4,11 @@
 import { ApiError, askToken, forgetToken, openCatalogue } from "../shared/api.js";
 import { caseExtent, centre, contactAt, contactAt3d, finestSpacing, orbitBasis, shaftLabels, sliceNormal, viewPixelToWorld } from "../shared/geometry.js";
 import { barTitle, drawColourBar, loadScales } from "../shared/colourbar.js";
+import { FOLLOWER_OPS, joinError, joinPresentation, takeJoinCode } from "../shared/presentation.js";
 import { StreamClient } from "../shared/stream.js";
 import { Panel } from "./panel.js";
 import { PacsPanel } from "./pacs.js";
+import { PresentPanel } from "./present.js";
 import { RegisterPanel } from "./register.js";
 import { TimeBar } from "./timebar.js";
 
@@ -17,7 +19,7 @@ const MOVE_PX = 3; // a press that moves less is a click
 
 const ui = {
   api: null, caseRecord: null, extent: null, spacing: 1, stream: null, session: null, layers: [],
-  local: null, meta: null, maximise: "", layout: null, drag: null, hoverView: null,
+  local: null, meta: null, maximise: "", layout: null, drag: null, hoverView: null, joined: null,
   displayed: [], controlLatency: [], poseLatency: [],
 };
 window.stereotax = ui; // for the browser tests and for support: the page's live state
@@ -26,16 +28,18 @@ function setStatus(state, message = "") {
   const el = $("status");
   el.className = `status ${state}`;
   el.textContent = { idle: "not connected", loading: "loading case…", connecting: "connecting…", streaming: "streaming",
-    reconnecting: "reconnecting…", failed: "stopped" }[state] ?? state;
+    reconnecting: "reconnecting…", failed: "stopped", ended: "presentation ended" }[state] ?? state;
   el.title = message;
   const banner = $("banner");
-  banner.hidden = !(state === "reconnecting" || state === "failed") || !message;
+  banner.hidden = !(state === "reconnecting" || state === "failed" || state === "ended") || !message;
   banner.textContent = message;
 }
 
 // ---------------------------------------------------------------- start-up and the case picker
 
 async function boot() {
+  const code = takeJoinCode();
+  if (code) return follow(code);
   const opened = await openCatalogue(boot, (message) => setStatus("failed", message));
   if (!opened) return;
   ui.api = opened.api;
@@ -54,7 +58,36 @@ async function boot() {
   await openCase(picker.value);
 }
 
-async function openCase(caseId) {
+/** The stream's size: the stage's, up to MAX_STREAM, each of the 2×2 views an even size. */
+function stageSize() {
+  const stage = $("stage");
+  const even4 = (v) => Math.max(64, Math.floor(v / 4) * 4);
+  return [even4(Math.min(stage.clientWidth, MAX_STREAM[0])), even4(Math.min(stage.clientHeight, MAX_STREAM[1]))];
+}
+
+/** A presentation's follower: joined with the code alone; the presenter drives, this page looks on. */
+async function follow(code) {
+  setStatus("connecting", "joining the presentation…");
+  const [width, height] = stageSize();
+  try {
+    ui.joined = await joinPresentation(code, "workstation", width, height);
+  } catch (exc) {
+    return setStatus("failed", joinError(exc));
+  }
+  ui.api = ui.joined.api;
+  document.body.classList.add("follower");
+  $("following").hidden = false;
+  $("present-button").hidden = true;
+  $("pacs-button").hidden = true;
+  const picker = $("case-picker");
+  picker.innerHTML = "";
+  picker.add(new Option("the presenter's case", ui.joined.caseId));
+  picker.disabled = true;
+  $("follow-button").onclick = () => ui.stream?.control({ op: "follow" });
+  await openCase(ui.joined.caseId, ui.joined.session);
+}
+
+async function openCase(caseId, session = null) {
   if (ui.stream) await ui.stream.stop();
   ui.stream = null;
   setStatus("loading");
@@ -75,10 +108,7 @@ async function openCase(caseId) {
   if (!ui.caseRecord.volumes?.length) return setStatus("failed", "This case has no volumes yet: import a study (Import from PACS) to see it.");
   ui.extent = caseExtent(ui.caseRecord);
   ui.spacing = finestSpacing(ui.caseRecord);
-  const stage = $("stage");
-  const even4 = (v) => Math.max(64, Math.floor(v / 4) * 4); // each of the 2×2 views gets an even size
-  const width = even4(Math.min(stage.clientWidth, MAX_STREAM[0]));
-  const height = even4(Math.min(stage.clientHeight, MAX_STREAM[1]));
+  const [width, height] = session ? [session.width, session.height] : stageSize();
   const stream = new StreamClient(ui.api, { caseId, client: "workstation", width, height, video: $("video") });
   ui.stream = stream;
   stream.addEventListener("status", (e) => setStatus(e.detail.state, e.detail.message));
@@ -87,7 +117,7 @@ async function openCase(caseId) {
   stream.addEventListener("frame", (e) => { if (!ui.meta) ui.meta = e.detail; });
   stream.addEventListener("displayed", (e) => onDisplayed(e.detail));
   try {
-    ui.session = await stream.start();
+    ui.session = await stream.start(session);
   } catch (exc) {
     if (ui.stream === stream) setStatus("failed", `The stream could not start: ${exc.message}`);
     return;
@@ -113,6 +143,7 @@ const CAMERA = ["azimuth_deg", "elevation_deg", "distance_scale", "pan_mm"];
 function onState(message) {
   const camera = ui.drag && ui.local ? Object.fromEntries(CAMERA.map((k) => [k, ui.local[k]])) : null;
   ui.local = Object.assign(structuredClone(message.controls), camera);
+  if (message.presentation?.role === "follower") $("follow-button").hidden = !message.presentation.free_camera;
   ui.maximise = message.controls.layout ?? "";
   $("maximise").value = ui.maximise;
   ui.panel.sync(ui);
@@ -248,6 +279,9 @@ function hit(event) {
 // ---------------------------------------------------------------- controls
 
 function send(fields, key) {
+  if (ui.joined && !FOLLOWER_OPS.has(fields.op)) {
+    return flash("The presenter drives this view: you can turn and zoom the 3D view, show one view, or follow the presenter again.");
+  }
   ui.stream?.control(fields, key);
 }
 
@@ -427,4 +461,5 @@ ui.timebar = new TimeBar({ control, redraw: draw });
 const currentCase = () => (ui.api && ui.caseRecord?.id === $("case-picker").value ? ui.caseRecord : null);
 ui.pacs = new PacsPanel({ api: () => ui.api, reload: openCase, currentCase });
 ui.register = new RegisterPanel({ api: () => ui.api, reload: openCase, currentCase, setLayer });
+ui.present = new PresentPanel({ api: () => ui.api, session: () => ui.session, flash });
 boot();

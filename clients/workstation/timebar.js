@@ -99,6 +99,7 @@ export class TimeBar {
 
   sync(ui) {
     const L = ui.local;
+    if (ui.joined) this.followSelection(L.selected ?? []);
     $("play").textContent = L.playing ? "❚❚" : "▶";
     $("speed").value = String(L.speed);
     if ($("feature").value !== L.feature) {
@@ -125,7 +126,20 @@ export class TimeBar {
   selectContact(contact, add) {
     const names = contact.channels?.length ? contact.channels : [contact.name];
     this.selected = add ? [...new Set([...this.selected, ...names])].slice(-MAX_TRACES) : names.slice(0, MAX_TRACES);
-    this.ui.panel.markSelected(new Set(this.ui.panel.contacts.filter((c) => (c.channels ?? [c.name]).some((n) => this.selected.includes(n))).map((c) => c.name)));
+    const picked = this.ui.panel.contacts.filter((c) => (c.channels ?? [c.name]).some((n) => this.selected.includes(n))).map((c) => c.name);
+    this.ui.panel.markSelected(new Set(picked));
+    this.loadTraces();
+    this.actions.control({ op: "select", contacts: picked.slice(0, 32) }, "select"); // followers see them too
+  }
+
+  /** A follower: the presenter's picked contacts, their traces shown here too. */
+  followSelection(names) {
+    const key = names.join(",");
+    if (key === this.followed) return;
+    this.followed = key;
+    const picked = this.ui.panel.contacts.filter((c) => names.includes(c.name));
+    this.selected = picked.flatMap((c) => c.channels?.length ? c.channels : [c.name]).slice(0, MAX_TRACES);
+    this.ui.panel.markSelected(new Set(names));
     this.loadTraces();
   }
 
