@@ -32,6 +32,13 @@ def stack(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[
         yield render_url, case_id
 
 
+async def picture(page: Page) -> np.ndarray:
+    """The follower's left half as shown now: its page in front (a page behind others draws no animation frames)."""
+    await page.bring_to_front()
+    await page.evaluate("() => new Promise((ok) => requestAnimationFrame(() => requestAnimationFrame(ok)))")
+    return await shot(page, 0, 0, 400, 400)
+
+
 async def follower(page: Page, via_join_page: bool, code: str, render_url: str, yaw_deg: float) -> None:
     """Join as a Cardboard follower (through the join page, or straight from a link), head held at ``yaw_deg``."""
     if via_join_page:
@@ -72,7 +79,7 @@ def test_a_presenter_and_two_cardboard_followers(stack: tuple[str, str]) -> None
             await follower(phones[0], True, code, render_url, 0.0)
             await follower(phones[1], False, code, render_url, 25.0)
             await asyncio.sleep(1.0)
-            before = [await shot(p, 0, 0, 400, 400) for p in phones]
+            before = [await picture(p) for p in phones]
             acks = [await p.evaluate(SHOWN) for p in phones]
             await lead.focus("#view")
             await lead.keyboard.press("m")  # the next 3D render mode: MIP
@@ -80,7 +87,7 @@ def test_a_presenter_and_two_cardboard_followers(stack: tuple[str, str]) -> None
                 await p.wait_for_function(f"() => window.stereotax.stream.controls.mode === 'mip' && ({SHOWN})() > {ack}",
                                           timeout=30_000)  # fmt: skip
             await asyncio.sleep(0.5)
-            after = [await shot(p, 0, 0, 400, 400) for p in phones]
+            after = [await picture(p) for p in phones]
             heads = [await p.evaluate("() => window.stereotax.shown.orientation") for p in phones]
             await phones[0].evaluate("() => window.stereotax.stream.control({ op: 'render', mode: 'iso' })")
             await phones[0].wait_for_function("() => window.refused", timeout=10_000)
