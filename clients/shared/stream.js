@@ -199,11 +199,13 @@ export class StreamClient extends EventTarget {
     this.pending.clear();
   }
 
-  /** Send the head pose now (Cardboard: every animation frame). Returns the message sent, or null. */
-  pose(orientation, position = null) {
+  /** Send the head pose now (Cardboard: every animation frame; a headset: every XR frame, with its eyes).
+   * Returns the message sent, or null. */
+  pose(orientation, position = null, eyes = null) {
     if (this.poseChannel?.readyState !== "open") return null;
     const message = { type: "pose", seq: this.poseSeq++, t_ms: performance.now(), orientation };
     if (position) message.position_mm = position;
+    if (eyes) message.eyes = eyes;
     this.poseChannel.send(JSON.stringify(message));
     return message;
   }

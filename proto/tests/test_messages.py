@@ -160,3 +160,17 @@ def test_controls_serialise_as_the_session_stores_them() -> None:
         "convention": "radiological", "recenter": [1.0, 0.0, 0.0, 0.0], "layout": None, "selected": [],
     }  # fmt: skip
     assert Controls.model_validate(body) == controls
+
+
+def test_an_inside_out_eye_frustum_is_refused_naming_it() -> None:
+    """The JSON Schema cannot compare two numbers: the model refuses left ≥ right (or bottom ≥ top) itself."""
+    import pytest
+    from pydantic import ValidationError
+
+    from stereotax_proto.models.messages import Pose
+
+    eye = {"offset_mm": [32.0, 0.0, 0.0], "tan_left_right_bottom_top": [-1.0, 1.0, -1.0, 1.0]}
+    bad = {"offset_mm": [-32.0, 0.0, 0.0], "tan_left_right_bottom_top": [1.0, -1.0, -1.0, 1.0]}
+    Pose.model_validate({"type": "pose", "seq": 1, "t_ms": 0.0, "orientation": [1, 0, 0, 0], "eyes": [eye, eye]})
+    with pytest.raises(ValidationError, match="left < right"):
+        Pose.model_validate({"type": "pose", "seq": 1, "t_ms": 0.0, "orientation": [1, 0, 0, 0], "eyes": [bad, eye]})

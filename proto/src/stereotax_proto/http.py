@@ -85,25 +85,12 @@ def install_cors(app: FastAPI, origins: Callable[[], list[str]]) -> None:
     app.add_middleware(_Cors, origins=origins)
 
 
-# Routes anyone may call: health, metrics (the deployment's proxy keeps them on the host), the API docs, and the
-# client pages with their files (they hold no data and ask for a token before reading anything).
-PUBLIC_PATHS = frozenset(
-    {
-        "/healthz",
-        "/readyz",
-        "/metrics",
-        "/docs",
-        "/docs/oauth2-redirect",
-        "/redoc",
-        "/openapi.json",
-        "/",
-        "/workstation",
-        "/cardboard",
-        "/join",
-        "/clients",
-        "/api/v1/presentations/join",
-    }
-)  # fmt: skip  (joining: the code is the credential)
+# Routes anyone may call: health, metrics (the deployment's proxy keeps them on the host), the API docs, the
+# client pages with their files (they hold no data and ask for a token before reading anything), and joining a
+# presentation (the code is the credential).
+PUBLIC_PATHS = frozenset({"/healthz", "/readyz", "/metrics", "/docs", "/docs/oauth2-redirect", "/redoc",
+                          "/openapi.json", "/", "/workstation", "/cardboard", "/headset", "/join", "/clients",
+                          "/api/v1/presentations/join"})  # fmt: skip
 PUBLIC_PREFIXES = ("/clients/", "/docs/static/")
 
 

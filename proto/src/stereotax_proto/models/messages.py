@@ -40,6 +40,29 @@ Unit = Annotated[float, Field(ge=-1.0001, le=1.0001)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
+Tangent = Annotated[float, Field(ge=-20, le=20)]
+
+
+class EyeView(Model):
+    """One eye of a 6-DoF headset (a WebXR view): where it sits in the head and its asymmetric frustum."""
+
+    offset_mm: Annotated[list[Annotated[float, Field(ge=-200, le=200)]], Field(min_length=3, max_length=3)] = Field(
+        description="the eye's position in the head frame (x right, y up, z backwards), mm"
+    )
+    tan_left_right_bottom_top: Annotated[list[Tangent], Field(min_length=4, max_length=4)] = Field(
+        description="the frustum's edges as tangents of the half-angles (left and bottom negative)"
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> EyeView:
+        left, right, bottom, top = self.tan_left_right_bottom_top
+        if not (left < right and bottom < top):
+            raise ValueError(
+                f"tan_left_right_bottom_top must have left < right and bottom < top, got {[left, right, bottom, top]}"
+            )
+        return self
+
+
 class Pose(Model):
     """Client → server on the 'pose' data channel (unordered, no retransmits), every animation frame: the head
     orientation as a unit quaternion (w, x, y, z) from the head frame (x right, y up, z backwards) to the viewing
@@ -61,6 +84,11 @@ class Pose(Model):
         None,
         description="head offset from the viewing position in the viewing frame (6-DoF viewers); 3-DoF Cardboard "
         "omits it",
+    )
+    eyes: Annotated[list[EyeView], Field(min_length=2, max_length=2)] | SkipJsonSchema[None] = Field(
+        None,
+        description="headsets: the left and the right eye (each XRView's offset and frustum); the frame renders "
+        "each eye with them. Cardboard omits it (the server knows its viewer)",
     )
 
 

@@ -10,7 +10,7 @@ from pydantic.json_schema import SkipJsonSchema
 
 from .base import Model
 
-Client = Literal["workstation", "cardboard"]
+Client = Literal["workstation", "cardboard", "headset"]  # headset: WebXR immersive VR, two eyes like Cardboard
 Mode = Literal["composite", "mip", "iso"]
 RenderQuality = Literal["auto", "high"]
 Preset = Literal["ct-brain", "ct-subdural", "ct-bone", "mr-auto"]

@@ -141,6 +141,14 @@ def relative_to(pose: Sequence[float], straight_ahead: Sequence[float]) -> tuple
     return quaternion_multiply((w / n, -x / n, -y / n, -z / n), pose)
 
 
+def head_offset(position_mm: Sequence[float], straight_ahead: Sequence[float]) -> tuple[float, float, float]:
+    """A 6-DoF head offset given in the viewing frame (x right, y up, z backwards, at the recentred straight-ahead
+    pose), in world mm: where the head moved, for ``HeadPoseCamera.position``."""
+    w, x, y, z = (float(v) for v in straight_ahead)
+    world = HEAD_TO_WORLD @ quaternion_matrix((w, -x, -y, -z)) @ np.asarray(position_mm, dtype=np.float64)
+    return (float(world[0]), float(world[1]), float(world[2]))
+
+
 @dataclass(frozen=True)
 class HeadPoseCamera:
     """Cardboard stereo: a head at ``anchor`` + ``position`` (world mm; the anchor sits ``distance_mm`` in front
@@ -159,6 +167,9 @@ class HeadPoseCamera:
     ipd_mm: float = 63.0
     fov_deg: tuple[float, float, float, float] = (50.0, 40.0, 45.0, 45.0)
     seq: int = 0  # the client's pose sequence number, returned with the frame
+    # A headset's own eyes (WebXR views): each its offset in the head frame (mm) and its frustum tangents (left,
+    # right, bottom, top); they replace ipd_mm and fov_deg.
+    views: tuple[tuple[tuple[float, float, float], tuple[float, float, float, float]], ...] | None = None
 
     @property
     def focus(self) -> tuple[float, float, float]:
@@ -174,8 +185,12 @@ class HeadPoseCamera:
         """Left and right eye, each half the frame wide."""
         centre, rot = self.head()
         right, up, forward = rot[:, 0], rot[:, 1], -rot[:, 2]
-        outer, inner, down, top = (math.tan(math.radians(a)) for a in self.fov_deg)
         half = width // 2
+        if self.views is not None:
+            places = ((0, half), (half, width - half))
+            return [Eye(centre + rot @ np.asarray(offset, dtype=np.float64), right, up, forward, *tans, place)
+                    for (offset, tans), place in zip(self.views, places, strict=True)]  # fmt: skip
+        outer, inner, down, top = (math.tan(math.radians(a)) for a in self.fov_deg)
         left_eye = Eye(centre - right * self.ipd_mm / 2, right, up, forward, -outer, inner, -down, top, (0, half))
         right_eye = Eye(
             centre + right * self.ipd_mm / 2, right, up, forward, -inner, outer, -down, top, (half, width - half)

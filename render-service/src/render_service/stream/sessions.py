@@ -16,7 +16,7 @@ from stereotax_proto.models.messages import PresentationRole, State
 from stereotax_proto.models.sessions import Client, Session, SessionPublic
 
 __all__ = ["DEFAULT_FPS", "Client", "Session", "SessionStore", "check_size", "public", "state_message"]
-DEFAULT_FPS: dict[str, int] = {"cardboard": 60, "workstation": 30}
+DEFAULT_FPS: dict[str, int] = {"cardboard": 60, "workstation": 30, "headset": 72}  # headsets timewarp to 72-120 Hz
 
 
 def public(session: Session) -> SessionPublic:
@@ -105,7 +105,7 @@ def check_size(client: Client, width: int, height: int, max_pixels: int) -> None
         raise InvalidRequest(
             "size_too_large", f"{width}×{height} exceeds {max_pixels:,} pixels (STEREOTAX_MAX_SESSION_PIXELS)"
         )
-    if client == "cardboard" and width < height:
+    if client in ("cardboard", "headset") and width < height:
         raise InvalidRequest(
-            "bad_size", f"a Cardboard frame holds two eyes side by side: landscape, got {width}×{height}"
+            "bad_size", f"a {client} frame holds two eyes side by side: landscape, got {width}×{height}"
         )

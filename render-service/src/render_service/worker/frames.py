@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from render_service.model import framing
-from render_service.model.camera import HeadPoseCamera, OrbitCamera, relative_to
+from render_service.model.camera import HeadPoseCamera, OrbitCamera, head_offset, relative_to
 from render_service.model.highlight import highlighted
 from render_service.model.limits import MAX_CONTACTS
 from render_service.model.raymodel import Planes, Quality, styled_3d
@@ -24,6 +24,7 @@ from stereotax_proto.models.cases import Case
 from stereotax_proto.models.messages import FrameView, Pose
 from stereotax_proto.models.sessions import Controls
 
+HEADSET_NEAREST_MM = 450.0  # a headset's volume starts at least at arm's length (its world is to scale)
 CASE_MAX_AGE_S = 5.0  # a session's case record is re-read at most this often (new recordings show up)
 CARDBOARD_FOV = (50.0, 40.0, 45.0, 45.0)
 IPD_MM = 63.0
@@ -139,7 +140,7 @@ class SessionFrames:
         layers_3d = [styled_3d(layer, controls.ct_look, controls.peel_mm) for layer in layers]
         cursor = controls.cursor_mm or list(centre)
         crop = controls.crop_mm
-        workstation = request.client != "cardboard"
+        workstation = request.client == "workstation"
         layout = controls.layout if workstation else None
         w3, h3 = (width // 2, height // 2) if workstation and layout is None else (width, height)
         camera = self._camera(request, self._visible_box(layers_3d) or (lo, hi), w3, h3)
@@ -196,13 +197,21 @@ class SessionFrames:
         lo, hi = np.asarray(box[0], dtype=np.float64), np.asarray(box[1], dtype=np.float64)
         pan = np.asarray([*controls.pan_mm, 0.0])[:3]
         target = tuple(float(v) for v in (lo + hi) / 2 + pan)
-        if request.client == "cardboard":
+        if request.client in ("cardboard", "headset"):
             pose = request.pose or Pose(type="pose", seq=0, t_ms=0.0, orientation=[1.0, 0.0, 0.0, 0.0])
             q = relative_to(pose.orientation, controls.recenter)
             distance = controls.distance_scale * framing.cardboard_distance(lo, hi, CARDBOARD_FOV, IPD_MM)
-            return HeadPoseCamera(target, q, tuple(pose.position_mm or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-                                  distance, ipd_mm=framing.stereo_base(distance, lo, hi, IPD_MM), fov_deg=CARDBOARD_FOV,
-                                  seq=pose.seq if request.pose else -1)  # fmt: skip
+            if request.client == "headset":  # true to scale: never nearer than where eyes converge at ease
+                distance = max(distance, HEADSET_NEAREST_MM)
+            # A headset's eyes are its own, at their true offsets: with positional tracking the world is to scale.
+            views = None if pose.eyes is None else tuple(
+                ((e.offset_mm[0], e.offset_mm[1], e.offset_mm[2]), (t[0], t[1], t[2], t[3]))
+                for e in pose.eyes for t in [e.tan_left_right_bottom_top]
+            )  # fmt: skip
+            moved = head_offset(pose.position_mm, controls.recenter) if pose.position_mm else (0.0, 0.0, 0.0)
+            return HeadPoseCamera((target[0], target[1], target[2]), q, moved, distance,
+                                  ipd_mm=framing.stereo_base(distance, lo, hi, IPD_MM), fov_deg=CARDBOARD_FOV,
+                                  seq=pose.seq if request.pose else -1, views=views)  # fmt: skip
         look = OrbitCamera(target, controls.azimuth_deg, controls.elevation_deg)  # type: ignore[arg-type]
         _, right, up, _ = look.basis()
         tan_y = math.tan(math.radians(look.fov_y_deg) / 2)

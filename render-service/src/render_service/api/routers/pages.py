@@ -9,7 +9,7 @@ from render_service.api.deps import services
 from stereotax_proto.errors import NotFound
 
 router = APIRouter(include_in_schema=False)
-PAGES = ("workstation", "cardboard", "join")
+PAGES = ("workstation", "cardboard", "headset", "join")
 # The pages load only their own scripts; video arrives over WebRTC (no media URL), images are drawn locally.
 PAGE_HEADERS = {
     "Content-Security-Policy": "default-src 'self'; img-src 'self' data: blob:; media-src 'self' blob:; "

@@ -1,0 +1,94 @@
+// The headset display (WebGL into the XR framebuffer): every XR frame, at the display's own rate, both eyes of the
+// latest video frame, each reprojected from the head pose it was rendered for to the head pose of now, so the head
+// never waits for the network. Position changes between frames are not reprojected (see the README).
+import { reprojectionMatrix } from "../shared/reproject.js";
+import { frustumTangents } from "../shared/xr.js";
+
+const IDENTITY = [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
+const columnMajor = (m) => [m[0][0], m[1][0], m[2][0], m[0][1], m[1][1], m[2][1], m[0][2], m[1][2], m[2][2]];
+
+async function source(path) {
+  const r = await fetch(`/clients/${path}`);
+  if (!r.ok) throw new Error(`shader ${path}: HTTP ${r.status}`);
+  return r.text();
+}
+
+function compile(gl, type, text, name) {
+  const shader = gl.createShader(type);
+  gl.shaderSource(shader, text);
+  gl.compileShader(shader);
+  if (!gl.getShaderParameter(shader, gl.COMPILE_STATUS)) throw new Error(`${name}: ${gl.getShaderInfoLog(shader)}`);
+  return shader;
+}
+
+export class XrDisplay {
+  static async create(gl, video) {
+    const [vert, frag] = await Promise.all([source("cardboard/display.vert"), source("headset/display.frag")]);
+    return new XrDisplay(gl, video, vert, frag);
+  }
+
+  constructor(gl, video, vert, frag) {
+    Object.assign(this, { gl, video });
+    const program = gl.createProgram();
+    gl.attachShader(program, compile(gl, gl.VERTEX_SHADER, vert, "display.vert"));
+    gl.attachShader(program, compile(gl, gl.FRAGMENT_SHADER, frag, "headset/display.frag"));
+    gl.bindAttribLocation(program, 0, "a_position");
+    gl.linkProgram(program);
+    if (!gl.getProgramParameter(program, gl.LINK_STATUS)) throw new Error(`headset program: ${gl.getProgramInfoLog(program)}`);
+    this.program = program;
+    this.u = {};
+    for (let i = 0; i < gl.getProgramParameter(program, gl.ACTIVE_UNIFORMS); i++) {
+      const name = gl.getActiveUniform(program, i).name;
+      this.u[name] = gl.getUniformLocation(program, name);
+    }
+    this.quad = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.quad);
+    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
+    this.videoTex = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, this.videoTex);
+    for (const [k, v] of [[gl.TEXTURE_MIN_FILTER, gl.LINEAR], [gl.TEXTURE_MAG_FILTER, gl.LINEAR],
+      [gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE]]) gl.texParameteri(gl.TEXTURE_2D, k, v);
+    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, 1, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array([0, 0, 0, 255]));
+  }
+
+  /** One XR frame: `layer` the XRWebGLLayer, `viewerPose` now, `meta` the frame message of the video on screen.
+   * Returns each eye's reprojection matrix (for the tests and for support). */
+  draw(layer, viewerPose, meta) {
+    const gl = this.gl;
+    const video = this.video;
+    const hasVideo = video.readyState >= 2 && video.videoWidth > 0 && meta?.views?.length === 2;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, layer.framebuffer);
+    gl.useProgram(this.program);
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.quad);
+    gl.enableVertexAttribArray(0);
+    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindTexture(gl.TEXTURE_2D, this.videoTex);
+    if (hasVideo) gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGB, gl.RGB, gl.UNSIGNED_BYTE, video);
+    gl.uniform1i(this.u.u_video, 0);
+    gl.uniform1f(this.u.u_hasVideo, hasVideo ? 1 : 0);
+    gl.uniform2f(this.u.u_videoSize, video.videoWidth || 1, video.videoHeight || 1);
+    const o = viewerPose.transform.orientation;
+    const now = [o.w, o.x, o.y, o.z];
+    const views = [...viewerPose.views].sort((a, b) => (a.eye === "right") - (b.eye === "right"));
+    gl.enable(gl.SCISSOR_TEST);
+    const used = [];
+    views.slice(0, 2).forEach((view, eye) => {
+      const vp = layer.getViewport(view);
+      gl.viewport(vp.x, vp.y, vp.width, vp.height);
+      gl.scissor(vp.x, vp.y, vp.width, vp.height);
+      const rendered = hasVideo ? meta.views[eye] : null;
+      const m = rendered
+        ? reprojectionMatrix(meta.orientation, now, rendered.tan_left_right_bottom_top, frustumTangents(view.projectionMatrix))
+        : IDENTITY;
+      used.push(m);
+      gl.uniformMatrix3fv(this.u.u_reproject, false, columnMajor(m));
+      gl.uniform4f(this.u.u_viewport, vp.x, vp.y, vp.width, vp.height);
+      const r = rendered ?? { x: 0, y: 0, width: 1, height: 1 };
+      gl.uniform4f(this.u.u_eyeRect, r.x, r.y, r.width, r.height);
+      gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
+    });
+    gl.disable(gl.SCISSOR_TEST);
+    return used;
+  }
+}
