@@ -120,12 +120,12 @@ def test_a_follower_on_another_replica_follows_the_presenter(proxied: dict[str, 
 def test_a_session_stays_on_its_replica_and_moves_when_that_one_is_killed(proxied: dict[str, Any]) -> None:
     url, replicas = proxied["url"], proxied["replicas"]
     case_id = marker_case(proxied["case_url"], proxied["tmp"])  # cases go to the case service through no proxy here
-    sessions = []
-    for _ in range(4):  # several, so that both replicas hold some (the hash spreads them)
+
+    def new_session() -> dict[str, Any]:
         r = httpx.post(f"{url}/api/v1/sessions", json={"case_id": case_id, "client": "cardboard", "width": 160,
                        "height": 96}, headers=AUTH, timeout=30)  # fmt: skip
         assert r.status_code == 201, r.text
-        sessions.append(r.json())
+        return dict(r.json())
 
     async def stream(session: dict[str, Any], replicas: list[str],
                      controls: list[dict[str, Any]] | None = None) -> tuple[refclient.Report, list[int]]:  # fmt: skip
@@ -136,13 +136,23 @@ def test_a_session_stays_on_its_replica_and_moves_when_that_one_is_killed(proxie
         held = await asyncio.to_thread(holders, replicas, session["session_id"])
         return await job, held
 
-    where = {}
-    for s in sessions:
+    # Sessions until both replicas hold one (the hash spreads them; 4 fixed ones all fell on one in 1 run of 8):
+    # those beyond the second on a replica already holding one are deleted again (the token's session limit).
+    sessions: list[dict[str, Any]] = []
+    where: dict[str, int] = {}
+    for _ in range(16):
+        s = new_session()
         report, first = asyncio.run(stream(s, replicas, [{"op": "orbit", "azimuth_deg": 33, "elevation_deg": 7}]))
         assert report.frames_decoded >= 3, report.summary()
         _, again = asyncio.run(stream(s, replicas))  # a reconnect through the proxy: the same replica again
         assert len(first) == 1 and again == first, f"session {s['session_id']} held by {first}, then by {again}"
+        if len(sessions) >= 2 and first[0] in where.values():
+            httpx.delete(f"{url}/api/v1/sessions/{s['session_id']}", headers=AUTH, timeout=30)
+            continue
+        sessions.append(s)
         where[s["session_id"]] = first[0]
+        if set(where.values()) == {0, 1}:
+            break
     assert set(where.values()) == {0, 1}, f"the hash put every session on one replica: {where}"
 
     victim = next(s for s in sessions if where[s["session_id"]] == 0)
