@@ -2,6 +2,7 @@
 // pre-distorted for the lenses, with the gaze reticle, the ring menu, the shaft names (in the frame's picture space)
 // and the head-locked HUD (overlay.js).
 import { CARDBOARD_V2 } from "../shared/distortion.js";
+import { program, source, texture } from "../shared/gl.js";
 import { relativeRotation, reprojectionMatrix } from "../shared/reproject.js";
 import { CARDBOARD_V2_VIEWER, lensCentrePx } from "../shared/viewer.js";
 import { HUD_HALF } from "./overlay.js";
@@ -9,47 +10,18 @@ import { HUD_HALF } from "./overlay.js";
 export const MENU_HALF = 0.35; // the menu spans ±0.35 in tangent (about ±19°)
 const IDENTITY = [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
 
-async function source(name) {
-  const r = await fetch(`/clients/cardboard/${name}`);
-  if (!r.ok) throw new Error(`shader ${name}: HTTP ${r.status}`);
-  return r.text();
-}
-
-function compile(gl, type, text, name) {
-  const shader = gl.createShader(type);
-  gl.shaderSource(shader, text);
-  gl.compileShader(shader);
-  if (!gl.getShaderParameter(shader, gl.COMPILE_STATUS)) {
-    const numbered = text.split("\n").map((line, i) => `${String(i + 1).padStart(3)} ${line}`).join("\n");
-    throw new Error(`${name} did not compile: ${gl.getShaderInfoLog(shader)}\n${numbered}`);
-  }
-  return shader;
-}
-
 const columnMajor = (m) => [m[0][0], m[1][0], m[2][0], m[0][1], m[1][1], m[2][1], m[0][2], m[1][2], m[2][2]];
 
 export class Display {
   static async create(canvas, video) {
     const gl = canvas.getContext("webgl", { antialias: false, preserveDrawingBuffer: true, alpha: false });
     if (!gl) throw new Error("WebGL is not available in this browser");
-    const [vert, frag] = await Promise.all([source("display.vert"), source("display.frag")]);
+    const [vert, frag] = await Promise.all([source("cardboard/display.vert"), source("cardboard/display.frag")]);
     return new Display(gl, canvas, video, vert, frag);
   }
 
   constructor(gl, canvas, video, vert, frag) {
-    Object.assign(this, { gl, canvas, video });
-    const program = gl.createProgram();
-    gl.attachShader(program, compile(gl, gl.VERTEX_SHADER, vert, "display.vert"));
-    gl.attachShader(program, compile(gl, gl.FRAGMENT_SHADER, frag, "display.frag"));
-    gl.bindAttribLocation(program, 0, "a_position");
-    gl.linkProgram(program);
-    if (!gl.getProgramParameter(program, gl.LINK_STATUS)) throw new Error(`display program: ${gl.getProgramInfoLog(program)}`);
-    this.program = program;
-    this.u = {};
-    for (let i = 0; i < gl.getProgramParameter(program, gl.ACTIVE_UNIFORMS); i++) {
-      const name = gl.getActiveUniform(program, i).name;
-      this.u[name] = gl.getUniformLocation(program, name);
-    }
+    Object.assign(this, { gl, canvas, video }, program(gl, vert, frag, "Cardboard display"));
     gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
     gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
     gl.enableVertexAttribArray(0);
@@ -65,13 +37,7 @@ export class Display {
   }
 
   texture(rgba = [0, 0, 0, 255]) {
-    const gl = this.gl;
-    const tex = gl.createTexture();
-    gl.bindTexture(gl.TEXTURE_2D, tex);
-    for (const [k, v] of [[gl.TEXTURE_MIN_FILTER, gl.LINEAR], [gl.TEXTURE_MAG_FILTER, gl.LINEAR],
-      [gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE]]) gl.texParameteri(gl.TEXTURE_2D, k, v);
-    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, 1, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(rgba));
-    return tex;
+    return texture(this.gl, rgba);
   }
 
   /** Draw the ring menu's picture: items at their tangent positions, the one under the reticle highlighted. */

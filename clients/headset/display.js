@@ -2,24 +2,11 @@
 // latest video frame, each reprojected from the head pose it was rendered for to the head pose of now, so the head
 // never waits for the network. Position changes between frames are not reprojected (see the README).
 import { reprojectionMatrix } from "../shared/reproject.js";
+import { program, source, texture } from "../shared/gl.js";
 import { frustumTangents } from "../shared/xr.js";
 
 const IDENTITY = [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
 const columnMajor = (m) => [m[0][0], m[1][0], m[2][0], m[0][1], m[1][1], m[2][1], m[0][2], m[1][2], m[2][2]];
-
-async function source(path) {
-  const r = await fetch(`/clients/${path}`);
-  if (!r.ok) throw new Error(`shader ${path}: HTTP ${r.status}`);
-  return r.text();
-}
-
-function compile(gl, type, text, name) {
-  const shader = gl.createShader(type);
-  gl.shaderSource(shader, text);
-  gl.compileShader(shader);
-  if (!gl.getShaderParameter(shader, gl.COMPILE_STATUS)) throw new Error(`${name}: ${gl.getShaderInfoLog(shader)}`);
-  return shader;
-}
 
 export class XrDisplay {
   static async create(gl, video) {
@@ -28,27 +15,11 @@ export class XrDisplay {
   }
 
   constructor(gl, video, vert, frag) {
-    Object.assign(this, { gl, video });
-    const program = gl.createProgram();
-    gl.attachShader(program, compile(gl, gl.VERTEX_SHADER, vert, "display.vert"));
-    gl.attachShader(program, compile(gl, gl.FRAGMENT_SHADER, frag, "headset/display.frag"));
-    gl.bindAttribLocation(program, 0, "a_position");
-    gl.linkProgram(program);
-    if (!gl.getProgramParameter(program, gl.LINK_STATUS)) throw new Error(`headset program: ${gl.getProgramInfoLog(program)}`);
-    this.program = program;
-    this.u = {};
-    for (let i = 0; i < gl.getProgramParameter(program, gl.ACTIVE_UNIFORMS); i++) {
-      const name = gl.getActiveUniform(program, i).name;
-      this.u[name] = gl.getUniformLocation(program, name);
-    }
+    Object.assign(this, { gl, video }, program(gl, vert, frag, "headset display"));
     this.quad = gl.createBuffer();
     gl.bindBuffer(gl.ARRAY_BUFFER, this.quad);
     gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
-    this.videoTex = gl.createTexture();
-    gl.bindTexture(gl.TEXTURE_2D, this.videoTex);
-    for (const [k, v] of [[gl.TEXTURE_MIN_FILTER, gl.LINEAR], [gl.TEXTURE_MAG_FILTER, gl.LINEAR],
-      [gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE]]) gl.texParameteri(gl.TEXTURE_2D, k, v);
-    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, 1, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array([0, 0, 0, 255]));
+    this.videoTex = texture(gl);
   }
 
   /** One XR frame: `layer` the XRWebGLLayer, `viewerPose` now, `meta` the frame message of the video on screen.
