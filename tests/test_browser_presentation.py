@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from playwright.async_api import Page
+from playwright.async_api import Browser, Page, async_playwright
 from stack import ADMIN, add_shaft, service_stack
-from test_browser import CHROMIUM, browser, open_page, shot, textured_case
+from test_browser import CHROMIUM, FLAGS, open_page, shot, textured_case
 
 TURN = "(a) => window.dispatchEvent(new DeviceOrientationEvent('deviceorientation', {alpha: a, beta: 90, gamma: 0}))"
 HOLD = """(a) => { clearInterval(window.hold); window.hold = setInterval(() => window.dispatchEvent(
@@ -32,9 +32,25 @@ def stack(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[
         yield render_url, case_id
 
 
+# Three pages in one browser: only one is in front, and Chromium throttles the others' animation frames and
+# suspends their video unless told not to (a follower's canvas then keeps an old picture).
+UNTHROTTLED = [*FLAGS, "--disable-renderer-backgrounding", "--disable-backgrounding-occluded-windows",
+               "--disable-background-timer-throttling", "--disable-features=BackgroundMediaSuspend"]  # fmt: skip
+
+
+async def browser() -> AsyncIterator[Browser]:
+    async with async_playwright() as p:
+        b = await p.chromium.launch(executable_path=CHROMIUM, headless=True, args=UNTHROTTLED)
+        try:
+            yield b
+        finally:
+            await b.close()
+
+
 async def picture(page: Page) -> np.ndarray:
-    """The follower's left half as shown now: its page in front (a page behind others draws no animation frames)."""
+    """The follower's left half as shown now: its page in front, given time to present its newest video frame."""
     await page.bring_to_front()
+    await asyncio.sleep(0.5)
     await page.evaluate("() => new Promise((ok) => requestAnimationFrame(() => requestAnimationFrame(ok)))")
     return await shot(page, 0, 0, 400, 400)
 
