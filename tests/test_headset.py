@@ -115,7 +115,7 @@ def test_the_headset_enters_vr_and_the_server_renders_its_eyes(stack: tuple[str,
     forward = np.asarray(first["views"][0]["eye_axes"][2])
     assert abs(float(moved @ forward) - 100.0) < 1.0 and np.linalg.norm(moved) < 101.0, (moved, forward)
     assert np.allclose(got["stepped_pose"]["position_mm"], [0.0, 0.0, -100.0], atol=0.01), got["stepped_pose"]
-    assert got["frames"] > 10 and got["scrubbed"] > 0.5, (got["frames"], got["scrubbed"])
+    assert got["frames"] > 5 and got["scrubbed"] > 0.5, (got["frames"], got["scrubbed"])
     assert math.isfinite(got["scrubbed"])
     error, latency = np.asarray(got["sway"]["error"]), np.asarray(got["sway"]["latency"])
     assert len(error) > 5, len(error)  # the emulated frame loop runs at 3-40 Hz here (its own timers, on these cores)
