@@ -64,9 +64,9 @@ def textured_case(case_url: str, tmp: Path) -> str:
     return str(case["id"])
 
 
-async def browser() -> AsyncIterator[Browser]:
+async def browser(args: list[str] = FLAGS) -> AsyncIterator[Browser]:
     async with async_playwright() as p:
-        b = await p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        b = await p.chromium.launch(executable_path=CHROMIUM, headless=True, args=args)
         try:
             yield b
         finally:

@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from playwright.async_api import Browser, Page, async_playwright
+from playwright.async_api import Page
 from stack import ADMIN, add_shaft, service_stack
-from test_browser import CHROMIUM, FLAGS, open_page, shot, textured_case
+from test_browser import CHROMIUM, FLAGS, browser, open_page, shot, textured_case
 
 TURN = "(a) => window.dispatchEvent(new DeviceOrientationEvent('deviceorientation', {alpha: a, beta: 90, gamma: 0}))"
 HOLD = """(a) => { clearInterval(window.hold); window.hold = setInterval(() => window.dispatchEvent(
@@ -36,15 +36,6 @@ def stack(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[
 # suspends their video unless told not to (a follower's canvas then keeps an old picture).
 UNTHROTTLED = [*FLAGS, "--disable-renderer-backgrounding", "--disable-backgrounding-occluded-windows",
                "--disable-background-timer-throttling", "--disable-features=BackgroundMediaSuspend"]  # fmt: skip
-
-
-async def browser() -> AsyncIterator[Browser]:
-    async with async_playwright() as p:
-        b = await p.chromium.launch(executable_path=CHROMIUM, headless=True, args=UNTHROTTLED)
-        try:
-            yield b
-        finally:
-            await b.close()
 
 
 async def picture(page: Page) -> np.ndarray:
@@ -82,7 +73,7 @@ def test_a_presenter_and_two_cardboard_followers(stack: tuple[str, str]) -> None
     render_url, case_id = stack
 
     async def run() -> dict[str, Any]:
-        async for b in browser():
+        async for b in browser(UNTHROTTLED):
             lead, problems = await open_page(b, f"{render_url}/workstation?case={case_id}#token={ADMIN}", 1280, 800)
             await lead.wait_for_function("() => document.getElementById('status').textContent === 'streaming' && "
                                          "window.stereotax.local", timeout=60_000)  # fmt: skip

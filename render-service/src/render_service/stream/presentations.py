@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from redis.asyncio import Redis
 from redis.exceptions import WatchError
 
+from stereotax_proto.auth import TokenStore
 from stereotax_proto.errors import Conflict, Gone, NotFound, RateLimited
 from stereotax_proto.models.presentations import JOIN_ALPHABET, JOIN_CODE_LENGTH, Follower, SharedState
 from stereotax_proto.models.sessions import Client, Session
@@ -164,9 +165,9 @@ class PresentationStore:
         raw = await self.redis.get(self.key(pid, "shared"))
         return None if raw is None else SharedState.model_validate_json(raw)
 
-    async def end(self, p: Presentation) -> list[str]:
-        """Mark it ended (a follower's next look sees it), tell every replica, and return the followers' token digests
-        (for the caller to revoke). Join codes die with the record: they resolve to an ended presentation."""
+    async def end(self, p: Presentation, tokens: TokenStore) -> None:
+        """Mark it ended (a follower's next look sees it), tell every replica, and end the followers' tokens. Join
+        codes die with the record: they resolve to an ended presentation."""
         ended = Presentation(**(p.public() | {"ended": True}))  # type: ignore[arg-type]
         digests = [d for _, d in await self.followers(p.id)]
         async with self.redis.pipeline(transaction=True) as pipe:
@@ -174,4 +175,5 @@ class PresentationStore:
             pipe.delete(self.key(p.id, "followers"), self.key(p.id, "shared"))
             pipe.publish(self.channel(p.id), SharedState(type="ended", presentation_id=p.id, seq=-1).model_dump_json())
             await pipe.execute()
-        return digests
+        for digest in digests:
+            await tokens.revoke_digest(digest)

@@ -120,8 +120,7 @@ class Link:
             try:
                 p = await store.get(pid)
                 if not await self.sharing.sessions.exists(p.session_id):  # expired, or its replica lost it
-                    for digest in await store.end(p):  # for every follower, wherever it streams
-                        await self.sharing.tokens.revoke_digest(digest)
+                    await store.end(p, self.sharing.tokens)  # for every follower, wherever it streams
                     raise Gone("presentation_ended", "the presenter's session is gone")
                 if (shared := await store.shared(pid)) is not None:
                     self.take(shared)

@@ -102,8 +102,7 @@ async def end_presentation(services: Services, session: Session, who: Principal)
     except Gone:
         p = None
     if p is not None:
-        for digest in await services.presentations.end(p):
-            await services.tokens.revoke_digest(digest)
+        await services.presentations.end(p, services.tokens)
         await services.audit.record(who, "presentation.end", session.case_id, presentation=pid)
     session.presenting = None
     await services.sessions.save(session)
