@@ -157,7 +157,7 @@ def test_controls_serialise_as_the_session_stores_them() -> None:
         "azimuth_deg": 0.0, "elevation_deg": 0.0, "distance_scale": 1.0, "pan_mm": [0.0, 0.0], "cursor_mm": None,
         "mode": "composite", "quality": "auto", "planes": False, "peel_mm": 12.0, "ct_look": "bone-metal", "layers": {"0": {"window": [40.0, 80.0]}},
         "crop_mm": None, "time_s": None, "playing": False, "speed": 1.0, "feature": "hg_power",
-        "convention": "radiological", "recenter": [1.0, 0.0, 0.0, 0.0], "layout": None, "selected": [],
+        "convention": "radiological", "recenter": [1.0, 0.0, 0.0, 0.0], "layout": None, "selected": [], "placement": None,
     }  # fmt: skip
     assert Controls.model_validate(body) == controls
 

@@ -67,6 +67,8 @@ def test_every_valid_control_example_applies() -> None:
             assert after["convention"] == "neurological"
         elif op == "recenter":
             assert after["recenter"] == [0.0, 0.0, 1.0, 0.0]
+        elif op == "place":
+            assert after["placement"] == message["placement"]
         elif op == "keyframe":
             assert after == base.model_dump(mode="json")
 
@@ -85,6 +87,23 @@ def test_recentring_makes_the_current_head_pose_straight_ahead() -> None:
     c = apply_control(default_controls(), control(**{"op": "recenter"}), pose=list(turned))
     rel = relative_to(turned, c.recenter)
     assert quaternion_matrix(rel) == pytest.approx(quaternion_matrix((1, 0, 0, 0)), abs=1e-12)
+
+
+def test_a_recenter_brings_a_grabbed_volume_back_in_front() -> None:
+    """A grab's placement stays until the next one or a recenter; a follower keeps its own."""
+    from render_service.stream.following import followed, refusal
+
+    grab = {"rotation": [1.0, 0.0, 0.0, 0.0], "offset_mm": [100.0, 0.0, 0.0]}
+    c = apply_control(default_controls(), control(op="place", placement=grab))
+    assert c.placement is not None and c.placement.model_dump(mode="json") == grab
+    assert apply_control(c, control(op="cursor", position_mm=[1, 2, 3])).placement == c.placement
+    assert apply_control(c, control(op="recenter"), pose=[1.0, 0.0, 0.0, 0.0]).placement is None
+    presenter = apply_control(default_controls(), control(op="cursor", position_mm=[1, 2, 3]))
+    mine = followed(c, presenter, free_camera=False)
+    assert mine.placement == c.placement and mine.cursor_mm == [1, 2, 3]
+    assert refusal(control(op="place", placement=None)) is None
+    with pytest.raises(messages.BadMessage, match="unit quaternion"):
+        control(op="place", placement={"rotation": [0.0, 0.0, 0.0, 0.0], "offset_mm": [0, 0, 0]})
 
 
 def test_inverted_crop_boxes_are_refused_and_time_can_be_cleared() -> None:

@@ -26,6 +26,7 @@ from .sessions import (
     OrderedBox,
     PanMm,
     PeelMm,
+    Placement,
     Preset,
     RenderQuality,
     Sparse,
@@ -197,6 +198,13 @@ class Select(_Control):
     contacts: Annotated[list[ContactName], Field(max_length=MAX_SELECTED)]
 
 
+class Place(_Control):
+    """Headsets: the volume where a grab put it (replacing the previous placement), or null: straight ahead."""
+
+    op: Literal["place"]
+    placement: Placement | None
+
+
 class Follow(_Control):
     """Followers: back to the presenter's camera after looking around (changes nothing for other sessions)."""
 
@@ -204,7 +212,19 @@ class Follow(_Control):
 
 
 Control = Annotated[
-    Orbit | Cursor | Render | Layer | Crop | Time | ConventionOp | Layout | Recenter | Keyframe | Select | Follow,
+    Orbit
+    | Cursor
+    | Render
+    | Layer
+    | Crop
+    | Time
+    | ConventionOp
+    | Layout
+    | Recenter
+    | Keyframe
+    | Select
+    | Follow
+    | Place,
     Field(discriminator="op"),
 ]
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field, SerializerFunctionWrapHandler, model_serializer
@@ -49,6 +50,22 @@ def _check_box(box: list[float]) -> list[float]:
 
 
 OrderedBox = Annotated[Box, AfterValidator(_check_box)]
+
+
+def _check_unit(q: list[float]) -> list[float]:
+    """A rotation's quaternion has length 1 (to 1 %; the server normalises it)."""
+    n = math.sqrt(sum(v * v for v in q))
+    if not math.isfinite(n) or abs(n - 1.0) > 0.01:
+        raise ValueError(f"rotation must be a unit quaternion (w, x, y, z), got {q} (length {n:.4g})")
+    return q
+
+
+class Placement(Model):
+    """Headsets: where the hands moved the volume (a grab), as a rigid motion of the head's start frame (x right,
+    y up, z backwards, origin where the head started): points of the volume at x move to rotation·x + offset_mm."""
+
+    rotation: Annotated[Quaternion, AfterValidator(_check_unit)]
+    offset_mm: Annotated[list[Annotated[float, Field(ge=-5000, le=5000)]], Field(min_length=3, max_length=3)]
 
 
 class Sparse(Model):
@@ -106,6 +123,9 @@ class Controls(Model):
         default_factory=lambda: [1.0, 0.0, 0.0, 0.0], description="Cardboard: the head pose taken as straight ahead"
     )
     layout: LayoutView | None = Field(None, description="workstation: one view filling the frame, or null for 2×2")
+    placement: Placement | None = Field(
+        None, description="headsets: where a grab moved the volume; null: straight ahead (a recenter resets it)"
+    )
     selected: Annotated[list[ContactName], Field(max_length=MAX_SELECTED)] = Field(
         default_factory=list, description="the contacts picked out (their traces shown; followers see them highlighted)"
     )

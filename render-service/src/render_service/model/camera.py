@@ -149,6 +149,18 @@ def head_offset(position_mm: Sequence[float], straight_ahead: Sequence[float]) -
     return (float(world[0]), float(world[1]), float(world[2]))
 
 
+def placement_in_world(rotation: Sequence[float], offset_mm: Sequence[float], straight_ahead: Sequence[float]
+                       ) -> tuple[tuple[float, ...], tuple[float, float, float]]:  # fmt: skip
+    """A headset's placement (a rigid motion of the head's start frame: x right, y up, z backwards, turned by
+    ``straight_ahead``, as ``head_offset`` takes positions) in world terms: the rotation (row-major 3×3) about the
+    head's start and the shift (mm), for ``HeadPoseCamera.placement``."""
+    w, x, y, z = (float(v) for v in straight_ahead)
+    to_world = HEAD_TO_WORLD @ quaternion_matrix((w, -x, -y, -z))
+    turn = to_world @ quaternion_matrix(rotation) @ to_world.T
+    shift = to_world @ np.asarray(offset_mm, dtype=np.float64)
+    return tuple(float(v) for v in turn.ravel()), (float(shift[0]), float(shift[1]), float(shift[2]))
+
+
 @dataclass(frozen=True)
 class HeadPoseCamera:
     """Cardboard stereo: a head at ``anchor`` + ``position`` (world mm; the anchor sits ``distance_mm`` in front
@@ -170,6 +182,9 @@ class HeadPoseCamera:
     # A headset's own eyes (WebXR views): each its offset in the head frame (mm) and its frustum tangents (left,
     # right, bottom, top); they replace ipd_mm and fov_deg.
     views: tuple[tuple[tuple[float, float, float], tuple[float, float, float, float]], ...] | None = None
+    # Where a headset's hands moved the volume: a rotation (row-major 3×3) about the anchor and a shift (world mm),
+    # from ``placement_in_world``; the volume stays put and the head moves the other way.
+    placement: tuple[tuple[float, ...], tuple[float, float, float]] | None = None
 
     @property
     def focus(self) -> tuple[float, float, float]:
@@ -179,7 +194,13 @@ class HeadPoseCamera:
         """Head centre (world) and head→world rotation (columns: right, up, backwards)."""
         rot = HEAD_TO_WORLD @ quaternion_matrix(self.orientation)
         anchor = np.asarray(self.target, dtype=np.float64) + np.array([0.0, self.distance_mm, 0.0])
-        return anchor + np.asarray(self.position, dtype=np.float64), rot
+        centre = anchor + np.asarray(self.position, dtype=np.float64)
+        if self.placement is None:
+            return centre, rot
+        turn = np.asarray(self.placement[0], dtype=np.float64).reshape(3, 3)
+        shift = np.asarray(self.placement[1], dtype=np.float64)
+        # The volume moved by x -> anchor + turn (x - anchor) + shift: the head moves by its inverse.
+        return anchor + turn.T @ (centre - anchor - shift), turn.T @ rot
 
     def eyes(self, width: int, height: int) -> list[Eye]:
         """Left and right eye, each half the frame wide."""

@@ -25,7 +25,7 @@ def _layer(old: LayerStyle, msg: m.Layer) -> LayerStyle:
 def apply_control(controls: Controls, message: m.Control, pose: Sequence[float] | None = None) -> Controls:
     """The controls after one (validated) control message; the input is left unchanged.
 
-    ``recenter`` takes the current head orientation ``pose`` as the new straight-ahead; ``keyframe`` and ``follow``
+    ``recenter`` takes the current head orientation ``pose`` as the new straight-ahead (and undoes a ``place``); ``keyframe`` and ``follow``
     change nothing here (the stream sends a keyframe; a follower's stream takes its presenter's camera back)."""
     update: dict[str, object] = {}
     match message:
@@ -50,6 +50,8 @@ def apply_control(controls: Controls, message: m.Control, pose: Sequence[float] 
             update = {"layout": message.view}
         case m.Select():
             update = {"selected": list(message.contacts)}
-        case m.Recenter():
-            update = {"recenter": list(pose) if pose is not None else list(IDENTITY)}
+        case m.Place():
+            update = {"placement": message.placement}
+        case m.Recenter():  # the volume comes back in front, where a grab may have moved it from
+            update = {"recenter": list(pose) if pose is not None else list(IDENTITY), "placement": None}
     return controls.model_copy(update=update, deep=True)

@@ -2,7 +2,7 @@
 
 Shared: everything that says what the team looks at — cursor, time cursor and playback, layers and their windows,
 crop, mode and 3D look, convention, the selected contacts — and the workstation camera while the follower follows
-it. Its own: its head pose (never a control), its layout, its recentred straight-ahead, its render quality, and the
+it. Its own: its head pose (never a control), its layout, its recentred straight-ahead, where its hands put the volume (headsets), its render quality, and the
 camera once it looks around (an ``orbit``); a ``follow`` control brings the camera back."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ from stereotax_proto.models import messages as m
 from stereotax_proto.models.sessions import Controls
 
 CAMERA = frozenset({"azimuth_deg", "elevation_deg", "distance_scale", "pan_mm"})
-OWN = frozenset({"layout", "recenter", "quality"})
+OWN = frozenset({"layout", "recenter", "quality", "placement"})
 # The controls a follower may send: they change only its own view. Any other would change the shared state.
-FOLLOWER_OPS: tuple[type[m._Control], ...] = (m.Orbit, m.Layout, m.Recenter, m.Keyframe, m.Follow)
+FOLLOWER_OPS: tuple[type[m._Control], ...] = (m.Orbit, m.Layout, m.Recenter, m.Keyframe, m.Follow, m.Place)
 
 
 def followed(own: Controls, shared: Controls, free_camera: bool) -> Controls:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from render_service.model import framing
-from render_service.model.camera import HeadPoseCamera, OrbitCamera, head_offset, relative_to
+from render_service.model.camera import HeadPoseCamera, OrbitCamera, head_offset, placement_in_world, relative_to
 from render_service.model.highlight import highlighted
 from render_service.model.limits import MAX_CONTACTS
 from render_service.model.raymodel import Planes, Quality, styled_3d
@@ -209,9 +209,11 @@ class SessionFrames:
                 for e in pose.eyes for t in [e.tan_left_right_bottom_top]
             )  # fmt: skip
             moved = head_offset(pose.position_mm, controls.recenter) if pose.position_mm else (0.0, 0.0, 0.0)
+            p = controls.placement
+            placed = None if p is None else placement_in_world(p.rotation, p.offset_mm, controls.recenter)
             return HeadPoseCamera((target[0], target[1], target[2]), q, moved, distance,
                                   ipd_mm=framing.stereo_base(distance, lo, hi, IPD_MM), fov_deg=CARDBOARD_FOV,
-                                  seq=pose.seq if request.pose else -1, views=views)  # fmt: skip
+                                  seq=pose.seq if request.pose else -1, views=views, placement=placed)  # fmt: skip
         look = OrbitCamera(target, controls.azimuth_deg, controls.elevation_deg)  # type: ignore[arg-type]
         _, right, up, _ = look.basis()
         tan_y = math.tan(math.radians(look.fov_y_deg) / 2)
