@@ -2,10 +2,11 @@
 // frame; the latest stereo frame is reprojected to the head pose of now and pre-distorted for the lenses, so turning
 // the head feels immediate even when the network and the server add 50–100 ms. One tap opens a ring menu. Shaft names,
 // the contact under the reticle and the colour bar are text drawn here (overlay.js), not in the video.
+import { choose } from "../shared/actions.js";
 import { openCatalogue } from "../shared/api.js";
 import { barTitle, loadScales } from "../shared/colourbar.js";
 import { FEATURES, featureValue, loadOverview } from "../shared/features.js";
-import { caseExtent, centre, shafts } from "../shared/geometry.js";
+import { caseExtent, shafts } from "../shared/geometry.js";
 import { joinError, joinPresentation, takeJoinCode } from "../shared/presentation.js";
 import { axisAngle, conjugate, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
 import { StreamClient } from "../shared/stream.js";
@@ -20,8 +21,7 @@ const OVERVIEW_POINTS = 600; // time buckets of the feature overview the reticle
 
 const ui = {
   api: null, caseRecord: null, stream: null, display: null, sensor: null, joined: null,
-  drag: { yaw: 0, pitch: 0 }, shown: null, menu: null, highlighted: null, layerMode: 0, playing: false,
-  cropped: false, latency: [], serverMs: [], displayed: [], poses: 0, items: [], groups: [], contacts: [],
+  drag: { yaw: 0, pitch: 0 }, shown: null, menu: null, highlighted: null, layerMode: 0, latency: [], serverMs: [], displayed: [], poses: 0, items: [], groups: [], contacts: [],
   overview: null, scales: null, overlay: null, reticle: null,
 };
 window.stereotax = ui; // for the browser tests and for support
@@ -191,29 +191,9 @@ function hud() {
   if ($("hud").textContent !== text) $("hud").textContent = text;
 }
 
-function choose(id) {
-  if (!ui.stream.controls) return; // no state from the service yet
-  const L = ui.stream.controls;
-  if (id === "recenter") {
-    ui.stream.control({ op: "recenter" });
-    ui.drag = { yaw: 0, pitch: 0 };
-  } else if (id === "play") {
-    ui.playing = !L.playing;
-    ui.stream.control({ op: "time", t_s: ui.shown?.time_s ?? L.time_s ?? 0, playing: ui.playing });
-  } else if (id === "crop") {
-    ui.cropped = !L.crop_mm;
-    const [lo, hi] = ui.extent;
-    const c = centre(ui.extent);
-    // The half of the head nearer the viewer is cut away (the front half when looking from the front).
-    ui.stream.control({ op: "crop", box_mm: ui.cropped ? [lo[0], lo[1], lo[2], hi[0], c[1], hi[2]] : null });
-  } else if (id === "layer") {
-    const volumes = (ui.stream.session?.layers ?? []).filter((l) => l.modality !== "ACTIVITY");
-    ui.layerMode = (ui.layerMode + 1) % (volumes.length + 1); // all volumes, then each one alone
-    volumes.forEach((l, k) => ui.stream.control({ op: "layer", index: l.index, visible: ui.layerMode === 0 || ui.layerMode === k + 1 }));
-  } else if (id === "activity") {
-    const field = (ui.stream.session?.layers ?? []).find((l) => l.modality === "ACTIVITY");
-    if (field) ui.stream.control({ op: "layer", index: field.index, visible: !(L.layers?.[String(field.index)]?.visible ?? true) });
-  }
+function chosen(id) {
+  ui.layerMode = choose(id, ui.stream, { extent: ui.extent, shownTime: ui.shown?.time_s, layerMode: ui.layerMode });
+  if (id === "recenter") ui.drag = { yaw: 0, pitch: 0 };
 }
 
 function tap() {
@@ -225,7 +205,7 @@ function tap() {
   }
   const id = ui.highlighted;
   ui.menu = null;
-  if (id) choose(id);
+  if (id) chosen(id);
 }
 
 window.addEventListener("deviceorientation", (e) => {

@@ -1,6 +1,7 @@
 // What the Cardboard page draws over the video as text, crisp at any video quality: shaft names at their entry
 // points in each eye (drawn into the frame's own picture space, so timewarp moves them with the scene), and a
 // head-locked HUD: the name of the contact under the gaze reticle and the colour bar of the contacts' feature.
+import { menuEntries } from "../shared/actions.js";
 import { drawColourBar } from "../shared/colourbar.js";
 import { contactAt3d, shaftLabels } from "../shared/geometry.js";
 import { apply, reprojectionMatrix } from "../shared/reproject.js";
@@ -35,16 +36,10 @@ export function hudPixel(x, y, size = HUD_PX) {
   return [(x / (2 * HUD_HALF) + 0.5) * size, (0.5 - y / (2 * HUD_HALF)) * size];
 }
 
-/** The ring menu's items round the reticle (tangent positions): layer, play, crop and recenter, and, when the session
- * has the iEEG activity layer, its switch; evenly spaced on a ring of 0.2. */
+/** The ring menu's items round the reticle (tangent positions): the menu's entries (shared/actions.js) evenly
+ * spaced on a ring of 0.2, clockwise from the top. */
 export function menuItems(layers) {
-  const items = [
-    { id: "layer", label: "layer" },
-    { id: "play", label: "play" },
-    { id: "crop", label: "crop" },
-    ...(layers.some((l) => l.modality === "ACTIVITY") ? [{ id: "activity", label: "activity" }] : []),
-    { id: "recenter", label: "centre" },
-  ];
+  const items = menuEntries(layers);
   return items.map((item, k) => {
     const angle = Math.PI / 2 - (2 * Math.PI * k) / items.length; // clockwise from the top
     const at = [0.2 * Math.cos(angle), 0.2 * Math.sin(angle)].map((v) => Math.round(v * 1e6) / 1e6 + 0); // no -0
