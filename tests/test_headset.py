@@ -5,20 +5,26 @@ Quest 3, against the real services, Redis and WebRTC on loopback."""
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import math
+import os
+import signal
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 import pytest
+from PIL import Image
 from stack import ADMIN, OUT, add_shaft, service_stack
-from test_browser import CHROMIUM, browser, open_page, textured_case
+from test_browser import CHROMIUM, browser, horizontal_shift, open_page, textured_case
 
 ROOT = Path(__file__).resolve().parents[1]
 IWER = ROOT / "clients" / "node_modules" / "iwer" / "build" / "iwer.min.js"
-EMULATE = "window.xrDevice = new IWER.XRDevice(IWER.metaQuest3); window.xrDevice.installRuntime({forceInstall: true});"
+EMULATE = ("window.xrDevice = new IWER.XRDevice(IWER.metaQuest3, {stereoEnabled: true}); "
+           "window.xrDevice.installRuntime({forceInstall: true});")  # fmt: skip
 SHOWN = "() => window.stereotax.shown"
 
 
@@ -33,6 +39,26 @@ def stack(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[
         case_id = textured_case(case_url, tmp)
         add_shaft(case_url, case_id, tmp)
         yield render_url, case_id
+
+
+async def enter_vr(b: Any, render_url: str, case_id: str) -> tuple[Any, list[str]]:
+    """The headset page in the emulated Quest 3, in VR and streaming; the page and its console's problems."""
+    page, problems = await open_page(b, "about:blank", 1280, 720)
+    await page.add_init_script(path=str(IWER))
+    await page.add_init_script(EMULATE)
+    await page.goto(f"{render_url}/headset?case={case_id}#token={ADMIN}")
+    await page.wait_for_function("() => !document.getElementById('enter').disabled", timeout=30_000)
+    await page.click("#enter")
+    await page.wait_for_function("() => window.stereotax.stream && window.stereotax.stream.state === "
+                                 "'streaming' && window.stereotax.shown && window.stereotax.lastPose",
+                                 timeout=60_000)  # fmt: skip
+    return page, problems
+
+
+async def move_head(page: Any, js: str) -> int:
+    """Run ``js`` (it moves the emulated head) right after reading the next pose's seq: poses from it show the move."""
+    seq: int = await page.evaluate(f"() => {{ const seq = window.stereotax.stream.poseSeq; {js} return seq; }}")
+    return seq
 
 
 async def newest(page: Any, after_seq: int) -> dict[str, Any]:
@@ -56,15 +82,7 @@ def test_the_headset_enters_vr_and_the_server_renders_its_eyes(stack: tuple[str,
             plain, _ = await open_page(b, f"{render_url}/headset?case={case_id}#token={ADMIN}", 800, 600)
             await plain.wait_for_url("**/cardboard**", timeout=15_000)
             redirected = plain.url
-            page, problems = await open_page(b, "about:blank", 1280, 720)
-            await page.add_init_script(path=str(IWER))
-            await page.add_init_script(EMULATE)
-            await page.goto(f"{render_url}/headset?case={case_id}#token={ADMIN}")
-            await page.wait_for_function("() => !document.getElementById('enter').disabled", timeout=30_000)
-            await page.click("#enter")
-            await page.wait_for_function("() => window.stereotax.stream && window.stereotax.stream.state === "
-                                         "'streaming' && window.stereotax.shown && window.stereotax.lastPose",
-                                         timeout=60_000)  # fmt: skip
+            page, problems = await enter_vr(b, render_url, case_id)
             await asyncio.sleep(1.0)  # the head holds still: every pose is the same, the frame on screen shows it
             sent = await page.evaluate("() => window.stereotax.lastPose")
             first = await page.evaluate(SHOWN)
@@ -124,6 +142,8 @@ def test_the_headset_enters_vr_and_the_server_renders_its_eyes(stack: tuple[str,
     p50 = float(np.median(error))
     result = {"sway_mm_per_s": 100, "position_error_mm": {"p50": round(p50, 1), "p95": round(float(np.percentile(error, 95)), 1)},
               "angular_error_deg_p50": round(math.degrees(math.atan2(p50, distance)), 2), "distance_mm": round(distance, 1),
+              # Planar reprojection at the volume's centre leaves, for a point 90 mm nearer (a head's half-depth):
+              "planar_residual_deg_p50_90mm_nearer": round(math.degrees(p50 * 90 / (distance * (distance - 90))), 2),
               "pose_to_displayed_ms": {"p50": round(float(np.median(latency)), 1), "n": len(latency)} if len(latency) else None,
               "xr_frames_measured": len(error)}  # fmt: skip
     OUT.mkdir(exist_ok=True)
@@ -131,3 +151,224 @@ def test_the_headset_enters_vr_and_the_server_renders_its_eyes(stack: tuple[str,
     print(json.dumps(result))
     assert 0 < result["position_error_mm"]["p50"] < 100, result  # under a second's motion: frames keep coming
     assert distance >= 449.0, f"the volume starts {distance:.0f} mm from the eyes: nearer than arm's length"
+
+
+def turn_to(a: list[float], b: list[float]) -> list[float]:
+    """The shortest rotation (x, y, z, w, as IWER sets quaternions) taking direction ``a`` to direction ``b``."""
+    u, v = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+    axis = np.cross(u, v)
+    s = float(np.linalg.norm(axis))
+    angle = math.atan2(s, float(u @ v))
+    axis = axis / s if s > 1e-9 else np.array([0.0, 1.0, 0.0])
+    return [*(float(c) for c in axis * math.sin(angle / 2)), math.cos(angle / 2)]
+
+
+def aim(source: str, at_m: list[float], towards_m: list[float]) -> str:
+    """JS placing an emulated input source (``controllers.right``, ``hands.right``…) at ``at_m`` with its ray (−z)
+    pointing at ``towards_m`` (the emulator's space, metres)."""
+    x, y, z, w = turn_to([0.0, 0.0, -1.0], list(np.asarray(towards_m) - np.asarray(at_m)))
+    return (f"window.xrDevice.{source}.position.set({at_m[0]}, {at_m[1]}, {at_m[2]}); "
+            f"window.xrDevice.{source}.quaternion.set({x}, {y}, {z}, {w});")  # fmt: skip
+
+
+def in_reference(meta: dict[str, Any], head_m: list[float], point_mm: list[float]) -> list[float]:
+    """Where a world point (mm) of a frame rendered for the head at rest (identity orientation, at ``head_m`` in
+    the emulator's space) lies in the emulator's space (metres): through the rendered eyes' centre and axes."""
+    left, right = (np.asarray(v["eye_mm"]) for v in meta["views"])
+    ax_right, ax_up, ax_forward = (np.asarray(a) for a in meta["views"][0]["eye_axes"])
+    rel = np.asarray(point_mm) - (left + right) / 2
+    head = np.array([rel @ ax_right, rel @ ax_up, -(rel @ ax_forward)]) / 1000
+    return [float(v) for v in np.asarray(head_m) + head]
+
+
+async def press(page: Any, source: str, button: str) -> None:
+    """A button (or a hand's pinch, ``button`` 'pinch') pressed for a few XR frames, then released."""
+    call = "updatePinchValue({v})" if button == "pinch" else f"updateButtonValue('{button}', {{v}})"
+    for value in (1, 0):
+        frames = await page.evaluate("() => window.stereotax.xrFrames")
+        await page.evaluate(f"() => window.xrDevice.{source}.{call.format(v=value)}")
+        await page.wait_for_function(f"() => window.stereotax.xrFrames > {frames + 2}", timeout=15_000)
+
+
+async def controls(page: Any, check: str) -> dict[str, Any]:
+    """The session's controls once ``check`` (JS on ``c``, the server's controls) holds."""
+    await page.wait_for_function(f"() => {{ const c = window.stereotax.stream.controls; return c && ({check}); }}",
+                                 timeout=20_000)  # fmt: skip
+    got: dict[str, Any] = await page.evaluate("() => window.stereotax.stream.controls")
+    return got
+
+
+def test_the_headset_turns_while_the_server_stalls_and_its_hands_act(stack: tuple[str, str]) -> None:
+    """With the render workers stopped (SIGSTOP) no frame arrives, yet the picture in the left eye follows a 6°
+    head turn to the left: it moves right by the frustum's tan 6° (timewarp). Then, with the server back: the
+    trigger on the contact LA3 puts the cursor there; the wrist menu (shown while the left hand's face is turned to
+    the head) crops when the right controller points at 'crop' and triggers; squeezing and moving the right
+    controller 10 cm to the right moves the volume 100 mm to the right; turning it 30° left while squeezing turns
+    the volume 30° left; A recenters (the volume back in front); a tracked hand's pinch on LA6 selects it."""
+    render_url, case_id = stack
+    workers = httpx.get(f"{render_url}/healthz/details", headers={"Authorization": f"Bearer {ADMIN}"}).json()["workers"]
+
+    async def run() -> dict[str, Any]:
+        async for b in browser():
+            page, problems = await enter_vr(b, render_url, case_id)
+            got: dict[str, Any] = {"problems": problems}
+            await page.evaluate("() => window.xrDevice.controllers.left.position.set(-0.15, 0.5, 0)")  # hand down
+            head = await page.evaluate("() => { const p = window.xrDevice.position; return [p.x, p.y, p.z]; }")
+            await asyncio.sleep(1.0)
+            rest = await page.evaluate(SHOWN)
+            got["rest"] = rest
+            vp = await page.evaluate("() => window.stereotax.display.viewports[0]")
+            band = {"x": vp["x"], "y": vp["y"] + vp["height"] // 2 - 40, "width": vp["width"], "height": 80}
+            capture = f"() => {{ window.stereotax.captured = null; window.stereotax.capture = {json.dumps(band)}; }}"
+            for w in workers:
+                os.kill(w["pid"], signal.SIGSTOP)
+            try:
+                await asyncio.sleep(0.5)
+                await page.evaluate(capture)
+                await page.wait_for_function("() => window.stereotax.captured", timeout=15_000)
+                got["still"] = await page.evaluate("() => window.stereotax.captured")
+                turn = math.radians(6) / 2
+                await page.evaluate(f"() => window.xrDevice.quaternion.set(0, {math.sin(turn)}, 0, {math.cos(turn)})")
+                await asyncio.sleep(0.3)
+                await page.evaluate(capture)
+                await page.wait_for_function("() => window.stereotax.captured", timeout=15_000)
+                got["turned"] = await page.evaluate("() => window.stereotax.captured")
+                # Facing ahead again, the head slides 20 mm to the left: planar reprojection moves the picture.
+                slide = f"window.xrDevice.position.set({head[0] - 0.02}, {head[1]}, {head[2]})"
+                slid_seq = await move_head(page, f"window.xrDevice.quaternion.set(0, 0, 0, 1); {slide};")
+                await asyncio.sleep(0.3)
+                await page.evaluate(capture)
+                await page.wait_for_function("() => window.stereotax.captured", timeout=15_000)
+                got["slid"] = await page.evaluate("() => window.stereotax.captured")
+            finally:
+                for w in workers:
+                    os.kill(w["pid"], signal.SIGCONT)
+            await newest(page, slid_seq - 1)  # the slid head: the truth the reprojection is held to
+            await asyncio.sleep(0.3)
+            await page.evaluate(capture)
+            await page.wait_for_function("() => window.stereotax.captured", timeout=15_000)
+            got["fresh"] = await page.evaluate("() => window.stereotax.captured")
+            back = await move_head(page, f"window.xrDevice.position.set({head[0]}, {head[1]}, {head[2]});")
+            rest = await newest(page, back - 1)
+            la3 = in_reference(rest, head, [-25.0, 25.0 - 2 * 3.5, 0.0])
+            await page.evaluate(f"() => {{ {aim('controllers.right', [0.2, head[1] - 0.3, head[2] - 0.2], la3)} }}")
+            await press(page, "controllers.right", "trigger")
+            got["picked"] = await controls(page, "c.selected.length > 0")
+            # The wrist menu: the left controller turned so its palm (its grip's +x, in IWER's Touch controller
+            # model: (0.9925, 0, -0.1219) in the controller's frame) faces the head.
+            hand = [-0.15, head[1] - 0.3, head[2] - 0.35]
+            x, y, z, w = turn_to([0.9925, 0.0, -0.1219], list(np.asarray(head) - np.asarray(hand)))
+            await page.evaluate(f"() => {{ window.xrDevice.controllers.left.position.set({hand[0]}, {hand[1]}, {hand[2]}); "
+                                f"window.xrDevice.controllers.left.quaternion.set({x}, {y}, {z}, {w}); }}")  # fmt: skip
+            await page.wait_for_function("() => window.stereotax.menu.panel", timeout=15_000)
+            panel = await page.evaluate(
+                "() => ({ ...window.stereotax.menu.panel, ids: window.stereotax.menu.entries.map((e) => e.id) })"
+            )
+            row = panel["ids"].index("crop")
+            v = 0.5 - (row + 0.5) / len(panel["ids"])  # rows from the top
+            local = await page.evaluate(
+                "() => window.stereotax.headM"
+            )  # the page's 'local' space: from the head's start
+            target = [c + u * v * panel["size"][1] + h - lh
+                      for c, u, h, lh in zip(panel["centre"], panel["up"], head, local, strict=True)]  # fmt: skip
+            await page.evaluate(
+                f"() => {{ {aim('controllers.right', [0.15, head[1] - 0.25, head[2] - 0.1], target)} }}"
+            )
+            await page.wait_for_function("() => window.stereotax.menu.hover?.id === 'crop'", timeout=15_000)
+            await press(page, "controllers.right", "trigger")
+            got["cropped"] = await controls(page, "c.crop_mm !== null")
+            await page.evaluate("() => window.xrDevice.controllers.left.position.set(-0.15, 0.5, 0)")  # hand down
+            # A grab: 10 cm to the right, then 30° to the left about the hand.
+            grip = [0.2, head[1] - 0.3, head[2] - 0.3]
+            await page.evaluate(f"() => {{ {aim('controllers.right', grip, [0.2, head[1] - 0.3, -5.0])} }}")
+            got["grab"] = []
+            for step in ("start", "moved", "turned"):
+                if step == "moved":
+                    await page.evaluate(
+                        f"() => window.xrDevice.controllers.right.position.set({grip[0] + 0.1}, {grip[1]}, {grip[2]})"
+                    )
+                if step == "turned":
+                    await page.evaluate(
+                        f"() => window.xrDevice.controllers.right.quaternion.set(0, {math.sin(math.radians(15))}, 0, {math.cos(math.radians(15))})"
+                    )
+                if step == "start":
+                    await page.evaluate("() => window.xrDevice.controllers.right.updateButtonValue('squeeze', 1)")
+                await asyncio.sleep(0.5)  # the grab's controls are sent: the frame on screen shows the last
+                shows_last = "() => window.stereotax.shown.ack >= window.stereotax.stream.controlSeq - 1"
+                await page.wait_for_function(shows_last, timeout=30_000)
+                got["grab"].append(
+                    {
+                        "meta": await page.evaluate(SHOWN),
+                        "placement": await page.evaluate("() => window.stereotax.stream.controls.placement"),
+                    }
+                )
+            await page.evaluate("() => window.xrDevice.controllers.right.updateButtonValue('squeeze', 0)")
+            await press(page, "controllers.right", "a-button")
+            got["recentred"] = await controls(page, "c.placement === null")
+            await page.evaluate("() => { window.xrDevice.primaryInputMode = 'hand'; }")
+            la6 = in_reference(rest, head, [-25.0, 25.0 - 5 * 3.5, 0.0])
+            await page.evaluate(f"() => {{ {aim('hands.right', [0.1, head[1] - 0.3, head[2] - 0.2], la6)} }}")
+            await page.wait_for_function(
+                "() => [...window.stereotax.session.inputSources].some((s) => s.hand)", timeout=15_000
+            )
+            await press(page, "hands.right", "pinch")
+            got["pinched"] = await controls(page, "c.selected[0] === 'LA6'")
+            await page.evaluate("() => window.stereotax.stream.stop()")
+            return got
+        raise AssertionError("no browser")
+
+    got = asyncio.run(run())
+    assert not [p for p in got["problems"] if "GPU stall" not in p], got["problems"]
+    still, turned, slid, fresh = (
+        np.frombuffer(base64.b64decode(got[k]["pixels"]), np.uint8)
+        .astype(np.float64)
+        .reshape(got[k]["height"], got[k]["width"], 4)[::-1, :, :3]
+        for k in ("still", "turned", "slid", "fresh")
+    )
+    assert got["still"]["frame"] == got["turned"]["frame"] == got["slid"]["frame"], "the stopped server sent no frame"
+    assert got["fresh"]["frame"] != got["slid"]["frame"], "no new frame after the server resumed"
+    assert still.std() > 5, "the left eye's picture is blank"
+    tl, tr = got["rest"]["views"][0]["tan_left_right_bottom_top"][:2]
+    lit = np.flatnonzero(still.mean(axis=(0, 2)) > 20)
+    assert lit.size > 40, "the volume is not in view in the left eye's middle rows"
+    mid = int((lit.min() + lit.max()) / 2)
+    u = tl + (mid + 0.5) / still.shape[1] * (tr - tl)  # the tangent the band's middle column looks along
+    want = (math.tan(math.atan(u) + math.radians(6)) - u) / (tr - tl) * still.shape[1]
+    half = min(120, mid - 70, still.shape[1] - mid - 70)
+    cols = slice(mid - half, mid + half)
+    shift = horizontal_shift(turned[:, cols], still[:, cols], 60)
+    if os.environ.get("STEREOTAX_TEST_LOGS"):  # the four bands, for a failure's diagnosis
+        for name, band in (("still", still), ("turned", turned), ("slid", slid), ("fresh", fresh)):
+            Image.fromarray(band.astype(np.uint8)).save(Path(os.environ["STEREOTAX_TEST_LOGS"]) / f"headset-{name}.png")
+    assert abs(-shift - want) <= max(3.0, 0.15 * want), f"moved {-shift} px, expected {want:.1f} px to the right"
+    shift_turn, want_turn = shift, want
+    # The slide: points at the volume's centre depth move right by (20 mm / depth) in tangent; the picture the
+    # server then renders for the slid head is the one the reprojection drew (the volume's depth spread aside).
+    left_eye = np.asarray(got["rest"]["views"][0]["eye_mm"])
+    forward = np.asarray(got["rest"]["views"][0]["eye_axes"][2])
+    depth = float(-left_eye @ forward)  # the textured case is centred on the origin
+    want = 20.0 / depth / (tr - tl) * still.shape[1]
+    shift = horizontal_shift(slid[:, cols], still[:, cols], 60)
+    assert abs(-shift - want) <= max(2.0, 0.2 * want), f"slid: moved {-shift} px, expected {want:.1f} px to the right"
+    left_over = horizontal_shift(fresh[:, cols], slid[:, cols], 20)
+    print(f"\nheadset, render workers stopped: 6° turn moved the picture {-shift_turn} px (predicted {want_turn:.1f}); "
+          f"20 mm slide {-shift} px (predicted {want:.1f}); the fresh render {left_over} px from the reprojected one")  # fmt: skip
+    assert abs(left_over) <= 1, f"the fresh render is {left_over} px from the reprojected picture"
+    assert np.abs(fresh[:, cols] - slid[:, cols]).mean() < np.abs(fresh[:, cols] - still[:, cols]).mean()
+    assert got["picked"]["selected"] == ["LA3"] and np.allclose(got["picked"]["cursor_mm"], [-25.0, 18.0, 0.0]), got[
+        "picked"
+    ]
+    assert got["cropped"]["crop_mm"] is not None, got["cropped"]
+    start, moved, spun = got["grab"]
+    e0, e1 = (np.mean([np.asarray(v["eye_mm"]) for v in g["meta"]["views"]], axis=0) for g in (start, moved))
+    right0 = np.asarray(start["meta"]["views"][0]["eye_axes"][0])
+    # Relative to the volume the head moved 100 mm to its left: the volume moved 100 mm to the right.
+    assert np.allclose(e1 - e0, -100.0 * right0, atol=1.5), (e1 - e0, right0)
+    f0, f2 = (np.asarray(g["meta"]["views"][0]["eye_axes"][2]) for g in (moved, spun))
+    up = np.asarray(start["meta"]["views"][0]["eye_axes"][1])
+    # The volume turned 30° left about the head's up axis: seen from the volume the head turned 30° right.
+    angle = math.degrees(math.atan2(float(np.cross(f0, f2) @ up), float(f0 @ f2)))
+    assert abs(angle + 30.0) < 1.0, f"the view turned {angle:.1f}° about up relative to the volume, expected -30°"
+    assert got["recentred"]["placement"] is None
+    assert got["pinched"]["selected"] == ["LA6"], got["pinched"]

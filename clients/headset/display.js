@@ -1,6 +1,6 @@
 // The headset display (WebGL into the XR framebuffer): every XR frame, at the display's own rate, both eyes of the
 // latest video frame, each reprojected from the head pose it was rendered for to the head pose of now, so the head
-// never waits for the network. Position changes between frames are not reprojected (see the README).
+// never waits for the network; an eye that moved is reprojected through the plane at the volume's depth (README).
 import { reprojectionMatrix } from "../shared/reproject.js";
 import { program, source, texture } from "../shared/gl.js";
 import { frustumTangents } from "../shared/xr.js";
@@ -22,9 +22,10 @@ export class XrDisplay {
     this.videoTex = texture(gl);
   }
 
-  /** One XR frame: `layer` the XRWebGLLayer, `viewerPose` now, `meta` the frame message of the video on screen.
-   * Returns each eye's reprojection matrix (for the tests and for support). */
-  draw(layer, viewerPose, meta) {
+  /** One XR frame: `layer` the XRWebGLLayer, `viewerPose` now, `meta` the frame message of the video on screen,
+   * `moves` each eye's move since (shared/xr.js eyeMoves; null: rotation only). Returns each eye's reprojection
+   * matrix (for the tests and for support). */
+  draw(layer, viewerPose, meta, moves = null) {
     const gl = this.gl;
     const video = this.video;
     const hasVideo = video.readyState >= 2 && video.videoWidth > 0 && meta?.views?.length === 2;
@@ -44,13 +45,15 @@ export class XrDisplay {
     const views = [...viewerPose.views].sort((a, b) => (a.eye === "right") - (b.eye === "right"));
     gl.enable(gl.SCISSOR_TEST);
     const used = [];
+    this.viewports = [];
     views.slice(0, 2).forEach((view, eye) => {
       const vp = layer.getViewport(view);
+      this.viewports.push({ x: vp.x, y: vp.y, width: vp.width, height: vp.height });
       gl.viewport(vp.x, vp.y, vp.width, vp.height);
       gl.scissor(vp.x, vp.y, vp.width, vp.height);
       const rendered = hasVideo ? meta.views[eye] : null;
       const m = rendered
-        ? reprojectionMatrix(meta.orientation, now, rendered.tan_left_right_bottom_top, frustumTangents(view.projectionMatrix))
+        ? reprojectionMatrix(meta.orientation, now, rendered.tan_left_right_bottom_top, frustumTangents(view.projectionMatrix), moves?.[eye])
         : IDENTITY;
       used.push(m);
       gl.uniformMatrix3fv(this.u.u_reproject, false, columnMajor(m));

@@ -1,4 +1,6 @@
-// Rotational timewarp: where, in the frame rendered with one head pose, to sample for the head pose of now.
+// Timewarp: where, in the frame rendered with one head pose, to sample for the head pose of now. Rotational for
+// Cardboard; a headset's eye that also moved is reprojected through a plane facing the rendered eye (planar
+// reprojection: exact for what lies at the plane's depth, a parallax error growing with the distance from it).
 import { matrix } from "./quat.js";
 
 /** R_r^T · R_c: the current head frame's directions expressed in the rendered head frame. */
@@ -28,9 +30,16 @@ export function textureToTangent([l, r, b, t]) {
  * The 3×3 matrix taking homogeneous texture coordinates (s, t, 1) of the eye's view now (t from the bottom, as
  * GL textures) to those of the rendered frame's eye: sample the video at (x/z, y/z) of M·(s, t, 1). The eye
  * looks along -z, so directions are (u, v, -1): the sign flips around the rotation keep the homogeneous form.
+ * `moved` ({ shift_mm: the eye now in the rendered eye's frame, depth_mm: the plane's distance ahead of the
+ * rendered eye }) adds the plane's parallax: X_rendered = (I + c nᵀ / (d − nᵀc)) · R · X_now, n = (0, 0, −1).
  */
-export function reprojectionMatrix(qRendered, qCurrent, frustumRendered, frustumCurrent = frustumRendered) {
-  const rel = relativeRotation(qRendered, qCurrent);
+export function reprojectionMatrix(qRendered, qCurrent, frustumRendered, frustumCurrent = frustumRendered, moved = null) {
+  let rel = relativeRotation(qRendered, qCurrent);
+  if (moved) {
+    const [cx, cy, cz] = moved.shift_mm;
+    const k = 1 / (moved.depth_mm + cz);
+    rel = mul([[1, 0, -cx * k], [0, 1, -cy * k], [0, 0, 1 - cz * k]], rel);
+  }
   const flip = [[1, 0, 0], [0, 1, 0], [0, 0, -1]];
   return mul(mul(tangentToTexture(frustumRendered), mul(flip, mul(rel, flip))), textureToTangent(frustumCurrent));
 }

@@ -3,7 +3,7 @@ import assert from "node:assert/strict";
 import test from "node:test";
 
 import { CARDBOARD_V2, distort, distortRadius, undistort } from "../shared/distortion.js";
-import { axisAngle, multiply } from "../shared/quat.js";
+import { axisAngle, conjugate, multiply, rotate } from "../shared/quat.js";
 import { apply, reprojectionMatrix } from "../shared/reproject.js";
 
 const FRUSTUM = [-Math.tan((50 * Math.PI) / 180), Math.tan((40 * Math.PI) / 180), -1, 1]; // a left eye
@@ -49,4 +49,40 @@ test("lens distortion round trip, and its growth with radius", () => {
   }
   assert.ok(Math.abs(distortRadius(1) - (1 + CARDBOARD_V2.k1 + CARDBOARD_V2.k2)) < 1e-15);
   assert.deepEqual(distort([0, 0]), [0, 0]);
+});
+
+/** Texture coordinates (s, t) of a point (mm) seen by an eye at `eye` turned by `q` (head frame: x right, y up,
+ * looking along -z) with a frustum [l, r, b, t]: the pinhole projection itself. */
+function project(point, eye, q, [l, r, b, t]) {
+  const rel = rotate(conjugate(q), point.map((v, i) => v - eye[i]));
+  const [u, v] = [rel[0] / -rel[2], rel[1] / -rel[2]];
+  return [(u - l) / (r - l), (v - b) / (t - b)];
+}
+
+test("an eye that moved samples the point of the plane it sees where the rendered eye saw it", () => {
+  const rendered = axisAngle([0, 1, 0], 0.2);
+  const now = multiply(rendered, axisAngle([1, 0, 0], -0.05)); // and looking a little down
+  const eyeThen = [10, 0, 0];
+  const eyeNow = [24, -6, 9]; // 14 mm right, 6 mm down, 9 mm back: in the reference space
+  const shift = rotate(conjugate(rendered), eyeNow.map((v, i) => v - eyeThen[i]));
+  const depth = 450;
+  const m = reprojectionMatrix(rendered, now, FRUSTUM, FRUSTUM, { shift_mm: shift, depth_mm: depth });
+  // Points of the plane 450 mm ahead of the rendered eye, facing it: each seen now lands on where it was rendered.
+  for (const [u, v] of [[0, 0], [-0.3, 0.2], [0.4, -0.5]]) {
+    const point = rotate(rendered, [u * depth, v * depth, -depth]).map((x, i) => x + eyeThen[i]);
+    const got = apply(m, project(point, eyeNow, now, FRUSTUM));
+    const want = project(point, eyeThen, rendered, FRUSTUM);
+    assert.ok(Math.hypot(got[0] - want[0], got[1] - want[1]) * WIDTH < 1e-6, `${got} vs ${want}`);
+  }
+  // 90 mm nearer than the plane the parallax is left over: δ·Δ / (d (d − Δ)) in tangent, about 0.9 px here.
+  const near = rotate(rendered, [0, 0, -(depth - 90)]).map((x, i) => x + eyeThen[i]);
+  const got = apply(m, project(near, eyeNow, now, FRUSTUM));
+  const want = project(near, eyeThen, rendered, FRUSTUM);
+  const px = Math.abs(got[0] - want[0]) * WIDTH;
+  const [l, r] = FRUSTUM;
+  const predicted = ((14 * 90) / (depth * (depth - 90)) / (r - l)) * WIDTH;
+  assert.ok(Math.abs(px - predicted) < 0.35 * predicted, `${px} px left, predicted about ${predicted} px`);
+  // Without the shift the whole picture would be off by the head's move: 14 mm at 450 mm.
+  const rotational = apply(reprojectionMatrix(rendered, now, FRUSTUM), project(near, eyeNow, now, FRUSTUM));
+  assert.ok(Math.abs(rotational[0] - want[0]) * WIDTH > 3 * px, "the shift makes no difference");
 });
