@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import anyio
 import numpy as np
@@ -22,8 +22,10 @@ from stereotax_proto.models.volumes import Registration, StoredVolume, Volume
 from .deps import State
 from .jobs import Report
 from .nifti import geometry, writer
-from .registration import engine
 from .store import write_json
+
+if TYPE_CHECKING:
+    from .registration import engine
 
 GRID_VOXELS = 8_000_000  # the engine runs on the finest pyramid level at most this large (memory, time)
 SPACE_CODES = {v: k for k, v in geometry.XFORM_SPACES.items()}
@@ -32,6 +34,8 @@ Placed = TypeVar("Placed", IeegRecord, ContactSet)
 
 def grid(st: State, record: StoredVolume, original: bool) -> engine.Grid:
     """The finest level of ``record`` within GRID_VOXELS, with its current (or, ``original``, its import's) affine."""
+    from .registration import engine  # SimpleITK: imported by the first registration, not at the service's start
+
     level = next((lv for lv in record.levels if int(np.prod(lv.shape)) <= GRID_VOXELS), record.levels[-1])
     data = np.load(st.store.record_dir(record.case_id, "volumes", record.id) / level.file)
     affine = np.asarray(level.affine, dtype=np.float64)
@@ -62,6 +66,8 @@ async def start(st: State, who: Principal, case_id: str, moving_id: str, body: R
         moving_grid = await anyio.to_thread.run_sync(grid, st, moving, True)
 
         def run() -> engine.Result:
+            from .registration import engine
+
             cancelled = lambda: bool(job_id) and st.jobs.cancelling(job_id[0])  # noqa: E731
             return engine.register(fixed_grid, moving_grid, engine.Options(), report, cancelled)
 

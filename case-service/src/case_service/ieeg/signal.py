@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal as sps
 
 from ..checks import Report, warning
 from . import headers
@@ -218,6 +217,8 @@ def stream(raw: Any, out: Path, report: Report) -> Stored:
                 f"sampling rate {sfreq:g} Hz is too low for 70–150 Hz power; only line length is computed",
             )
         )
+    from scipy import signal as sps  # a second's import: paid by the import job, not by the service's start
+
     sos = sps.butter(4, HIGH_GAMMA, btype="bandpass", fs=sfreq, output="sos") if hg else None
     features = ["line_length", *(["hg_power"] if hg else [])]
     # Feature values go to channel-major scratch files: normalising then reads one channel contiguously.
@@ -285,6 +286,8 @@ def _chunks(raw: Any, report: Report, n: int, n_ch: int, n_frames: int, bounds: 
         for c in range(n_ch):
             scratch["line_length"].put(line[c], (c * n_frames) * 4 + offset)
         if sos is not None:
+            from scipy import signal as sps  # imported once by stream() already
+
             if zi is None:
                 zi = sps.sosfilt_zi(sos)[:, None, :] * x[:, :1][None, :, :]
             y, zi = sps.sosfilt(sos, x, axis=1, zi=zi)

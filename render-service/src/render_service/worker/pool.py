@@ -112,23 +112,27 @@ class WorkerClient:
 
     @property
     def pid(self) -> int | None:
-        return int(self._proc.pid) if self._proc is not None else None
+        proc = self._proc
+        return int(proc.pid) if proc is not None else None
 
     def alive(self) -> bool:
-        return self._proc is not None and self._proc.is_alive()
+        proc = self._proc
+        return proc is not None and proc.is_alive()
 
     def stop(self) -> None:
-        if self._conn is not None:
+        """End the process. Safe while a call runs in another thread (the service's shutdown): each stop takes the
+        connection and the process it ends, so two never end the same one, and the call sees a closed pipe."""
+        conn, self._conn = self._conn, None
+        if conn is not None:
             with contextlib.suppress(BrokenPipeError, OSError):
-                self._conn.send(None)
-            self._conn.close()
-            self._conn = None
-        if self._proc is not None:
-            self._proc.join(5)
-            if self._proc.is_alive():
-                self._proc.kill()
-                self._proc.join()
-            self._proc = None
+                conn.send(None)
+            conn.close()
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            proc.join(5)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
 
     def restart(self) -> None:
         """Replace a dead worker process (no-op when it runs)."""
@@ -136,7 +140,8 @@ class WorkerClient:
             self._ensure_running()
 
     def _ensure_running(self) -> None:
-        if self._conn is None or self._proc is None or not self._proc.is_alive():
+        proc = self._proc
+        if self._conn is None or proc is None or not proc.is_alive():
             self.stop()
             self.restarts += 1
             self.start()
@@ -144,12 +149,14 @@ class WorkerClient:
     def _call_blocking(self, request: Request) -> object:
         with self._thread_lock:
             self._ensure_running()
-            assert self._conn is not None
+            conn = self._conn
             try:
-                self._conn.send(request)
-                if not self._conn.poll(self._timeout):
+                if conn is None:
+                    raise EOFError  # stopped meanwhile (the service is shutting down)
+                conn.send(request)
+                if not conn.poll(self._timeout):
                     raise TimeoutError
-                return self._conn.recv()
+                return conn.recv()
             except (EOFError, BrokenPipeError, OSError, TimeoutError) as exc:
                 self.stop()
                 raise WorkerUnavailable(
