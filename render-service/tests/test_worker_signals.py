@@ -9,8 +9,13 @@ import subprocess
 import sys
 import threading
 
+import pytest
+
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 # A parent as the services are one: starts a worker, waits for Ctrl-C, then stops the worker and says how it ended.
-# With "storm" it counts Ctrl-Cs while the worker starts (the test sends them until the worker is up).
+# With "storm" it ignores the Ctrl-Cs sent while the worker starts (until the worker is up), then waits for a line
+# on stdin (the test's storm has ended) before a Ctrl-C stops it again.
 PARENT = """
 import signal, sys, time
 from render_service.worker.pool import WorkerClient, WorkerSpec
@@ -19,11 +24,15 @@ if sys.argv[1] == "storm":
     signal.signal(signal.SIGINT, lambda *_: None)
     print("starting", flush=True)
     worker.start()
+    print(worker.pid, flush=True)
+    sys.stdin.readline()  # the storm is over: Ctrl-C may stop the parent again,
+    time.sleep(0.3)  # once a Ctrl-C still in flight has landed on the ignoring handler
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    print("armed", flush=True)
 else:
     worker.start()
-try:
     print(worker.pid, flush=True)
+try:
     time.sleep(60)
 except KeyboardInterrupt:
     proc = worker._proc
@@ -36,8 +45,8 @@ except KeyboardInterrupt:
 
 def ctrl_c(storm: bool) -> tuple[str, str]:
     """Run the parent in its own process group (as a terminal's job), Ctrl-C it: its stdout and stderr."""
-    parent = subprocess.Popen([sys.executable, "-c", PARENT, "storm" if storm else "once"], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    parent = subprocess.Popen([sys.executable, "-c", PARENT, "storm" if storm else "once"], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
     stop = threading.Event()
 
     def storm_until_started() -> None:
@@ -59,6 +68,11 @@ def ctrl_c(storm: bool) -> tuple[str, str]:
             sender.join()
         assert line.strip().isdigit(), f"the worker did not start: {parent.communicate(timeout=30)}"
         worker_pid = int(line)
+        if storm:
+            assert parent.stdin is not None
+            parent.stdin.write("\n")
+            parent.stdin.flush()
+            assert parent.stdout.readline().strip() == "armed", parent.communicate(timeout=30)
         assert os.getpgid(worker_pid) == parent.pid, "the worker is in its parent's process group"
         os.killpg(parent.pid, signal.SIGINT)
         out, err = parent.communicate(timeout=30)
