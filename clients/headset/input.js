@@ -20,7 +20,9 @@ export class Input {
     Object.assign(this, { ui, session, space });
     this.buttons = new Map();
     this.grab = null; // { source, start: rigid pose, placed }
-    this.scrubbed = 0;
+    this.scrubbed = 0; // when the thumbstick last moved the time cursor (0: not scrubbing)
+    this.scrubTo = null; // where the scrub has taken the time cursor
+    this.scrubber = null; // the input source whose thumbstick scrubs
     this.head = null; // the pose fields of this frame's head
     session.addEventListener("select", (e) => this.select(e));
     session.addEventListener("squeezestart", (e) => this.squeezeStart(e));
@@ -90,18 +92,28 @@ export class Input {
       }
       this.buttons.set(source, pad.buttons.map((b) => b.pressed));
       const x = pad.axes[2] ?? 0;
-      if (Math.abs(x) > 0.3) this.scrub(x, t);
+      if (Math.abs(x) > 0.3) {
+        this.scrubber = source;
+        this.scrub(x, t);
+      } else if (source === this.scrubber) {
+        Object.assign(this, { scrubber: null, scrubbed: 0, scrubTo: null }); // released: the scrub is over
+      }
     }
     this.ui.menu.hover = hover;
   }
 
+  /** The thumbstick over: the time cursor moves from where it was when the scrub began, at the stick's rate (the
+   * target is kept here: the server's state and the frame on screen trail the controls sent). */
   scrub(x, t) {
     const controls = this.ui.stream.controls;
-    if (!controls || t - this.scrubbed < 100) return;
-    const dt = (t - (this.scrubbed || t - 100)) / 1000;
+    if (!controls || (this.scrubbed && t - this.scrubbed < 100)) return;
+    const dt = this.scrubbed ? Math.min(t - this.scrubbed, 250) / 1000 : 0.1;
     this.scrubbed = t;
-    const now = this.ui.shown?.time_s ?? controls.time_s ?? 0;
-    this.ui.stream.control({ op: "time", t_s: Math.max(0, now + x * SCRUB_S_PER_S * dt) });
+    if (this.scrubTo === null) {
+      this.scrubTo = controls.playing ? (this.ui.shown?.time_s ?? controls.time_s ?? 0) : (controls.time_s ?? this.ui.shown?.time_s ?? 0);
+    }
+    this.scrubTo = Math.max(0, this.scrubTo + x * SCRUB_S_PER_S * dt);
+    this.ui.stream.control({ op: "time", t_s: this.scrubTo });
   }
 
   /** The contact nearest the ray (world mm, through the rendered frame's head frame) becomes the cursor. */
