@@ -71,12 +71,33 @@ setup_node() {
 
 setup() { setup_os; setup_python; setup_node; }
 
+# Two pytest runs side by side: the tests marked realtime (streams, browsers, wall-clock limits) in the foreground,
+# the others beside them at a lower CPU priority, using the time the foreground spends waiting (on 2 cores the
+# suite takes about two thirds of one serial run). STEREOTAX_TEST_SERIAL=1: one plain run (for -m of your own).
+run_pytest() {
+  if [ -n "${STEREOTAX_TEST_SERIAL:-}" ]; then "$VENV/bin/pytest" "$@"; return; fi
+  local rest rc=0 rest_rc=0 pid
+  rest=$(mktemp)
+  nice -n 10 "$VENV/bin/pytest" -m "not realtime" "$@" >"$rest" 2>&1 &
+  pid=$!
+  log "pytest -m realtime (the rest runs beside it, niced; its report follows)"
+  "$VENV/bin/pytest" -m realtime "$@" || rc=$?
+  wait "$pid" || rest_rc=$?
+  log "pytest -m 'not realtime'"
+  cat "$rest"
+  rm -f "$rest"
+  # 5: no test selected on that side (a -k or a path that picks tests of one side only)
+  [ "$rc" -eq 5 ] && rc=0
+  [ "$rest_rc" -eq 5 ] && rest_rc=0
+  [ "$rc" -eq 0 ] && [ "$rest_rc" -eq 0 ]
+}
+
 run_tests() {
   log "ruff check"; "$VENV/bin/ruff" check .
   log "ruff format --check"; "$VENV/bin/ruff" format --check .
   log "mypy"; "$VENV/bin/mypy"
   log "node --test (clients)"; node --test clients/tests/
-  log "pytest"; "$VENV/bin/pytest" "$@"
+  run_pytest "$@"
 }
 
 cmd=${1:-help}

@@ -21,6 +21,8 @@ from PIL import Image
 from playwright.async_api import Browser, Page, async_playwright
 from stack import ADMIN, add_shaft, service_stack
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 CHROMIUM = "/usr/bin/chromium"
 # As root, in a closed network: no sandbox, no background connections; host ICE candidates as plain addresses
 # (mDNS names cannot be resolved here); autoplay for the muted stream; WebGL on SwiftShader without a GPU.

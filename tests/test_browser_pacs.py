@@ -26,6 +26,8 @@ from test_browser import CHROMIUM, browser, open_page, textured_case
 from stereotax_proto.models.dicom import Job, JobAccepted, PacsStudy
 from stereotax_proto.orthanc_server import OrthancServer
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 SCREENSHOT = Path(__file__).resolve().parents[1] / "clients" / "screenshots" / "workstation-pacs.png"
 
 

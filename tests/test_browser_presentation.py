@@ -15,6 +15,8 @@ from playwright.async_api import Page
 from stack import ADMIN, add_shaft, service_stack
 from test_browser import CHROMIUM, FLAGS, browser, open_page, shot, textured_case
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 TURN = "(a) => window.dispatchEvent(new DeviceOrientationEvent('deviceorientation', {alpha: a, beta: 90, gamma: 0}))"
 HOLD = """(a) => { clearInterval(window.hold); window.hold = setInterval(() => window.dispatchEvent(
     new DeviceOrientationEvent('deviceorientation', {alpha: a, beta: 90, gamma: 0})), 30); }"""

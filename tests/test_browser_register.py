@@ -29,6 +29,8 @@ from test_browser import CHROMIUM, browser, open_page
 from stereotax_proto.models.dicom import Job, JobAccepted
 from stereotax_proto.models.volumes import Volume
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 SCREENSHOT = Path(__file__).resolve().parents[1] / "clients" / "screenshots" / "workstation-register.png"
 # Blobs inside the head (centre mm, radius mm, MR value): different sizes and places, so no rotation maps them
 # onto themselves.

@@ -12,9 +12,12 @@ from pathlib import Path
 import httpx
 import nibabel as nib
 import numpy as np
+import pytest
 from stack import ADMIN, free_port, marker_case, service_stack, start, wait_healthy
 
 from stereotax_proto.redis_server import RedisServer
+
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
 
 
 def auth(token: str = ADMIN) -> dict[str, str]:

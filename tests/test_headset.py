@@ -21,6 +21,8 @@ from PIL import Image
 from stack import ADMIN, OUT, add_shaft, service_stack
 from test_browser import CHROMIUM, browser, horizontal_shift, open_page, textured_case
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 ROOT = Path(__file__).resolve().parents[1]
 IWER = ROOT / "clients" / "node_modules" / "iwer" / "build" / "iwer.min.js"
 EMULATE = ("window.xrDevice = new IWER.XRDevice(IWER.metaQuest3, {stereoEnabled: true}); "

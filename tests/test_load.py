@@ -19,6 +19,8 @@ from stack import ADMIN, OUT, marker_case, percentile, service_stack, usage
 
 from render_service.testing import refclient
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 SECONDS = float(os.environ.get("STEREOTAX_LOAD_SECONDS", "5"))
 
 

@@ -26,6 +26,8 @@ from case_service.uploader import Client, import_folder
 from render_service.model.activity import RADIUS_MM
 from render_service.model.camera import OrbitCamera
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 SCREENSHOTS = Path(__file__).resolve().parents[1] / "clients" / "screenshots"
 PRE, ICTAL = 30.0, 66.0
 ONSET = ("LH1", "LH2", "LH3", "LH4")

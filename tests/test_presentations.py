@@ -17,6 +17,8 @@ from stack import ADMIN, marker_case, service_stack
 
 from render_service.testing import refclient
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
 STILL = [1.0, 0.0, 0.0, 0.0]
 MAX_FOLLOWERS = 3

@@ -21,6 +21,8 @@ from stack import ADMIN, caddy_buffering, free_port, marker_case, start, wait_he
 
 from render_service.testing import refclient
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 ROOT = Path(__file__).resolve().parents[1]
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
 

@@ -20,6 +20,8 @@ from stack import ADMIN, service_stack
 
 from render_service.testing import refclient
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 COLIN27 = Path("/usr/share/mricron/templates/ch2.nii.gz")  # Debian mricron-data, installed by ./dev.sh setup
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
 SMALL = {"view": "axial", "width": 256, "height": 256}

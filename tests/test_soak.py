@@ -19,6 +19,8 @@ from stack import ADMIN, OUT, marker_case, percentile, service_stack, tree, usag
 
 from render_service.testing import refclient
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 CYCLES = int(os.environ.get("STEREOTAX_CYCLES", "60"))
 SOAK_S = float(os.environ.get("STEREOTAX_SOAK_SECONDS", "60"))
 SOAK_SESSIONS = 4

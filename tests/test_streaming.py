@@ -15,6 +15,8 @@ from stack import ADMIN, add_shaft, marker_case, service_stack
 
 from render_service.testing import refclient
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 
 def auth(token: str = ADMIN) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}

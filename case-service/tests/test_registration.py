@@ -64,10 +64,15 @@ def check(pair: Pair, fixed: ro.Volume, moving: ro.Volume, true: np.ndarray, **o
 
 
 @pytest.fixture(scope="module")
-def default_case(pair: Pair) -> tuple[ro.Volume, np.ndarray, Result]:
+def default_moving(pair: Pair) -> tuple[ro.Volume, np.ndarray]:
     """25 mm / 20° about a skew axis: different resolutions (1×1×1.5 vs 1 mm), oblique CT grid, metal."""
     true = ro.about_axis((1.0, 1.0, 0.5), 20.0, (15.0, -12.0, 16.0), pair.centre)
-    moving = ro.moving_case(pair.ct, true)
+    return ro.moving_case(pair.ct, true), true
+
+
+@pytest.fixture(scope="module")
+def default_case(pair: Pair, default_moving: tuple[ro.Volume, np.ndarray]) -> tuple[ro.Volume, np.ndarray, Result]:
+    moving, true = default_moving
     return moving, true, check(pair, pair.t1, moving, true)
 
 
@@ -143,13 +148,14 @@ def cancel_after(reports: int) -> tuple[Callable[[float, str], None], Callable[[
     return progress, lambda: len(seen) >= reports, seen
 
 
+@pytest.mark.realtime  # a wall-clock latency: ./dev.sh test runs it in the foreground
 @pytest.mark.parametrize("reports", [1, 5])
-def test_cancel_stops_promptly(pair: Pair, default_case: tuple[ro.Volume, np.ndarray, Result], reports: int) -> None:
+def test_cancel_stops_promptly(pair: Pair, default_moving: tuple[ro.Volume, np.ndarray], reports: int) -> None:
     """Cancelled after the first report (before anything is optimised) and after the 5th (the first report from
     inside the coarsest level's descent, which StopRegistration ends)."""
     progress, cancelled, seen = cancel_after(reports)
     with pytest.raises(ImportRefused) as info:
-        register(grid(pair.t1, "MR"), grid(default_case[0], "CT"), progress=progress, cancelled=cancelled)
+        register(grid(pair.t1, "MR"), grid(default_moving[0], "CT"), progress=progress, cancelled=cancelled)
     latency = time.perf_counter() - seen[reports - 1]
     assert info.value.code == "registration_cancelled"
     assert latency < 2.0, f"stopped {latency:.2f} s after the cancel"

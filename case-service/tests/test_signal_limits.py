@@ -27,6 +27,8 @@ from stack import free_port, wait_healthy
 from case_service.settings import Settings
 from stereotax_proto.models.ieeg import Traces, TracesHeader
 
+pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
+
 ADMIN = "signal-test-admin-token-0123456789"
 
 
