@@ -21,6 +21,8 @@ from PIL import Image
 from stack import ADMIN, OUT, add_shaft, service_stack
 from test_browser import CHROMIUM, browser, horizontal_shift, open_page, textured_case
 
+from render_service.testing import refclient
+
 pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +47,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[
 
 async def enter_vr(b: Any, render_url: str, case_id: str) -> tuple[Any, list[str]]:
     """The headset page in the emulated Quest 3, in VR and streaming; the page and its console's problems."""
-    page, problems = await open_page(b, "about:blank", 1280, 720)
+    page, problems = await open_page(b, "about:blank", 960, 540)
     await page.add_init_script(path=str(IWER))
     await page.add_init_script(EMULATE)
     await page.goto(f"{render_url}/headset?case={case_id}#token={ADMIN}")
@@ -374,3 +376,47 @@ def test_the_headset_turns_while_the_server_stalls_and_its_hands_act(stack: tupl
     assert abs(angle + 30.0) < 1.0, f"the view turned {angle:.1f}° about up relative to the volume, expected -30°"
     assert got["recentred"]["placement"] is None
     assert got["pinched"]["selected"] == ["LA6"], got["pinched"]
+
+
+def test_a_headset_follows_a_presentation(stack: tuple[str, str]) -> None:
+    """/headset#join=CODE joins with the code alone (no token): in VR the follower's cursor follows the presenter's,
+    its wrist menu offers only recenter, and when the presenter ends the presentation the page leaves VR saying so."""
+    render_url, case_id = stack
+    auth = {"Authorization": f"Bearer {ADMIN}"}
+    presenter = httpx.post(f"{render_url}/api/v1/sessions", headers=auth,
+                           json={"case_id": case_id, "client": "workstation", "width": 320, "height": 180}).json()  # fmt: skip
+    code = httpx.post(f"{render_url}/api/v1/sessions/{presenter['session_id']}/invitations", json={}, headers=auth)
+    assert code.status_code == 201, code.text
+    cursor = [-25.0, 18.0, 0.0]
+
+    async def run() -> dict[str, Any]:
+        async for b in browser():
+            page, problems = await open_page(b, "about:blank", 960, 540)
+            await page.add_init_script(path=str(IWER))
+            await page.add_init_script(EMULATE)
+            await page.goto(f"{render_url}/headset#join={code.json()['code']}")
+            await page.wait_for_function("() => !document.getElementById('enter').disabled", timeout=30_000)
+            await page.click("#enter")
+            await page.wait_for_function("() => window.stereotax.stream?.state === 'streaming' && window.stereotax.shown",
+                                         timeout=60_000)  # fmt: skip
+            lead = asyncio.ensure_future(refclient.run(render_url, ADMIN, case_id, "workstation", 320, 180, seconds=6.0,
+                                                       session=presenter, keep=True,
+                                                       controls=[{"op": "cursor", "position_mm": cursor}]))  # fmt: skip
+            followed = await controls(page, f"c.cursor_mm && c.cursor_mm.every((v, i) => v === {cursor}[i])")
+            entries = await page.evaluate("() => window.stereotax.menu.entries.map((e) => e.id)")
+            role = await page.evaluate("() => window.stereotax.stream.presentation?.role")
+            await lead
+            async with httpx.AsyncClient(headers=auth) as http:
+                gone = await http.delete(f"{render_url}/api/v1/sessions/{presenter['session_id']}/presentation")
+            await page.wait_for_function("() => /has ended/.test(document.getElementById('start-status').textContent)",
+                                         timeout=30_000)  # fmt: skip
+            in_vr = await page.evaluate("() => window.stereotax.inVr")
+            return {"problems": problems, "followed": followed, "entries": entries, "role": role,
+                    "gone": gone.status_code, "in_vr": in_vr}  # fmt: skip
+        raise AssertionError("no browser")
+
+    got = asyncio.run(run())
+    assert not [p for p in got["problems"] if "GPU stall" not in p], got["problems"]
+    assert got["role"] == "follower" and got["followed"]["cursor_mm"] == cursor, got
+    assert got["entries"] == ["recenter"], got["entries"]
+    assert got["gone"] in (200, 204) and got["in_vr"] is False, got

@@ -2,6 +2,7 @@
 // goes to the render service, which renders both eyes with them; the latest video frame is drawn into each eye
 // reprojected to the head pose of now. Browsers without immersive VR are sent to the Cardboard page.
 import { openCatalogue } from "../shared/api.js";
+import { joinError, joinPresentation, takeJoinCode } from "../shared/presentation.js";
 import { caseExtent, centre, shafts } from "../shared/geometry.js";
 import { StreamClient } from "../shared/stream.js";
 import { UNPLACED, eyeMoves, poseFields, streamSizeFor } from "../shared/xr.js";
@@ -11,10 +12,13 @@ import { WristMenu } from "./menu.js";
 
 const $ = (id) => document.getElementById(id);
 const MAX_PIXELS = 2560 * 1440; // STEREOTAX_MAX_SESSION_PIXELS's default
+const FOLLOWER_FRAMEBUFFER = [3840, 1920]; // a follower's frame before its headset is known: two 1920² eyes
 
-const ui = { api: null, caseRecord: null, stream: null, display: null, menu: null, input: null, session: null,
-  shown: null, lastPose: null, contacts: [], extent: null, centre: null, planar: true, layerMode: 0, placement: UNPLACED, reprojection: null,
-  xrFrames: 0, origin: null, headM: null, capture: null, captured: null, sentAt: new Map(), latency: [], positionErrorMm: [] };
+const ui = { api: null, joined: null, inVr: false, caseRecord: null, stream: null, display: null, menu: null, input: null, session: null,
+  shown: null, lastPose: null, contacts: [], extent: null, centre: null, layerMode: 0, placement: UNPLACED,
+  planar: true, // positional reprojection (false: rotation only, to compare)
+  reprojection: null, xrFrames: 0, origin: null, headM: null, capture: null, captured: null, sentAt: new Map(),
+  latency: [], positionErrorMm: [] };
 window.stereotax = ui; // for the browser tests and for support
 
 function keep(list, value, most = 2000) {
@@ -31,6 +35,8 @@ async function boot() {
   const asked = navigator.xr?.isSessionSupported?.("immersive-vr").catch(() => false) ?? Promise.resolve(false);
   const supported = await Promise.race([asked, new Promise((ok) => setTimeout(() => ok(false), 2000))]);
   if (!supported) return location.replace(`/cardboard${location.search}${location.hash}`);
+  const code = takeJoinCode();
+  if (code) return follow(code);
   const opened = await openCatalogue(boot, status);
   if (!opened) return;
   ui.api = opened.api;
@@ -44,6 +50,24 @@ async function boot() {
   $("enter").onclick = () => enter(picker.value).catch((exc) => status(`Could not enter VR: ${exc.message}`));
 }
 
+/** A presentation's follower: joined with the code alone (no case to pick, no sign-in), at a headset's usual size
+ * (the session's size is fixed when it is made, before the headset's framebuffer is known). */
+async function follow(code) {
+  $("case-picker").closest("label").hidden = true;
+  status("Joining the presentation…");
+  const [w, h] = streamSizeFor(...FOLLOWER_FRAMEBUFFER, MAX_PIXELS);
+  try {
+    ui.joined = await joinPresentation(code, "headset", w, h);
+  } catch (exc) {
+    return status(joinError(exc));
+  }
+  ui.api = ui.joined.api;
+  $("enter").textContent = "Enter VR: join the presentation";
+  $("enter").disabled = false;
+  $("enter").onclick = () => enter(ui.joined.caseId).catch((exc) => status(`Could not enter VR: ${exc.message}`));
+  status("Joined: you will see what the presenter shows, and look around yourself.");
+}
+
 async function enter(caseId) {
   $("enter").disabled = true;
   ui.caseRecord = await ui.api.get(`/api/v1/cases/${caseId}`);
@@ -53,6 +77,7 @@ async function enter(caseId) {
   // Hands where the runtime offers them (Quest: hand tracking); controllers otherwise.
   const session = await navigator.xr.requestSession("immersive-vr", { optionalFeatures: ["hand-tracking"] });
   ui.session = session;
+  ui.inVr = true;
   const canvas = $("xr");
   const gl = canvas.getContext("webgl", { xrCompatible: true, antialias: false, alpha: false });
   await gl.makeXRCompatible?.();
@@ -61,16 +86,26 @@ async function enter(caseId) {
   const space = await session.requestReferenceSpace("local");
   ui.display = await XrDisplay.create(gl, $("video"));
   ui.menu = await WristMenu.create(gl);
+  ui.menu.following = Boolean(ui.joined);
   ui.input = new Input(ui, session, space);
-  const [w, h] = streamSizeFor(layer.framebufferWidth, layer.framebufferHeight, MAX_PIXELS);
+  const [w, h] = ui.joined ? [ui.joined.session.width, ui.joined.session.height]
+    : streamSizeFor(layer.framebufferWidth, layer.framebufferHeight, MAX_PIXELS);
   ui.stream = new StreamClient(ui.api, { caseId, client: "headset", width: w, height: h, video: $("video") });
   ui.stream.addEventListener("displayed", (e) => {
     if (e.detail.meta) ui.shown = e.detail.meta;
     if (e.detail.latencyMs !== null) keep(ui.latency, e.detail.latencyMs);
   });
   ui.stream.addEventListener("frame", (e) => { if (!ui.shown) ui.shown = e.detail; });
-  session.addEventListener("end", () => ui.stream?.stop());
-  await ui.stream.start();
+  ui.stream.addEventListener("status", (e) => {
+    if (e.detail.state !== "ended") return;
+    status(e.detail.message); // the followed presentation is over: out of VR, with the page saying so
+    session.end().catch(() => {});
+  });
+  session.addEventListener("end", () => {
+    ui.inVr = false;
+    ui.stream?.stop();
+  });
+  await ui.stream.start(ui.joined?.session ?? null);
   status("In VR.");
   const onFrame = (t, frame) => {
     session.requestAnimationFrame(onFrame);

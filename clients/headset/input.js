@@ -35,7 +35,7 @@ export class Input {
     const r = ray(pose);
     const entry = e.inputSource !== this.ui.menu.hand ? this.ui.menu.pointed(r.origin, r.direction) : null;
     if (entry) return this.chosen(entry.id);
-    this.pick(pose);
+    if (!this.ui.joined) this.pick(pose); // a follower's cursor is the presenter's
   }
 
   chosen(id) {
@@ -92,7 +92,7 @@ export class Input {
       }
       this.buttons.set(source, pad.buttons.map((b) => b.pressed));
       const x = pad.axes[2] ?? 0;
-      if (Math.abs(x) > 0.3) {
+      if (Math.abs(x) > 0.3 && !this.ui.joined) { // a follower's time is the presenter's
         this.scrubber = source;
         this.scrub(x, t);
       } else if (source === this.scrubber) {

@@ -51,6 +51,7 @@ export class WristMenu {
     this.panel = null; // where it is this frame (reference space, metres), null while hidden
     this.hover = null; // the entry pointed at
     this.key = null;
+    this.following = false; // a presentation's follower: only recenter (the rest is the presenter's)
   }
 
   /** This frame's place: beside the left hand's palm, shown while the palm is turned to the head (`head` metres).
@@ -82,7 +83,7 @@ export class WristMenu {
   /** Redraw the picture when the entries, what is on, or the entry pointed at changed. */
   update(session, controls, layerMode) {
     const layers = session?.layers ?? [];
-    this.entries = menuEntries(layers);
+    this.entries = menuEntries(layers).filter((e) => !this.following || e.id === "recenter");
     const volumes = layers.filter((l) => l.modality !== "ACTIVITY");
     const rows = this.entries.map((e) => label(e, controls, layerMode, volumes));
     const key = JSON.stringify([rows, this.hover?.id]);

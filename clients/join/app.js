@@ -1,4 +1,4 @@
-// The join page: the code (from the link's #code=… or typed) and where to watch; then the Cardboard or workstation
+// The join page: the code (from the link's #code=… or typed) and where to watch; then the Cardboard, workstation or headset
 // page joins with it (the code travels in the fragment, never to a server log).
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.hash.slice(1));

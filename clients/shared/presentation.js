@@ -3,7 +3,7 @@
 import { Api, ApiError, saveToken } from "./api.js";
 
 /** The controls a follower sends: they change only its own view (the service refuses the others). */
-export const FOLLOWER_OPS = new Set(["orbit", "layout", "recenter", "keyframe", "follow"]);
+export const FOLLOWER_OPS = new Set(["orbit", "layout", "recenter", "keyframe", "follow", "place"]);
 
 /** The join code in this page's #join=… (then removed from the address bar), or null. */
 export function takeJoinCode() {

@@ -6,7 +6,7 @@ import { ApiError } from "../shared/api.js";
 import { FOLLOWER_OPS, ended, joinError } from "../shared/presentation.js";
 
 test("a follower sends only controls that change its own view", () => {
-  for (const op of ["orbit", "layout", "recenter", "keyframe", "follow"]) assert.ok(FOLLOWER_OPS.has(op), op);
+  for (const op of ["orbit", "layout", "recenter", "keyframe", "follow", "place"]) assert.ok(FOLLOWER_OPS.has(op), op);
   for (const op of ["cursor", "render", "layer", "crop", "time", "convention", "select"]) assert.ok(!FOLLOWER_OPS.has(op), op);
 });
 
