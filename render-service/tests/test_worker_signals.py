@@ -20,19 +20,18 @@ PARENT = """
 import signal, sys, time
 from render_service.worker.pool import WorkerClient, WorkerSpec
 worker = WorkerClient(WorkerSpec("http://127.0.0.1:9", "token", None, 1 << 20, 5.0))
-if sys.argv[1] == "storm":
+storm = sys.argv[1] == "storm"
+if storm:
     signal.signal(signal.SIGINT, lambda *_: None)
     print("starting", flush=True)
-    worker.start()
-    print(worker.pid, flush=True)
-    sys.stdin.readline()  # the storm is over: Ctrl-C may stop the parent again,
-    time.sleep(0.3)  # once a Ctrl-C still in flight has landed on the ignoring handler
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    print("armed", flush=True)
-else:
-    worker.start()
-    print(worker.pid, flush=True)
+worker.start()
 try:
+    print(worker.pid, flush=True)
+    if storm:
+        sys.stdin.readline()  # the storm is over: Ctrl-C may stop the parent again,
+        time.sleep(0.3)  # once a Ctrl-C still in flight has landed on the ignoring handler
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        print("armed", flush=True)
     time.sleep(60)
 except KeyboardInterrupt:
     proc = worker._proc
