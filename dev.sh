@@ -72,13 +72,13 @@ setup_node() {
 setup() { setup_os; setup_python; setup_node; }
 
 # Two pytest runs side by side: the tests marked realtime (streams, browsers, wall-clock limits) in the foreground,
-# the others beside them at a lower CPU priority, using the time the foreground spends waiting (on 2 cores the
-# suite takes about two thirds of one serial run). STEREOTAX_TEST_SERIAL=1: one plain run (for -m of your own).
+# the others beside them at a lower CPU priority (nice 5), using the time the foreground spends waiting (on 2 cores the
+# suite takes less than one serial run). STEREOTAX_TEST_SERIAL=1: one plain run (for -m of your own).
 run_pytest() {
   if [ -n "${STEREOTAX_TEST_SERIAL:-}" ]; then "$VENV/bin/pytest" "$@"; return; fi
   local rest rc=0 rest_rc=0 pid
   rest=$(mktemp)
-  nice -n 10 "$VENV/bin/pytest" -m "not realtime" "$@" >"$rest" 2>&1 &
+  nice -n 5 "$VENV/bin/pytest" -m "not realtime" "$@" >"$rest" 2>&1 &
   pid=$!
   log "pytest -m realtime (the rest runs beside it, niced; its report follows)"
   "$VENV/bin/pytest" -m realtime "$@" || rc=$?

@@ -30,7 +30,9 @@ def free_port() -> int:
 
 
 def wait_healthy(url: str, proc: subprocess.Popen[bytes]) -> None:
-    deadline = time.monotonic() + 30
+    """Until ``/healthz`` answers 200: 90 s at most (./dev.sh test runs the rest of the suite beside the realtime
+    tests at a lower priority: on a busy machine a start can take half a minute)."""
+    deadline = time.monotonic() + 90
     while time.monotonic() < deadline:
         assert proc.poll() is None, "service exited at start"
         try:

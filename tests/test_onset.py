@@ -120,7 +120,7 @@ def test_both_clients_at_the_seizure_onset(demo: tuple[str, dict[str, Any]]) -> 
 
     async def run() -> dict[str, Any]:
         async for b in browser():
-            page, problems = await open_page(b, f"{render_url}/workstation?case={case['id']}#token={ADMIN}", 1440, 860)
+            page, problems = await open_page(b, f"{render_url}/workstation?case={case['id']}#token={ADMIN}", 1200, 720)
             await page.wait_for_function(
                 "() => window.stereotax.meta && window.stereotax.panel?.contacts.length", timeout=90_000
             )
@@ -134,8 +134,8 @@ def test_both_clients_at_the_seizure_onset(demo: tuple[str, dict[str, Any]]) -> 
             axial = await shot(page, **(await view_rect(page, "axial")))
             (SCREENSHOTS / "workstation-onset.png").write_bytes(await page.screenshot())
             await page.close()
-            url = f"{render_url}/cardboard?case={case['id']}&fullscreen=0&size=1280x640#token={ADMIN}"
-            card, card_problems = await open_page(b, url, 1280, 640)
+            url = f"{render_url}/cardboard?case={case['id']}&fullscreen=0&size=1024x512#token={ADMIN}"
+            card, card_problems = await open_page(b, url, 1024, 512)
             await card.click("#enter")
             await card.wait_for_function("() => window.stereotax.shown?.views", timeout=90_000)
             await card.evaluate(
