@@ -45,12 +45,15 @@ def stack(tmp_path_factory: pytest.TempPathFactory, redis_url: str) -> Iterator[
         yield render_url, case_id
 
 
-async def enter_vr(b: Any, render_url: str, case_id: str) -> tuple[Any, list[str]]:
-    """The headset page in the emulated Quest 3, in VR and streaming; the page and its console's problems."""
+async def enter_vr(b: Any, render_url: str, case_id: str = "", join: str = "") -> tuple[Any, list[str]]:
+    """The headset page (the case with the admin token, or ``join``: a presentation's code alone) in the emulated
+    Quest 3, in VR and streaming; the page and its console's problems."""
     page, problems = await open_page(b, "about:blank", 960, 540)
     await page.add_init_script(path=str(IWER))
     await page.add_init_script(EMULATE)
-    await page.goto(f"{render_url}/headset?case={case_id}#token={ADMIN}")
+    await page.goto(
+        f"{render_url}/headset#join={join}" if join else f"{render_url}/headset?case={case_id}#token={ADMIN}"
+    )
     await page.wait_for_function("() => !document.getElementById('enter').disabled", timeout=30_000)
     await page.click("#enter")
     await page.wait_for_function("() => window.stereotax.stream && window.stereotax.stream.state === "
@@ -287,6 +290,7 @@ def test_the_headset_turns_while_the_server_stalls_and_its_hands_act(stack: tupl
             grip = [0.2, head[1] - 0.3, head[2] - 0.3]
             await page.evaluate(f"() => {{ {aim('controllers.right', grip, [0.2, head[1] - 0.3, -5.0])} }}")
             got["grab"] = []
+            shows_last = "() => window.stereotax.shown.ack >= window.stereotax.stream.controlSeq - 1"
             for step in ("start", "moved", "turned"):
                 if step == "moved":
                     await page.evaluate(
@@ -299,7 +303,6 @@ def test_the_headset_turns_while_the_server_stalls_and_its_hands_act(stack: tupl
                 if step == "start":
                     await page.evaluate("() => window.xrDevice.controllers.right.updateButtonValue('squeeze', 1)")
                 await asyncio.sleep(0.5)  # the grab's controls are sent: the frame on screen shows the last
-                shows_last = "() => window.stereotax.shown.ack >= window.stereotax.stream.controlSeq - 1"
                 await page.wait_for_function(shows_last, timeout=30_000)
                 got["grab"].append(
                     {
@@ -310,6 +313,7 @@ def test_the_headset_turns_while_the_server_stalls_and_its_hands_act(stack: tupl
             await page.evaluate("() => window.xrDevice.controllers.right.updateButtonValue('squeeze', 0)")
             await press(page, "controllers.right", "a-button")
             got["recentred"] = await controls(page, "c.placement === null")
+            await page.wait_for_function(shows_last, timeout=30_000)  # the pick goes by the frame on screen
             await page.evaluate("() => { window.xrDevice.primaryInputMode = 'hand'; }")
             la6 = in_reference(rest, head, [-25.0, 25.0 - 5 * 3.5, 0.0])
             await page.evaluate(f"() => {{ {aim('hands.right', [0.1, head[1] - 0.3, head[2] - 0.2], la6)} }}")
@@ -391,14 +395,7 @@ def test_a_headset_follows_a_presentation(stack: tuple[str, str]) -> None:
 
     async def run() -> dict[str, Any]:
         async for b in browser():
-            page, problems = await open_page(b, "about:blank", 960, 540)
-            await page.add_init_script(path=str(IWER))
-            await page.add_init_script(EMULATE)
-            await page.goto(f"{render_url}/headset#join={code.json()['code']}")
-            await page.wait_for_function("() => !document.getElementById('enter').disabled", timeout=30_000)
-            await page.click("#enter")
-            await page.wait_for_function("() => window.stereotax.stream?.state === 'streaming' && window.stereotax.shown",
-                                         timeout=60_000)  # fmt: skip
+            page, problems = await enter_vr(b, render_url, join=code.json()["code"])
             lead = asyncio.ensure_future(refclient.run(render_url, ADMIN, case_id, "workstation", 320, 180, seconds=6.0,
                                                        session=presenter, keep=True,
                                                        controls=[{"op": "cursor", "position_mm": cursor}]))  # fmt: skip

@@ -2,7 +2,7 @@
 // pre-distorted for the lenses, with the gaze reticle, the ring menu, the shaft names (in the frame's picture space)
 // and the head-locked HUD (overlay.js).
 import { CARDBOARD_V2 } from "../shared/distortion.js";
-import { program, source, texture } from "../shared/gl.js";
+import { program, quad, source, texture } from "../shared/gl.js";
 import { relativeRotation, reprojectionMatrix } from "../shared/reproject.js";
 import { CARDBOARD_V2_VIEWER, lensCentrePx } from "../shared/viewer.js";
 import { HUD_HALF } from "./overlay.js";
@@ -22,8 +22,7 @@ export class Display {
 
   constructor(gl, canvas, video, vert, frag) {
     Object.assign(this, { gl, canvas, video }, program(gl, vert, frag, "Cardboard display"));
-    gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
-    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
+    quad(gl); // bound once: this display draws nothing else
     gl.enableVertexAttribArray(0);
     gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
     this.videoTex = this.texture();

@@ -2,7 +2,7 @@
 // latest video frame, each reprojected from the head pose it was rendered for to the head pose of now, so the head
 // never waits for the network; an eye that moved is reprojected through the plane at the volume's depth (README).
 import { reprojectionMatrix } from "../shared/reproject.js";
-import { program, source, texture } from "../shared/gl.js";
+import { program, quad, source, texture, useQuad } from "../shared/gl.js";
 import { frustumTangents } from "../shared/xr.js";
 
 const IDENTITY = [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
@@ -16,9 +16,7 @@ export class XrDisplay {
 
   constructor(gl, video, vert, frag) {
     Object.assign(this, { gl, video }, program(gl, vert, frag, "headset display"));
-    this.quad = gl.createBuffer();
-    gl.bindBuffer(gl.ARRAY_BUFFER, this.quad);
-    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
+    this.quad = quad(gl);
     this.videoTex = texture(gl);
   }
 
@@ -30,14 +28,8 @@ export class XrDisplay {
     const video = this.video;
     const hasVideo = video.readyState >= 2 && video.videoWidth > 0 && meta?.views?.length === 2;
     gl.bindFramebuffer(gl.FRAMEBUFFER, layer.framebuffer);
-    gl.useProgram(this.program);
-    gl.bindBuffer(gl.ARRAY_BUFFER, this.quad);
-    gl.enableVertexAttribArray(0);
-    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
-    gl.activeTexture(gl.TEXTURE0);
-    gl.bindTexture(gl.TEXTURE_2D, this.videoTex);
+    useQuad(gl, this, this.quad, this.videoTex, "u_video");
     if (hasVideo) gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGB, gl.RGB, gl.UNSIGNED_BYTE, video);
-    gl.uniform1i(this.u.u_video, 0);
     gl.uniform1f(this.u.u_hasVideo, hasVideo ? 1 : 0);
     gl.uniform2f(this.u.u_videoSize, video.videoWidth || 1, video.videoHeight || 1);
     const o = viewerPose.transform.orientation;

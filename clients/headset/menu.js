@@ -1,7 +1,7 @@
 // The wrist menu: a panel by the left hand (controller or tracked hand) while its palm is turned to the head,
 // listing the menu's entries (shared/actions.js) with what is on; the other hand points at one and selects it.
 import { menuEntries } from "../shared/actions.js";
-import { program, source, texture } from "../shared/gl.js";
+import { program, quad, source, texture, useQuad } from "../shared/gl.js";
 import { rotate } from "../shared/quat.js";
 import { panelHit } from "../shared/xr.js";
 
@@ -42,9 +42,7 @@ export class WristMenu {
 
   constructor(gl, vert, frag) {
     Object.assign(this, { gl }, program(gl, vert, frag, "wrist menu"));
-    this.quad = gl.createBuffer();
-    gl.bindBuffer(gl.ARRAY_BUFFER, this.quad);
-    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
+    this.quad = quad(gl);
     this.tex = texture(gl);
     this.canvas = document.createElement("canvas");
     this.entries = [];
@@ -116,13 +114,7 @@ export class WristMenu {
     const { centre, right, up, size } = this.panel;
     const normal = [right[1] * up[2] - right[2] * up[1], right[2] * up[0] - right[0] * up[2], right[0] * up[1] - right[1] * up[0]];
     const model = new Float32Array([...right.map((v) => v * size[0]), 0, ...up.map((v) => v * size[1]), 0, ...normal, 0, ...centre, 1]);
-    gl.useProgram(this.program);
-    gl.bindBuffer(gl.ARRAY_BUFFER, this.quad);
-    gl.enableVertexAttribArray(0);
-    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
-    gl.activeTexture(gl.TEXTURE0);
-    gl.bindTexture(gl.TEXTURE_2D, this.tex);
-    gl.uniform1i(this.u.u_menu, 0);
+    useQuad(gl, this, this.quad, this.tex, "u_menu");
     gl.enable(gl.BLEND);
     gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA);
     for (const view of viewerPose.views) {

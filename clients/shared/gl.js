@@ -1,5 +1,5 @@
-// WebGL helpers both stereo displays share: a shader from the page's files, a full-screen program with its uniform
-// locations by name, and a linear, edge-clamped texture.
+// WebGL helpers the stereo displays share: a shader from the page's files, a program with its uniform locations by
+// name, a linear, edge-clamped texture, and the quad most of them draw.
 
 /** A shader's source, fetched from /clients/ on this origin. */
 export async function source(path) {
@@ -43,4 +43,23 @@ export function texture(gl, rgba = [0, 0, 0, 255]) {
     [gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE]]) gl.texParameteri(gl.TEXTURE_2D, k, v);
   gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, 1, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(rgba));
   return tex;
+}
+
+/** The quad −1…1 as a triangle strip (attribute 0), in a buffer of its own. */
+export function quad(gl) {
+  const buffer = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, buffer);
+  gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
+  return buffer;
+}
+
+/** Draw with `drawer`'s program ({ program, u }) over the quad `buffer`, `tex` on texture unit 0 as `sampler`. */
+export function useQuad(gl, drawer, buffer, tex, sampler) {
+  gl.useProgram(drawer.program);
+  gl.bindBuffer(gl.ARRAY_BUFFER, buffer);
+  gl.enableVertexAttribArray(0);
+  gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
+  gl.activeTexture(gl.TEXTURE0);
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.uniform1i(drawer.u[sampler], 0);
 }
