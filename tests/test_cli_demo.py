@@ -17,6 +17,10 @@ import pytest
 from ieeggen import Recording, noise, shaft
 from stack import free_port, wait_healthy
 
+# Not realtime, but heavy (the README demo imports the real head MRI): in the foreground it balances the two sides
+# of ./dev.sh test (the background ended 1.7 min after the foreground).
+pytestmark = pytest.mark.realtime
+
 ROOT = Path(__file__).resolve().parents[1]
 ADMIN = "cli-test-admin-token-0123456789"
 COLIN27 = Path("/usr/share/mricron/templates/ch2.nii.gz")

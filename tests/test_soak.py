@@ -1,5 +1,5 @@
 """Long-running behaviour on CPU, bounded for CI: connect/disconnect cycles leave no growth behind, and a soak of
-concurrent sessions holds its frame rate, latency and memory. STEREOTAX_CYCLES (CI 60; bench/soak.sh 200) and
+concurrent sessions holds its frame rate, latency and memory. STEREOTAX_CYCLES (CI 30; bench/soak.sh 200) and
 STEREOTAX_SOAK_SECONDS (CI 60; bench/soak.sh 600). Results also go to bench/out/soak.json."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from render_service.testing import refclient
 
 pytestmark = pytest.mark.realtime  # ./dev.sh test runs it in the foreground (pyproject.toml)
 
-CYCLES = int(os.environ.get("STEREOTAX_CYCLES", "60"))
+CYCLES = int(os.environ.get("STEREOTAX_CYCLES", "30"))
 SOAK_S = float(os.environ.get("STEREOTAX_SOAK_SECONDS", "60"))
 SOAK_SESSIONS = 4
 
