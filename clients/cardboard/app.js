@@ -21,7 +21,8 @@ const OVERVIEW_POINTS = 600; // time buckets of the feature overview the reticle
 
 const ui = {
   api: null, caseRecord: null, stream: null, display: null, sensor: null, joined: null,
-  drag: { yaw: 0, pitch: 0 }, shown: null, menu: null, highlighted: null, layerMode: 0, latency: [], serverMs: [], displayed: [], poses: 0, items: [], groups: [], contacts: [],
+  drag: { yaw: 0, pitch: 0 }, shown: null, menu: null, highlighted: null, layerMode: 0, latency: [], serverMs: [],
+  displayed: [], poses: 0, items: [], groups: [], contacts: [],
   overview: null, scales: null, overlay: null, reticle: null,
 };
 window.stereotax = ui; // for the browser tests and for support

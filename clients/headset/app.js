@@ -14,8 +14,8 @@ const $ = (id) => document.getElementById(id);
 const MAX_PIXELS = 2560 * 1440; // STEREOTAX_MAX_SESSION_PIXELS's default
 const FOLLOWER_FRAMEBUFFER = [3840, 1920]; // a follower's frame before its headset is known: two 1920² eyes
 
-const ui = { api: null, joined: null, inVr: false, caseRecord: null, stream: null, display: null, menu: null, input: null, session: null,
-  shown: null, lastPose: null, contacts: [], extent: null, centre: null, layerMode: 0, placement: UNPLACED,
+const ui = { api: null, joined: null, inVr: false, caseRecord: null, stream: null, display: null, menu: null,
+  input: null, session: null, shown: null, lastPose: null, contacts: [], extent: null, centre: null, layerMode: 0, placement: UNPLACED,
   planar: true, // positional reprojection (false: rotation only, to compare)
   reprojection: null, xrFrames: 0, origin: null, headM: null, capture: null, captured: null, sentAt: new Map(),
   latency: [], positionErrorMm: [] };
@@ -128,8 +128,8 @@ async function enter(caseId) {
     ui.menu.place(frame, space, session.inputSources, ui.headM);
     ui.input.frame(frame, fields, t);
     ui.menu.update(ui.stream.session, ui.stream.controls, ui.layerMode);
-    const moves = ui.shown ? eyeMoves(ui.shown, then, fields, ui.centre) : null;
-    ui.reprojection = ui.display.draw(layer, pose, ui.shown, ui.planar ? moves : null);
+    const moves = ui.planar && ui.shown ? eyeMoves(ui.shown, then, fields, ui.centre) : null;
+    ui.reprojection = ui.display.draw(layer, pose, ui.shown, moves);
     ui.menu.draw(layer, pose);
     if (ui.capture) captureNow(gl);
   };

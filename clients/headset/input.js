@@ -81,7 +81,8 @@ export class Input {
     for (const source of this.session.inputSources) {
       if (source !== this.ui.menu.hand && !hover) {
         const pose = frame.getPose(source.targetRaySpace, this.space);
-        if (pose) hover = this.ui.menu.pointed(ray(pose).origin, ray(pose).direction);
+        const r = pose ? ray(pose) : null;
+        if (r) hover = this.ui.menu.pointed(r.origin, r.direction);
       }
       const pad = source.gamepad;
       if (!pad) continue;

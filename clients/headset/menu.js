@@ -69,7 +69,7 @@ export class WristMenu {
     const centre = [p.x, p.y, p.z].map((v, i) => v + up[i] * (BEYOND_M + height / 2) + normal[i] * OUT_M);
     const toHead = head.map((v, i) => v - centre[i]);
     if ((normal[0] * toHead[0] + normal[1] * toHead[1] + normal[2] * toHead[2]) / Math.hypot(...toHead) < FACING) return;
-    this.panel = { centre, right, up, size: [SIZE_M[0], height] };
+    this.panel = { centre, right, up, normal, size: [SIZE_M[0], height] };
   }
 
   /** The entry a ray (origin, direction, metres) points at, or null. */
@@ -111,8 +111,7 @@ export class WristMenu {
   draw(layer, viewerPose) {
     if (!this.panel) return;
     const gl = this.gl;
-    const { centre, right, up, size } = this.panel;
-    const normal = [right[1] * up[2] - right[2] * up[1], right[2] * up[0] - right[0] * up[2], right[0] * up[1] - right[1] * up[0]];
+    const { centre, right, up, normal, size } = this.panel;
     const model = new Float32Array([...right.map((v) => v * size[0]), 0, ...up.map((v) => v * size[1]), 0, ...normal, 0, ...centre, 1]);
     useQuad(gl, this, this.quad, this.tex, "u_menu");
     gl.enable(gl.BLEND);

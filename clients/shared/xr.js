@@ -13,7 +13,7 @@ const wxyz = (o) => [o.w, o.x, o.y, o.z];
  * `origin` (mm, in the reference space) is taken off the position: the head's place at the start. */
 export function poseFields(viewerPose, origin = null) {
   const t = viewerPose.transform;
-  const q = wxyz(t.orientation);
+  const { orientation: q, position_mm: at } = rigid(t, origin);
   const head = [t.position.x, t.position.y, t.position.z];
   const inverse = conjugate(q);
   const ordered = [...viewerPose.views].sort((a, b) => (a.eye === "right") - (b.eye === "right"));
@@ -22,8 +22,7 @@ export function poseFields(viewerPose, origin = null) {
     const offset = rotate(inverse, [p.x - head[0], p.y - head[1], p.z - head[2]]).map((v) => round(v * 1000, 3));
     return { offset_mm: offset, tan_left_right_bottom_top: frustumTangents(view.projectionMatrix).map((v) => round(v, 6)) };
   });
-  const at = head.map((v, i) => round(v * 1000 - (origin?.[i] ?? 0), 2));
-  return { orientation: q, position_mm: at, eyes };
+  return { orientation: q, position_mm: at.map((v) => round(v, 2)), eyes };
 }
 
 /** The stream's size for a headset's recommended framebuffer (both eyes side by side): scaled to at most

@@ -260,6 +260,8 @@ def stream(raw: Any, out: Path, report: Report) -> Stored:
 def _chunks(raw: Any, report: Report, n: int, n_ch: int, n_frames: int, bounds: npt.NDArray[np.int64], sos: Any,
             trace: _Npy, fine: _MinMax, scratch: dict[str, _Npy], peak: npt.NDArray[np.float64]) -> None:  # fmt: skip
     """The streaming loop: 10 s of every channel at a time, filter state carried across chunks."""
+    from scipy import signal as sps  # already imported by stream(): a lookup, not a load
+
     sfreq = float(raw.info["sfreq"])
     zi: npt.NDArray[np.float64] | None = None
     prev: npt.NDArray[np.float64] | None = None
@@ -286,8 +288,6 @@ def _chunks(raw: Any, report: Report, n: int, n_ch: int, n_frames: int, bounds: 
         for c in range(n_ch):
             scratch["line_length"].put(line[c], (c * n_frames) * 4 + offset)
         if sos is not None:
-            from scipy import signal as sps  # imported once by stream() already
-
             if zi is None:
                 zi = sps.sosfilt_zi(sos)[:, None, :] * x[:, :1][None, :, :]
             y, zi = sps.sosfilt(sos, x, axis=1, zi=zi)

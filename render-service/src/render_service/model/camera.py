@@ -141,11 +141,17 @@ def relative_to(pose: Sequence[float], straight_ahead: Sequence[float]) -> tuple
     return quaternion_multiply((w / n, -x / n, -y / n, -z / n), pose)
 
 
+def start_frame_to_world(straight_ahead: Sequence[float]) -> Vec:
+    """The rotation from a headset's start frame (its reference space: x right, y up, z backwards) to world axes,
+    with ``straight_ahead`` (the recentred orientation) facing the patient from the front."""
+    w, x, y, z = (float(v) for v in straight_ahead)
+    return HEAD_TO_WORLD @ quaternion_matrix((w, -x, -y, -z))
+
+
 def head_offset(position_mm: Sequence[float], straight_ahead: Sequence[float]) -> tuple[float, float, float]:
     """A 6-DoF head offset given in the viewing frame (x right, y up, z backwards, at the recentred straight-ahead
     pose), in world mm: where the head moved, for ``HeadPoseCamera.position``."""
-    w, x, y, z = (float(v) for v in straight_ahead)
-    world = HEAD_TO_WORLD @ quaternion_matrix((w, -x, -y, -z)) @ np.asarray(position_mm, dtype=np.float64)
+    world = start_frame_to_world(straight_ahead) @ np.asarray(position_mm, dtype=np.float64)
     return (float(world[0]), float(world[1]), float(world[2]))
 
 
@@ -154,8 +160,7 @@ def placement_in_world(rotation: Sequence[float], offset_mm: Sequence[float], st
     """A headset's placement (a rigid motion of the head's start frame: x right, y up, z backwards, turned by
     ``straight_ahead``, as ``head_offset`` takes positions) in world terms: the rotation (row-major 3×3) about the
     head's start and the shift (mm), for ``HeadPoseCamera.placement``."""
-    w, x, y, z = (float(v) for v in straight_ahead)
-    to_world = HEAD_TO_WORLD @ quaternion_matrix((w, -x, -y, -z))
+    to_world = start_frame_to_world(straight_ahead)
     turn = to_world @ quaternion_matrix(rotation) @ to_world.T
     shift = to_world @ np.asarray(offset_mm, dtype=np.float64)
     return tuple(float(v) for v in turn.ravel()), (float(shift[0]), float(shift[1]), float(shift[2]))
