@@ -7,7 +7,7 @@ import { openCatalogue } from "../shared/api.js";
 import { barTitle, loadScales } from "../shared/colourbar.js";
 import { FEATURES, featureValue, loadOverview } from "../shared/features.js";
 import { caseExtent, shafts } from "../shared/geometry.js";
-import { joinError, joinPresentation, takeJoinCode } from "../shared/presentation.js";
+import { joinOnStartScreen, takeJoinCode } from "../shared/presentation.js";
 import { axisAngle, conjugate, fromDeviceOrientation, multiply, rotate } from "../shared/quat.js";
 import { StreamClient } from "../shared/stream.js";
 import { streamSize } from "../shared/viewer.js";
@@ -58,19 +58,9 @@ function streamDims() {
 
 /** A presentation's follower: joined with the code alone (no case to pick, no sign-in); entering needs a tap. */
 async function follow(code) {
-  $("case-picker").closest("label").hidden = true;
-  status("Joining the presentation…");
-  const [w, h] = streamDims();
-  try {
-    ui.joined = await joinPresentation(code, "cardboard", w, h);
-  } catch (exc) {
-    return status(joinError(exc));
-  }
-  ui.api = ui.joined.api;
-  $("enter").textContent = "Tap to join the presentation";
-  $("enter").disabled = false;
-  $("enter").onclick = () => enter(ui.joined.caseId);
-  status("Joined: you will see what the presenter shows, and look around yourself.");
+  ui.joined = await joinOnStartScreen(code, "cardboard", streamDims(),
+    { picker: $("case-picker"), button: $("enter"), label: "Tap to join the presentation", status, enter });
+  if (ui.joined) ui.api = ui.joined.api;
 }
 
 async function enter(caseId) {

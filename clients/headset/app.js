@@ -2,7 +2,7 @@
 // goes to the render service, which renders both eyes with them; the latest video frame is drawn into each eye
 // reprojected to the head pose of now. Browsers without immersive VR are sent to the Cardboard page.
 import { openCatalogue } from "../shared/api.js";
-import { joinError, joinPresentation, takeJoinCode } from "../shared/presentation.js";
+import { joinOnStartScreen, takeJoinCode } from "../shared/presentation.js";
 import { caseExtent, centre, shafts } from "../shared/geometry.js";
 import { StreamClient } from "../shared/stream.js";
 import { UNPLACED, eyeMoves, poseFields, streamSizeFor } from "../shared/xr.js";
@@ -53,19 +53,10 @@ async function boot() {
 /** A presentation's follower: joined with the code alone (no case to pick, no sign-in), at a headset's usual size
  * (the session's size is fixed when it is made, before the headset's framebuffer is known). */
 async function follow(code) {
-  $("case-picker").closest("label").hidden = true;
-  status("Joining the presentation…");
-  const [w, h] = streamSizeFor(...FOLLOWER_FRAMEBUFFER, MAX_PIXELS);
-  try {
-    ui.joined = await joinPresentation(code, "headset", w, h);
-  } catch (exc) {
-    return status(joinError(exc));
-  }
-  ui.api = ui.joined.api;
-  $("enter").textContent = "Enter VR: join the presentation";
-  $("enter").disabled = false;
-  $("enter").onclick = () => enter(ui.joined.caseId).catch((exc) => status(`Could not enter VR: ${exc.message}`));
-  status("Joined: you will see what the presenter shows, and look around yourself.");
+  ui.joined = await joinOnStartScreen(code, "headset", streamSizeFor(...FOLLOWER_FRAMEBUFFER, MAX_PIXELS),
+    { picker: $("case-picker"), button: $("enter"), label: "Enter VR: join the presentation", status,
+      enter: (caseId) => enter(caseId).catch((exc) => status(`Could not enter VR: ${exc.message}`)) });
+  if (ui.joined) ui.api = ui.joined.api;
 }
 
 async function enter(caseId) {

@@ -23,6 +23,26 @@ export async function joinPresentation(code, client, width, height) {
   return { api: new Api(joined.token), session: joined.session, caseId: joined.case_id, presentationId: joined.presentation_id };
 }
 
+/** A stereo page's start screen for a follower (Cardboard, headset): the code joined, the case `picker` hidden and
+ * `status` saying how it went; then `button` offers `label` and calls `enter(caseId)`. The joined presentation
+ * (see joinPresentation), or null when the join was refused. */
+export async function joinOnStartScreen(code, client, [width, height], { picker, button, label, status, enter }) {
+  picker.closest("label").hidden = true;
+  status("Joining the presentation…");
+  let joined;
+  try {
+    joined = await joinPresentation(code, client, width, height);
+  } catch (exc) {
+    status(joinError(exc));
+    return null;
+  }
+  button.textContent = label;
+  button.disabled = false;
+  button.onclick = () => enter(joined.caseId);
+  status("Joined: you will see what the presenter shows, and look around yourself.");
+  return joined;
+}
+
 /** Why a join failed, in words for the page. */
 export function joinError(exc) {
   if (!(exc instanceof ApiError)) return `Could not join: ${exc.message}`;
